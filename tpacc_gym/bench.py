@@ -1,0 +1,87 @@
+"""Benchmarks (commands, not timed tests): vehicle-updates per second of the core.
+
+`tpacc-gym bench core` warms up the paper's road (q_in = 2000, q_on = 320 veh/h), then times
+observation steps for each batch size; the figure is the median of `repeats` timings. numba runs
+the batch on one thread, so this is a single-core figure.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import subprocess
+import time
+
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.runner import CHUNK_STEPS, BatchSimulator
+from tpacc_gym.core.scenario import Scenario
+
+
+def _timed_updates(sim: BatchSimulator, n_steps: int) -> tuple[float, float]:
+    """Run n_steps; return (vehicle-updates, seconds). Updates counted per chunk as the mean of
+    the vehicles at its start and end times its steps."""
+    updates = 0.0
+    elapsed = 0.0
+    left = n_steps
+    while left > 0:
+        n = min(CHUNK_STEPS, left)
+        before = int(sim.vehicles().sum())
+        t0 = time.perf_counter()
+        sim.advance(n)
+        elapsed += time.perf_counter() - t0
+        updates += n * (before + int(sim.vehicles().sum())) / 2.0
+        left -= n
+    return updates, elapsed
+
+
+def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 0) -> dict:
+    """Vehicle-updates per second per batch size (median of `repeats`), with machine and commit."""
+    scenario = Scenario(q_in=2000.0, q_on=320.0)
+    rates: dict[int, float] = {}
+    spread: dict[int, list[float]] = {}
+    for batch in batches:
+        sim = BatchSimulator(scenario, [realisation_rng(seed, i) for i in range(batch)],
+                             duration=steps * repeats)
+        sim.advance(scenario.warmup_steps)          # compiles, fills the road; not timed
+        samples = []
+        for _ in range(repeats):
+            updates, seconds = _timed_updates(sim, steps)
+            samples.append(updates / seconds)
+        rates[batch] = statistics.median(samples)
+        spread[batch] = samples
+    return {
+        "benchmark": "core",
+        "scenario": {"q_in": scenario.q_in, "q_on": scenario.q_on},
+        "steps_per_timing": steps, "repeats": repeats,
+        "veh_updates_per_s": {str(b): round(r) for b, r in rates.items()},
+        "samples": {str(b): [round(s) for s in v] for b, v in spread.items()},
+        "machine": machine_info(), "commit": git_commit(),
+    }
+
+
+def machine_info() -> str:
+    """One line: CPU model, cores, Python."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}; {os.cpu_count()} cores; Python {platform.python_version()}"
+
+
+def git_commit() -> str:
+    """Short commit of the working tree (with '+dirty' if modified), or 'unknown'."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here,
+                             capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=here, capture_output=True, text=True).stdout.strip()
+        return rev + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"

@@ -1,0 +1,113 @@
+"""On-ramp rules (MODEL_SPEC.md 3.2, 3.3): speed adaptation to the main road and merging.
+
+Numba kernels over a `TrafficState`; integer cm and cm/s; order and details: docs/model.md.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from tpacc_gym.core.kk import INF, sync_gap
+from tpacc_gym.core.road import open_slot
+from tpacc_gym.core.state import MAIN, RAMP
+
+
+@njit(cache=True)
+def adaptation_target(x_plus, v_plus, has_plus, x, kp):
+    """(B1) Gap g⁺ (cm) and speed v̂⁺ (cm/s) that an on-ramp vehicle at x adapts to."""
+    if not has_plus:
+        return INF, kp.v_free
+    v_hat = max(0, min(kp.v_free, v_plus + kp.dv_r2))
+    return x_plus - x - kp.d, v_hat
+
+
+@njit(cache=True)
+def passes_middle(x, x_prev, xp_plus, xm_plus, xp_minus, xm_minus):
+    """(B3) Did the vehicle pass the middle of the +/- gap between steps n−1 and n?
+
+    x, x_prev: the on-ramp vehicle at n and n−1; x*_plus/x*_minus: "+"/"−" at n (xp) and n−1 (xm).
+    """
+    d_now = 2 * x - (xp_plus + xp_minus)
+    d_before = 2 * x_prev - (xm_plus + xm_minus)
+    return (d_before <= 0 <= d_now) or (d_now <= 0 <= d_before)
+
+
+@njit(cache=True)
+def merge_target(st, b, j, p, kp):
+    """Merging decision (B2, B3) for on-ramp slot j, with p main-road vehicles at x ≥ its x.
+
+    Returns (merges, x_after, v_after) in cm and cm/s.
+    """
+    x = st.x[b, RAMP, j]
+    v = st.v[b, RAMP, j]
+    h = st.head[b, MAIN]
+    has_plus = p > 0
+    has_minus = p < st.count[b, MAIN]
+    if has_plus:
+        x_plus = st.x[b, MAIN, h + p - 1]
+        v_plus = st.v[b, MAIN, h + p - 1]
+        v_hat = min(v_plus, v + kp.dv_r1)                               # (B2)
+        ok_plus = x_plus - x - kp.d > min(v_hat, sync_gap(v_hat, v_plus, kp.k, kp.a))
+    else:
+        x_plus = 0
+        v_plus = 0
+        v_hat = min(kp.v_free, v + kp.dv_r1)
+        ok_plus = True
+    if has_minus:
+        x_minus = st.x[b, MAIN, h + p]
+        v_minus = st.v[b, MAIN, h + p]
+        ok_minus = x - x_minus - kp.d > min(v_minus, sync_gap(v_minus, v_hat, kp.k, kp.a))
+    else:
+        x_minus = 0
+        ok_minus = True
+    if ok_plus and ok_minus:                                            # (B2) rule (i)
+        return True, x, v_hat
+    if has_plus and has_minus:                                          # (B3) rule (ii)
+        wide = float(x_plus - x_minus - 2 * kp.d) > kp.lambda_b * v_plus
+        if wide and passes_middle(x, st.x_prev[b, RAMP, j], x_plus,
+                                  st.x_prev[b, MAIN, h + p - 1], x_minus,
+                                  st.x_prev[b, MAIN, h + p]):
+            return True, (x_plus + x_minus) // 2, v_hat
+    return False, x, v
+
+
+@njit(cache=True)
+def apply_merges(st, b, kp):
+    """Merge step of one realisation (docs/model.md, step 1): downstream to upstream, each merge
+    applied at once; the on-ramp lane is compacted in place. Returns the number of merges."""
+    n_merged = 0
+    h_r = st.head[b, RAMP]
+    c_r = st.count[b, RAMP]
+    w = 0
+    p = 0
+    for i in range(c_r):
+        j = h_r + i
+        x = st.x[b, RAMP, j]
+        merged = False
+        if kp.x_on <= x <= kp.merge_end:
+            h = st.head[b, MAIN]
+            while p < st.count[b, MAIN] and st.x[b, MAIN, h + p] >= x:
+                p += 1
+            merged, x_new, v_new = merge_target(st, b, j, p, kp)
+            if merged:
+                slot = open_slot(st, b, MAIN, p)
+                st.x[b, MAIN, slot] = x_new
+                st.v[b, MAIN, slot] = v_new
+                st.x_prev[b, MAIN, slot] = st.x_prev[b, RAMP, j]
+                st.s[b, MAIN, slot] = st.s[b, RAMP, j]
+                st.vtype[b, MAIN, slot] = st.vtype[b, RAMP, j]
+                st.vid[b, MAIN, slot] = st.vid[b, RAMP, j]
+                n_merged += 1
+        if not merged:
+            k = h_r + w
+            if k != j:
+                st.x[b, RAMP, k] = st.x[b, RAMP, j]
+                st.v[b, RAMP, k] = st.v[b, RAMP, j]
+                st.x_prev[b, RAMP, k] = st.x_prev[b, RAMP, j]
+                st.s[b, RAMP, k] = st.s[b, RAMP, j]
+                st.vtype[b, RAMP, k] = st.vtype[b, RAMP, j]
+                st.vid[b, RAMP, k] = st.vid[b, RAMP, j]
+            w += 1
+    st.count[b, RAMP] = w
+    st.merges[b] += n_merged
+    return n_merged

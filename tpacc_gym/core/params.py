@@ -1,0 +1,184 @@
+"""Typed, immutable parameter groups with the seed paper's defaults (MODEL_SPEC.md 2.4, 3.1, 3.5).
+
+Fields are in SI units (m, s, m/s, m/s², veh/h); `kernel_params` converts them once to the integer
+grid of the kernels (cm, cm/s, cm/s²; MODEL_SPEC.md section 1). Validation lives here, in one place:
+every error names the field, the value and the allowed range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+# Largest inflow of one lane with τ = 1 s: one vehicle per step (docs/model.md, "Entrances").
+MAX_FLOW_VEH_H = 3600.0
+
+
+def strict_fields(cls):
+    """Make a dataclass reject unknown keyword arguments with a message listing the allowed ones."""
+    init = cls.__init__
+    names = tuple(f.name for f in dataclasses.fields(cls))
+
+    @functools.wraps(init)
+    def __init__(self, *args, **kwargs):
+        unknown = sorted(set(kwargs) - set(names))
+        if unknown:
+            raise TypeError(
+                f"{cls.__name__}: unknown field(s) {unknown}; allowed fields: {list(names)}"
+            )
+        init(self, *args, **kwargs)
+
+    cls.__init__ = __init__
+    return cls
+
+
+def check_number(owner: str, name: str, value, low: float, high: float, *,
+                 low_open: bool = False, integer: bool = False) -> None:
+    """Raise TypeError/ValueError naming `owner.name`, the value and the allowed range."""
+    kind = "an integer" if integer else "a number"
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+        integer and not float(value).is_integer()
+    ):
+        raise TypeError(f"{owner}.{name} = {value!r} ({type(value).__name__}) must be {kind}")
+    bracket = "(" if low_open else "["
+    allowed = f"{bracket}{low:g}, {high:g}]"
+    if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
+        raise ValueError(f"{owner}.{name} = {value!r} is outside the allowed range {allowed}")
+
+
+def check_group(owner: str, name: str, value, cls) -> None:
+    """Raise TypeError naming `owner.name` unless `value` is a `cls`."""
+    if not isinstance(value, cls):
+        raise TypeError(
+            f"{owner}.{name} = {value!r} must be a {cls.__name__}, not {type(value).__name__}"
+        )
+
+
+@strict_fields
+@dataclasses.dataclass(frozen=True)
+class KKParams:
+    """Kerner–Klenov human-driver parameters (MODEL_SPEC.md 2.4), SI units."""
+
+    d: float = 7.5            # m, vehicle length incl. mean standing gap (section 1)
+    v_free: float = 30.0      # m/s, free speed on the main road (A1)
+    a: float = 0.5            # m/s², maximum acceleration (A1, A4, A11, A12)
+    b: float = 1.0            # m/s², deceleration of the safe-speed braking model (A10)
+    k: int = 3                # synchronization-gap factor (A6)
+    p1: float = 0.3           # probability of speed adaptation (A13)
+    p0_low: float = 0.575     # p_0(0) (A15)
+    p0_high: float = 0.7      # p_0(v >= v01) (A15)
+    v01: float = 10.0         # m/s, speed at which p_0 saturates (A15)
+    p2_low: float = 0.48      # p_2(v < v21) (A15)
+    p2_high: float = 0.8      # p_2(v >= v21) (A15)
+    v21: float = 15.0         # m/s, threshold of p_2 (A15)
+    pa: float = 0.17          # probability of the random acceleration ξ_a (A17)
+    pb: float = 0.1           # probability of the random deceleration ξ_b (A17)
+    p_zero: float = 0.005     # p^(0), probability of each sign of ξ^(0) (A18)
+    a_accel: float = 0.5      # m/s², a^(a) (A17)
+    a_decel: float = 0.5      # m/s², a^(b) (A17)
+    a_zero: float = 0.1       # m/s², a^(0) = 0.2 a (A18)
+
+    def __post_init__(self):
+        own = "KKParams"
+        check_number(own, "d", self.d, 0.0, 50.0, low_open=True)
+        check_number(own, "v_free", self.v_free, 0.0, 60.0, low_open=True)
+        for name in ("a", "b", "a_accel", "a_decel", "a_zero"):
+            check_number(own, name, getattr(self, name), 0.0, 10.0, low_open=name in ("a", "b"))
+        check_number(own, "k", self.k, 0, 20, integer=True)
+        for name in ("p1", "p0_low", "p0_high", "p2_low", "p2_high", "pa", "pb"):
+            check_number(own, name, getattr(self, name), 0.0, 1.0)
+        check_number(own, "p_zero", self.p_zero, 0.0, 0.5)
+        check_number(own, "v01", self.v01, 0.0, 60.0, low_open=True)
+        check_number(own, "v21", self.v21, 0.0, 60.0)
+
+
+@strict_fields
+@dataclasses.dataclass(frozen=True)
+class RoadParams:
+    """Road and on-ramp geometry and merging parameters (MODEL_SPEC.md 3.1, 3.5), SI units."""
+
+    length: float = 15000.0       # m, main road [0, L]
+    x_on: float = 10000.0         # m, start of the merging region
+    merge_length: float = 300.0   # m, L_m: merging region [x_on, x_on + L_m]
+    ramp_length: float = 500.0    # m, L_r: on-ramp lane starts at x_on - L_r
+    v_free_on: float = 22.2       # m/s, free speed on the on-ramp lane
+    lambda_b: float = 0.75        # s, gap factor of merging rule (ii) (B3)
+    dv_r1: float = 10.0           # m/s, Δv_r^(1), speed gain on merging (B2)
+    dv_r2: float = 5.0            # m/s, Δv_r^(2), speed adaptation to "+" (B1)
+
+    def __post_init__(self):
+        own = "RoadParams"
+        check_number(own, "length", self.length, 100.0, 100000.0)
+        check_number(own, "merge_length", self.merge_length, 0.0, self.length, low_open=True)
+        check_number(own, "ramp_length", self.ramp_length, 0.0, self.length)
+        check_number(own, "x_on", self.x_on, self.ramp_length,
+                     self.length - self.merge_length)
+        check_number(own, "v_free_on", self.v_free_on, 0.0, 60.0, low_open=True)
+        check_number(own, "lambda_b", self.lambda_b, 0.0, 10.0)
+        check_number(own, "dv_r1", self.dv_r1, 0.0, 60.0)
+        check_number(own, "dv_r2", self.dv_r2, 0.0, 60.0)
+
+
+class KernelParams(NamedTuple):
+    """Everything a kernel needs, on the integer grid (cm, cm/s, cm/s²) or as float probabilities.
+
+    Built only by `kernel_params`; passed to numba kernels as an argument (never a global).
+    """
+
+    d: int
+    v_free: int
+    v_free_on: int
+    a: int
+    b: int
+    k: int
+    a_accel: int
+    a_decel: int
+    a_zero: int
+    v01: int
+    v21: int
+    p1: float
+    p0_low: float
+    p0_high: float
+    p2_low: float
+    p2_high: float
+    pa: float
+    pb: float
+    p_zero: float
+    length: int
+    x_on: int
+    merge_end: int        # x_on + L_m
+    ramp_start: int       # x_on - L_r
+    dv_r1: int
+    dv_r2: int
+    lambda_b: float
+    q_in: float           # veh/h
+    q_on: float           # veh/h
+    share_in: float       # automated share of the main inflow (0 for human-only)
+    share_on: float       # automated share of the on-ramp inflow
+    n_warm: int           # warm-up steps (s)
+
+
+def to_grid(value_si: float) -> int:
+    """SI value (m, m/s, m/s²) to the integer grid (0.01 units), rounded to nearest."""
+    return int(round(value_si * 100.0))
+
+
+def kernel_params(kk: KKParams, road: RoadParams, q_in: float, q_on: float, n_warm: int,
+                  share_in: float = 0.0, share_on: float = 0.0) -> KernelParams:
+    """Derive the kernels' integer parameters from the SI groups (the only place this is done)."""
+    return KernelParams(
+        d=to_grid(kk.d), v_free=to_grid(kk.v_free), v_free_on=to_grid(road.v_free_on),
+        a=to_grid(kk.a), b=to_grid(kk.b), k=int(kk.k), a_accel=to_grid(kk.a_accel),
+        a_decel=to_grid(kk.a_decel), a_zero=to_grid(kk.a_zero), v01=to_grid(kk.v01),
+        v21=to_grid(kk.v21), p1=float(kk.p1), p0_low=float(kk.p0_low),
+        p0_high=float(kk.p0_high), p2_low=float(kk.p2_low), p2_high=float(kk.p2_high),
+        pa=float(kk.pa), pb=float(kk.pb), p_zero=float(kk.p_zero),
+        length=to_grid(road.length), x_on=to_grid(road.x_on),
+        merge_end=to_grid(road.x_on + road.merge_length),
+        ramp_start=to_grid(road.x_on - road.ramp_length),
+        dv_r1=to_grid(road.dv_r1), dv_r2=to_grid(road.dv_r2), lambda_b=float(road.lambda_b),
+        q_in=float(q_in), q_on=float(q_on), share_in=float(share_in), share_on=float(share_on),
+        n_warm=int(n_warm),
+    )

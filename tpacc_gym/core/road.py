@@ -1,0 +1,105 @@
+"""Lane bookkeeping and the open boundaries (MODEL_SPEC.md 3.4): slots, entrances, exit.
+
+Numba kernels over a `TrafficState` (see state.py for the slot layout); all in cm, cm/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from tpacc_gym.core.state import MAIN
+
+
+@njit(cache=True)
+def compact_lane(st, b, lane):
+    """Move the vehicles of a lane to slots 0.. so that slots after them are free."""
+    h = st.head[b, lane]
+    if h == 0:
+        return
+    for i in range(st.count[b, lane]):
+        src = h + i
+        st.x[b, lane, i] = st.x[b, lane, src]
+        st.v[b, lane, i] = st.v[b, lane, src]
+        st.x_prev[b, lane, i] = st.x_prev[b, lane, src]
+        st.s[b, lane, i] = st.s[b, lane, src]
+        st.vtype[b, lane, i] = st.vtype[b, lane, src]
+        st.vid[b, lane, i] = st.vid[b, lane, src]
+    st.head[b, lane] = 0
+
+
+@njit(cache=True)
+def open_slot(st, b, lane, index):
+    """Make lane position `index` (0 = most downstream) free by shifting the vehicles behind it
+    upstream by one slot; returns the slot. Raises if the lane is full."""
+    cap = st.x.shape[2]
+    if st.head[b, lane] + st.count[b, lane] >= cap:
+        compact_lane(st, b, lane)
+        if st.count[b, lane] >= cap:
+            raise ValueError("lane capacity exceeded")
+    h = st.head[b, lane]
+    slot = h + index
+    for src in range(h + st.count[b, lane] - 1, slot - 1, -1):
+        st.x[b, lane, src + 1] = st.x[b, lane, src]
+        st.v[b, lane, src + 1] = st.v[b, lane, src]
+        st.x_prev[b, lane, src + 1] = st.x_prev[b, lane, src]
+        st.s[b, lane, src + 1] = st.s[b, lane, src]
+        st.vtype[b, lane, src + 1] = st.vtype[b, lane, src]
+        st.vid[b, lane, src + 1] = st.vid[b, lane, src]
+    st.count[b, lane] += 1
+    return slot
+
+
+@njit(cache=True)
+def remove_exited(st, b, length):
+    """Exit: drop main-road vehicles with x > L from the downstream end; returns how many."""
+    n = 0
+    h = st.head[b, MAIN]
+    while n < st.count[b, MAIN] and st.x[b, MAIN, h + n] > length:
+        n += 1
+    st.head[b, MAIN] = h + n
+    st.count[b, MAIN] -= n
+    st.exited[b] += n
+    return n
+
+
+@njit(cache=True)
+def vehicles_due(q_veh_h, steps):
+    """Vehicles due after `steps` s of regular arrivals at q veh/h: ⌊q·n/3600⌋ (MODEL_SPEC 3.4)."""
+    if steps <= 0:
+        return 0
+    return int(math.floor(q_veh_h * steps / 3600.0))
+
+
+@njit(cache=True)
+def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, next_id):
+    """Entrance of one lane (MODEL_SPEC 3.4, docs/model.md): let at most one due vehicle in.
+
+    u: the uniform deciding the vehicle type (automated if u < share). Returns 1 if a vehicle
+    entered, else 0.
+    """
+    if due - st.entered[b, lane] <= 0:
+        return 0
+    c = st.count[b, lane]
+    if c > 0:
+        last = st.head[b, lane] + c - 1
+        x_l = st.x[b, lane, last]
+        v_l = st.v[b, lane, last]
+        if x_l - x_b < v_l + d:
+            return 0
+        headway = int(math.floor(v_l * 3600.0 / q_veh_h))
+        x_new = max(x_b, x_l - max(headway, v_l + d))
+        v_new = v_l
+    else:
+        x_new = x_b
+        v_new = v_free
+    slot = open_slot(st, b, lane, c)
+    st.x[b, lane, slot] = x_new
+    st.x_prev[b, lane, slot] = x_new
+    st.v[b, lane, slot] = v_new
+    st.s[b, lane, slot] = 0
+    st.vtype[b, lane, slot] = 1 if u < share else 0
+    st.vid[b, lane, slot] = next_id
+    st.entered[b, lane] += 1
+    return 1

@@ -1,0 +1,203 @@
+"""The one orchestrator of a time step (docs/model.md, "Order of one time step").
+
+`advance` runs `n_steps` steps of every realisation of a batch: merges, safe speeds of all vehicles,
+new speeds of all vehicles from the old state (parallel update), move, exit, entrances; it consumes
+each realisation's noise stream in the documented order and accumulates the observables of
+`Recorders` during the observation period (t ≥ n_warm).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from tpacc_gym.core.kk import INF, anticipated_leader_speed, kk_new_speed, safe_speed
+from tpacc_gym.core.onramp import adaptation_target, apply_merges
+from tpacc_gym.core.road import remove_exited, try_enter, vehicles_due
+from tpacc_gym.core.state import MAIN, RAMP
+
+
+class NoiseBuffers(NamedTuple):
+    """Per-realisation streams of U[0, 1) numbers (filled by `noise.NoiseStreams`)."""
+
+    values: np.ndarray   # (B, K) float64
+    cursor: np.ndarray   # (B,) int64, next number to use
+    filled: np.ndarray   # (B,) int64, numbers valid in values[b, :filled[b]]
+
+
+class Recorders(NamedTuple):
+    """Observables accumulated during the observation period; zero-size arrays switch one off.
+
+    Detector and map times count from the end of the warm-up; sums are of speeds in cm/s.
+    """
+
+    det_pos: np.ndarray     # (D,) int64, detector positions on the main road, ascending, cm
+    det_count: np.ndarray   # (B, M, D) int64, vehicles passing per minute
+    det_vsum: np.ndarray    # (B, M, D) int64, their summed speeds
+    map_dt: int             # s per time bin of the speed map
+    map_dx: int             # cm per space bin
+    map_vsum: np.ndarray    # (B, TB, XB) int64, summed speeds of vehicle-steps per cell
+    map_count: np.ndarray   # (B, TB, XB) int64, vehicle-steps per cell
+    traj: np.ndarray        # (R, 6) int64 rows [t, vid, lane, x, v, vtype] of realisation 0
+    traj_n: np.ndarray      # (1,) int64, rows used
+
+
+@njit(cache=True)
+def next_uniform(noise, b):
+    """Take the next number of realisation b's stream."""
+    c = noise.cursor[b]
+    if c >= noise.filled[b]:
+        raise ValueError("noise stream exhausted: refill before advancing")
+    noise.cursor[b] = c + 1
+    return noise.values[b, c]
+
+
+@njit(cache=True)
+def lane_safe_speeds(st, b, lane, kp, gap, v_safe):
+    """Gaps to the leader (cm) and safe speeds (A8) of every vehicle of a lane, into scratch."""
+    h = st.head[b, lane]
+    for i in range(st.count[b, lane]):
+        j = h + i
+        if i > 0:
+            g = st.x[b, lane, j - 1] - st.x[b, lane, j] - kp.d
+            vs = safe_speed(g, st.v[b, lane, j - 1], kp.b)
+        elif lane == RAMP:               # end-of-lane obstacle, rear at x_on + L_m, v = 0
+            g = kp.merge_end - st.x[b, lane, j]
+            vs = safe_speed(g, 0, kp.b)
+        else:                            # free road ahead of the first main-road vehicle
+            g = INF
+            vs = INF
+        gap[lane, i] = g
+        v_safe[lane, i] = vs
+
+
+@njit(cache=True)
+def lane_new_speeds(st, b, lane, kp, noise, gap, v_safe, v_new, s_new):
+    """New speed and S of every vehicle of a lane (A1)–(A18), (B1) in the merging region."""
+    h = st.head[b, lane]
+    v_free = kp.v_free if lane == MAIN else kp.v_free_on
+    p = 0                                 # main-road vehicles at x ≥ this on-ramp vehicle's x
+    h_m = st.head[b, MAIN]
+    c_m = st.count[b, MAIN]
+    for i in range(st.count[b, lane]):
+        j = h + i
+        x = st.x[b, lane, j]
+        v = st.v[b, lane, j]
+        g = gap[lane, i]
+        if i > 0:
+            v_l = st.v[b, lane, j - 1]
+            v_a = anticipated_leader_speed(v_safe[lane, i - 1], v_l, gap[lane, i - 1], kp.a)
+            v_s = min(v_safe[lane, i], g + v_a)                       # (A7)
+        elif lane == RAMP:                                            # obstacle: v = 0
+            v_l = 0
+            v_s = min(v_safe[lane, i], g + anticipated_leader_speed(INF, 0, INF, kp.a))
+        else:
+            v_l = v_free
+            v_s = INF
+        if lane == RAMP and kp.x_on <= x <= kp.merge_end:             # (B1)
+            while p < c_m and st.x[b, MAIN, h_m + p] >= x:
+                p += 1
+            plus = h_m + max(p - 1, 0)
+            g, v_l = adaptation_target(st.x[b, MAIN, plus], st.v[b, MAIN, plus], p > 0, x, kp)
+        r1 = next_uniform(noise, b)
+        r = next_uniform(noise, b)
+        vn, sn = kk_new_speed(v, g, v_l, v_s, st.s[b, lane, j], v_free, r1, r, kp)
+        v_new[lane, i] = vn
+        s_new[lane, i] = sn
+
+
+@njit(cache=True)
+def record_detectors(rec, b, minute, x_old, x_new, v):
+    """Count a main-road vehicle moving x_old → x_new (cm) at each detector it passes."""
+    pos = rec.det_pos
+    for k in range(pos.shape[0]):
+        if pos[k] > x_new:
+            break
+        if pos[k] > x_old:
+            rec.det_count[b, minute, k] += 1
+            rec.det_vsum[b, minute, k] += v
+
+
+@njit(cache=True)
+def move_lane(st, b, lane, kp, rec, v_new, s_new, t_ob):
+    """(A2) Move every vehicle of a lane with its new speed; record observables of the main road."""
+    h = st.head[b, lane]
+    minute = t_ob // 60
+    det_on = lane == MAIN and t_ob >= 0 and minute < rec.det_count.shape[1]
+    tbin = t_ob // rec.map_dt if rec.map_dt > 0 else 0
+    map_on = lane == MAIN and t_ob >= 0 and tbin < rec.map_count.shape[1]
+    traj_on = b == 0 and t_ob >= 0 and rec.traj.shape[0] > 0
+    for i in range(st.count[b, lane]):
+        j = h + i
+        x_old = st.x[b, lane, j]
+        vn = v_new[lane, i]
+        x_new = x_old + vn
+        st.x_prev[b, lane, j] = x_old
+        st.x[b, lane, j] = x_new
+        st.v[b, lane, j] = vn
+        st.s[b, lane, j] = s_new[lane, i]
+        if det_on:
+            record_detectors(rec, b, minute, x_old, x_new, vn)
+        if map_on and x_new <= kp.length:
+            xbin = min(x_new // rec.map_dx, rec.map_count.shape[2] - 1)
+            rec.map_count[b, tbin, xbin] += 1
+            rec.map_vsum[b, tbin, xbin] += vn
+        if traj_on and x_new <= kp.length:
+            n = rec.traj_n[0]
+            if n < rec.traj.shape[0]:
+                row = rec.traj[n]
+                row[0] = t_ob + 1
+                row[1] = st.vid[b, lane, j]
+                row[2] = lane
+                row[3] = x_new
+                row[4] = vn
+                row[5] = st.vtype[b, lane, j]
+                rec.traj_n[0] = n + 1
+
+
+@njit(cache=True)
+def enter_lane(st, b, lane, kp, noise, q, due, x_b, v_free, share):
+    """Entrance of one lane; draws the type uniform only for a vehicle that enters."""
+    if due - st.entered[b, lane] <= 0:
+        return
+    c = noise.cursor[b]
+    if c >= noise.filled[b]:
+        raise ValueError("noise stream exhausted: refill before advancing")
+    next_id = st.entered[b, MAIN] + st.entered[b, RAMP]
+    if try_enter(st, b, lane, due, x_b, v_free, q, kp.d, noise.values[b, c], share, next_id):
+        noise.cursor[b] = c + 1
+
+
+@njit(cache=True)
+def step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new):
+    """One step n → n+1 of realisation b (docs/model.md order)."""
+    apply_merges(st, b, kp)                                             # 1. (B2), (B3)
+    lane_safe_speeds(st, b, MAIN, kp, gap, v_safe)                      # 2. (A8)
+    lane_safe_speeds(st, b, RAMP, kp, gap, v_safe)
+    lane_new_speeds(st, b, MAIN, kp, noise, gap, v_safe, v_new, s_new)  # 3. parallel update
+    lane_new_speeds(st, b, RAMP, kp, noise, gap, v_safe, v_new, s_new)
+    t_ob = st.t[b] - kp.n_warm
+    move_lane(st, b, MAIN, kp, rec, v_new, s_new, t_ob)                 # 4. (A2)
+    move_lane(st, b, RAMP, kp, rec, v_new, s_new, t_ob)
+    remove_exited(st, b, kp.length)                                     # 5. exit
+    n_next = st.t[b] + 1                                                # 6. entrances
+    enter_lane(st, b, MAIN, kp, noise, kp.q_in, vehicles_due(kp.q_in, n_next), 0,
+               kp.v_free, kp.share_in)
+    enter_lane(st, b, RAMP, kp, noise, kp.q_on, vehicles_due(kp.q_on, n_next - kp.n_warm),
+               kp.ramp_start, kp.v_free_on, kp.share_on)
+    st.t[b] = n_next
+
+
+@njit(cache=True)
+def advance(st, kp, noise, rec, n_steps):
+    """Run `n_steps` steps of every realisation in the batch (in place)."""
+    cap = st.x.shape[2]
+    gap = np.empty((2, cap), np.int64)
+    v_safe = np.empty((2, cap), np.int64)
+    v_new = np.empty((2, cap), np.int64)
+    s_new = np.empty((2, cap), np.int64)
+    for b in range(st.x.shape[0]):
+        for _ in range(n_steps):
+            step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new)

@@ -1,0 +1,33 @@
+"""Observables of a run: detector series, speed maps, breakdown detection and P(B) statistics.
+
+Pure numpy (no matplotlib); see MODEL_SPEC.md section 5 and docs/model.md, "Observables".
+"""
+
+from tpacc_gym.metrics.breakdown import (
+    DEFAULT_CRITERION,
+    BreakdownCriterion,
+    detect_breakdown,
+    detect_breakdowns,
+)
+from tpacc_gym.metrics.detectors import detector_series, speed_map
+from tpacc_gym.metrics.probability import (
+    Interval,
+    LogisticFit,
+    breakdown_probability,
+    fit_logistic,
+    wilson_interval,
+)
+
+__all__ = [
+    "DEFAULT_CRITERION",
+    "BreakdownCriterion",
+    "Interval",
+    "LogisticFit",
+    "breakdown_probability",
+    "detect_breakdown",
+    "detect_breakdowns",
+    "detector_series",
+    "fit_logistic",
+    "speed_map",
+    "wilson_interval",
+]

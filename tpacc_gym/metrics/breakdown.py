@@ -1,0 +1,139 @@
+"""Breakdown (F→S transition) detection from 1-min detector speeds (MODEL_SPEC.md section 5).
+
+A breakdown is the first minute at which the 1-min speed at the detector upstream of the on-ramp
+(x_on − 500 m by default) is below 20 m/s and stays below it for at least 5 consecutive minutes, or
+until the observation period ends. Minutes without any passing vehicle have speed NaN and count as
+below the threshold (docs/model.md, "Observables": an empty minute on a busy road is standing
+traffic).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+
+def _check_real(owner: str, name: str, value, low: float, high: float, *,
+                low_open: bool = False, integer: bool = False) -> None:
+    """Raise TypeError/ValueError naming `owner` `name`, the value and the allowed range."""
+    kind = "an integer" if integer else "a number"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+        value, (int, float, np.integer, np.floating)
+    ) or (integer and not float(value).is_integer()):
+        raise TypeError(f"{owner}: {name} = {value!r} ({type(value).__name__}) must be {kind}")
+    bracket = "(" if low_open else "["
+    if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
+        raise ValueError(
+            f"{owner}: {name} = {value!r} is outside the allowed range {bracket}{low:g}, {high:g}]"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class BreakdownCriterion:
+    """Thresholds of the breakdown criterion (MODEL_SPEC.md section 5).
+
+    detector_offset: m, position of the detector relative to the on-ramp start x_on (finite;
+        default −500 m, i.e. upstream of the merging region).
+    speed_threshold: m/s, in (0, 1000]; a minute is "slow" when its speed is below this.
+    min_minutes: int >= 1, number of consecutive slow minutes that make a breakdown.
+    """
+
+    detector_offset: float = -500.0
+    speed_threshold: float = 20.0
+    min_minutes: int = 5
+
+    def __post_init__(self):
+        _check_real("BreakdownCriterion", "detector_offset", self.detector_offset, -1e9, 1e9)
+        _check_real("BreakdownCriterion", "speed_threshold", self.speed_threshold, 0.0, 1000.0,
+                    low_open=True)
+        _check_real("BreakdownCriterion", "min_minutes", self.min_minutes, 1, 10**9, integer=True)
+
+    def detector_position(self, x_on_m: float) -> float:
+        """Position (m) of the breakdown detector on a road whose on-ramp starts at `x_on_m` (m)."""
+        _check_real("BreakdownCriterion.detector_position", "x_on_m", x_on_m, -1e9, 1e9)
+        return float(x_on_m) + float(self.detector_offset)
+
+
+# The seed paper's criterion: detector at x_on − 500 m, below 20 m/s for >= 5 min.
+DEFAULT_CRITERION = BreakdownCriterion()
+
+
+def _as_speeds(name: str, speed_mps, ndim: int) -> np.ndarray:
+    """`speed_mps` as a float array of `ndim` dimensions; NaN allowed, ±inf rejected."""
+    try:
+        arr = np.asarray(speed_mps, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be an array of speeds in m/s; got {type(speed_mps).__name__}"
+                        ) from exc
+    if arr.ndim != ndim:
+        shape = "(minutes,)" if ndim == 1 else "(batch, minutes)"
+        raise ValueError(f"{name} must have shape {shape}; got shape {arr.shape}")
+    if np.isinf(arr).any():
+        raise ValueError(f"{name} contains ±inf; allowed values are finite speeds (m/s) or NaN")
+    return arr
+
+
+def _check_criterion_and_minute(owner: str, criterion, minute_s) -> None:
+    if not isinstance(criterion, BreakdownCriterion):
+        raise TypeError(f"{owner}: criterion = {criterion!r} must be a BreakdownCriterion, "
+                        f"not {type(criterion).__name__}")
+    _check_real(owner, "minute_s", minute_s, 0.0, 1e9, low_open=True)
+
+
+def _first_breakdown_minute(speed: np.ndarray, criterion: BreakdownCriterion) -> np.ndarray:
+    """Index of the first breakdown minute per row of `speed` (B, M), −1 where none; shape (B,).
+
+    run[:, i] is the length of the slow run starting at minute i. Minute i qualifies when that run
+    lasts >= min_minutes or reaches the end of the series; the first qualifying minute is always
+    the start of its run, because the minute before a qualifying slow minute would qualify too.
+    """
+    n_rows, n_min = speed.shape
+    slow = ~(speed >= criterion.speed_threshold)  # NaN compares False, so NaN minutes are slow
+    run = np.zeros((n_rows, n_min + 1), dtype=np.int64)
+    for i in range(n_min - 1, -1, -1):
+        run[:, i] = np.where(slow[:, i], run[:, i + 1] + 1, 0)
+    run = run[:, :n_min]
+    reaches_end = run == (n_min - np.arange(n_min))
+    qualifies = slow & ((run >= criterion.min_minutes) | reaches_end)
+    first = np.argmax(qualifies, axis=1) if n_min else np.zeros(n_rows, dtype=np.int64)
+    any_q = qualifies.any(axis=1)
+    return np.where(any_q, first, -1)
+
+
+def detect_breakdown(speed_mps, criterion: BreakdownCriterion = DEFAULT_CRITERION,
+                     minute_s: float = 60.0) -> tuple[bool, float | None]:
+    """Detect a breakdown in one run.
+
+    speed_mps: shape (minutes,), 1-min detector speeds in m/s over the observation period; NaN
+        (no vehicle passed) counts as below the threshold.
+    criterion: the thresholds (`BreakdownCriterion`).
+    minute_s: s, length of one aggregation interval (> 0), used to convert the minute index.
+
+    Returns (True, T_B) with T_B = index of the first breakdown minute × minute_s (s from the start
+    of the observation period), or (False, None). A slow run shorter than min_minutes that lasts
+    until the end of the series counts as a breakdown.
+    """
+    _check_criterion_and_minute("detect_breakdown", criterion, minute_s)
+    speed = _as_speeds("speed_mps", speed_mps, 1)
+    idx = int(_first_breakdown_minute(speed[None, :], criterion)[0])
+    if idx < 0:
+        return False, None
+    return True, idx * float(minute_s)
+
+
+def detect_breakdowns(speed_mps_2d, criterion: BreakdownCriterion = DEFAULT_CRITERION,
+                      minute_s: float = 60.0) -> tuple[np.ndarray, np.ndarray]:
+    """Detect breakdowns in a batch of runs; same rule as `detect_breakdown`.
+
+    speed_mps_2d: shape (B, minutes), 1-min detector speeds in m/s (NaN = no vehicle = slow).
+
+    Returns (flags, times): flags bool (B,); times float (B,) in s, NaN where no breakdown.
+    """
+    _check_criterion_and_minute("detect_breakdowns", criterion, minute_s)
+    speed = _as_speeds("speed_mps_2d", speed_mps_2d, 2)
+    idx = _first_breakdown_minute(speed, criterion)
+    flags = idx >= 0
+    times = np.where(flags, idx * float(minute_s), np.nan).astype(float)
+    return flags, times

@@ -1,0 +1,261 @@
+"""Public simulation API: `simulate` one realisation, `breakdown_probability` over a batch.
+
+Both validate their arguments before anything runs, run the numba core through warm-up and
+observation, and turn the recorded sums into observables with `tpacc_gym.metrics`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.params import check_group, check_number
+from tpacc_gym.core.runner import BatchSimulator, default_detectors, snapshot
+from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
+from tpacc_gym.metrics.detectors import detector_series, speed_map
+from tpacc_gym.metrics.probability import wilson_interval
+
+MAX_DURATION_S = 7 * 24 * 3600
+MAX_RUNS = 100_000
+
+
+@dataclasses.dataclass(frozen=True)
+class VehicleCounts:
+    """Vehicle bookkeeping at the end of a run (both inflows): due = entered + queued,
+    entered = exited + on road."""
+
+    due_main: int
+    due_ramp: int
+    entered_main: int
+    entered_ramp: int
+    queued_main: int
+    queued_ramp: int
+    on_road_main: int
+    on_road_ramp: int
+    exited: int
+    merges: int
+
+    @property
+    def entered(self) -> int:
+        return self.entered_main + self.entered_ramp
+
+    @property
+    def queued(self) -> int:
+        return self.queued_main + self.queued_ramp
+
+    @property
+    def on_road(self) -> int:
+        return self.on_road_main + self.on_road_ramp
+
+    @property
+    def due(self) -> int:
+        return self.due_main + self.due_ramp
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SimResult:
+    """One realisation: breakdown, detector series, speed map, counts, optional trajectories.
+
+    detector_flow (veh/h) and detector_speed (m/s, NaN in minutes without vehicles) have shape
+    (minutes, detectors), minute starts in `detector_times` (s of observation) and positions in
+    `detector_positions` (m). speed_map (m/s, NaN in empty cells) has shape (time bins, space bins)
+    with bin starts `map_times` (s of observation) and `map_positions` (m). trajectories, if
+    recorded, is a dict of equal-length arrays: t (s of observation), vid, lane (0 main, 1 ramp),
+    x (m), v (m/s), vtype.
+    """
+
+    scenario: Scenario
+    seed: int
+    duration: int
+    breakdown: bool
+    breakdown_time: float | None
+    detector_positions: np.ndarray
+    detector_times: np.ndarray
+    detector_flow: np.ndarray
+    detector_speed: np.ndarray
+    speed_map: np.ndarray
+    map_times: np.ndarray
+    map_positions: np.ndarray
+    counts: VehicleCounts
+    final_state: dict
+    trajectories: dict | None = None
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, SimResult):
+            return NotImplemented
+        for f in dataclasses.fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if not _same(a, b):
+                return False
+        return True
+
+    def summary(self) -> dict:
+        """JSON-ready summary: scenario flows, breakdown, counts, mean detector speeds (m/s)."""
+        with np.errstate(all="ignore"):
+            mean_speed = np.nanmean(self.detector_speed, axis=0)
+        return {
+            "q_in": self.scenario.q_in, "q_on": self.scenario.q_on, "seed": self.seed,
+            "duration_s": self.duration, "breakdown": self.breakdown,
+            "breakdown_time_s": self.breakdown_time,
+            "counts": dataclasses.asdict(self.counts),
+            "detectors_m": self.detector_positions.tolist(),
+            "mean_speed_mps": [None if math.isnan(s) else round(float(s), 3) for s in mean_speed],
+        }
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    return a == b
+
+
+@dataclasses.dataclass(frozen=True)
+class BreakdownEstimate:
+    """P(B) over `runs` realisations with its Wilson interval [low, high] (MODEL_SPEC.md 5).
+
+    breakdown_times: s of observation per run, NaN where no breakdown occurred.
+    """
+
+    scenario: Scenario
+    p: float
+    low: float
+    high: float
+    runs: int
+    breakdowns: int
+    breakdown_times: np.ndarray
+    seed: int
+    duration: int
+
+
+def _check_run_args(scenario, duration, seed, criterion) -> None:
+    check_group("simulate", "scenario", scenario, Scenario)
+    check_number("simulate", "duration", duration, 1, MAX_DURATION_S, integer=True)
+    check_number("simulate", "seed", seed, 0, 2**63 - 1, integer=True)
+    check_group("simulate", "criterion", criterion, BreakdownCriterion)
+
+
+def _detectors_with_criterion(scenario: Scenario, detectors, criterion) -> list[float]:
+    """The detector positions (m), always including the breakdown detector."""
+    positions = list(default_detectors(scenario) if detectors is None else detectors)
+    for i, p in enumerate(positions):
+        check_number("simulate", f"detectors[{i}]", p, 0.0, scenario.road.length)
+    crit = criterion.detector_position(scenario.road.x_on)
+    check_number("simulate", "criterion detector position", crit, 0.0, scenario.road.length)
+    if crit not in positions:
+        positions.append(crit)
+    return sorted(positions)
+
+
+def _progress_bar(total: int, progress, desc: str):
+    """A tqdm bar over simulated seconds, or None. progress=None: only on a terminal."""
+    if progress is None:
+        progress = sys.stderr.isatty()
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="s", unit_scale=True, leave=False)
+
+
+def _run(sim: BatchSimulator, progress, desc: str) -> None:
+    bar = _progress_bar(sim.total_steps, progress, desc)
+    try:
+        sim.run(bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _breakdowns(sim: BatchSimulator, positions: list[float], criterion, scenario):
+    """Breakdown flags and times (s) of every realisation from its detector speeds."""
+    rec = sim.recorders
+    _, speed = detector_series(rec.det_count, rec.det_vsum)
+    k = positions.index(criterion.detector_position(scenario.road.x_on))
+    return detect_breakdowns(speed[:, :, k], criterion)
+
+
+def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
+             detectors: Sequence[float] | None = None, map_dt: int = 10,
+             map_dx: float = 50.0, trajectories: bool = False,
+             criterion: BreakdownCriterion = DEFAULT_CRITERION,
+             progress: bool | None = None) -> SimResult:
+    """Simulate one realisation: warm-up, then `duration` s of observation.
+
+    scenario: the experiment; duration: observation time after the warm-up, s; seed: the noise
+    seed (realisation 0 of that seed, the same as run 0 of `breakdown_probability`);
+    detectors: main-road detector positions, m (default MODEL_SPEC.md 5; the breakdown detector is
+    always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
+    vehicle every step; criterion: the breakdown rule; progress: show a progress bar
+    (None: only on a terminal).
+    """
+    _check_run_args(scenario, duration, seed, criterion)
+    check_number("simulate", "map_dt", map_dt, 1, MAX_DURATION_S, integer=True)
+    check_number("simulate", "map_dx", map_dx, 0.01, scenario.road.length)
+    positions = _detectors_with_criterion(scenario, detectors, criterion)
+    sim = BatchSimulator(scenario, [realisation_rng(int(seed), 0)], duration=int(duration),
+                         detectors_m=positions, map_dt=int(map_dt), map_dx_m=float(map_dx),
+                         trajectories=bool(trajectories))
+    _run(sim, progress, "simulate")
+    flags, times = _breakdowns(sim, positions, criterion, scenario)
+    rec = sim.recorders
+    flow, speed = detector_series(rec.det_count[0], rec.det_vsum[0])
+    final = snapshot(sim, 0)
+    return SimResult(
+        scenario=scenario, seed=int(seed), duration=int(duration), breakdown=bool(flags[0]),
+        breakdown_time=None if math.isnan(times[0]) else float(times[0]),
+        detector_positions=np.array(positions), detector_times=60.0 * np.arange(flow.shape[0]),
+        detector_flow=flow, detector_speed=speed,
+        speed_map=speed_map(rec.map_vsum[0], rec.map_count[0]),
+        map_times=float(map_dt) * np.arange(rec.map_count.shape[1]),
+        map_positions=float(map_dx) * np.arange(rec.map_count.shape[2]),
+        counts=_counts(final), final_state=final,
+        trajectories=_trajectory_dict(sim.trajectories()) if trajectories else None,
+    )
+
+
+def _counts(snap: dict) -> VehicleCounts:
+    entered, queued = snap["entered"], snap["queued"]
+    return VehicleCounts(
+        due_main=int(entered[0] + queued[0]), due_ramp=int(entered[1] + queued[1]),
+        entered_main=int(entered[0]), entered_ramp=int(entered[1]),
+        queued_main=int(queued[0]), queued_ramp=int(queued[1]),
+        on_road_main=len(snap["main"]), on_road_ramp=len(snap["ramp"]),
+        exited=snap["exited"], merges=snap["merges"],
+    )
+
+
+def _trajectory_dict(rows: np.ndarray) -> dict:
+    return {"t": rows[:, 0].astype(float), "vid": rows[:, 1], "lane": rows[:, 2],
+            "x": rows[:, 3] / 100.0, "v": rows[:, 4] / 100.0, "vtype": rows[:, 5]}
+
+
+def breakdown_probability(scenario: Scenario, runs: int = 100, duration: int = 1800,
+                          seed: int = 0, *, criterion: BreakdownCriterion = DEFAULT_CRITERION,
+                          confidence: float = 0.95,
+                          progress: bool | None = None) -> BreakdownEstimate:
+    """P(B): the share of `runs` realisations (one batch) that break down within `duration` s.
+
+    Realisation i uses the noise stream (seed, i). Returns the estimate with its Wilson interval.
+    """
+    _check_run_args(scenario, duration, seed, criterion)
+    check_number("breakdown_probability", "runs", runs, 1, MAX_RUNS, integer=True)
+    check_number("breakdown_probability", "confidence", confidence, 0.0, 1.0, low_open=True)
+    positions = _detectors_with_criterion(scenario, None, criterion)
+    rngs = [realisation_rng(int(seed), i) for i in range(int(runs))]
+    sim = BatchSimulator(scenario, rngs, duration=int(duration), detectors_m=positions)
+    _run(sim, progress, f"P(B) q_sum={scenario.q_sum:g}")
+    flags, times = _breakdowns(sim, positions, criterion, scenario)
+    n_b = int(flags.sum())
+    low, high = wilson_interval(n_b, int(runs), confidence)
+    return BreakdownEstimate(scenario=scenario, p=n_b / int(runs), low=float(low),
+                             high=float(high), runs=int(runs), breakdowns=n_b,
+                             breakdown_times=np.asarray(times, float), seed=int(seed),
+                             duration=int(duration))
