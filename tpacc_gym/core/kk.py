@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from tpacc_gym.core._jit import kernel
 
 # "No leader": an infinite gap or speed (cm, cm/s). Far above any real gap or speed on a road.
 INF = 10**12
@@ -16,21 +16,21 @@ INF = 10**12
 VTYPE_HUMAN = 0
 
 
-@njit(cache=True)
+@kernel
 def sync_gap(u, w, k, a):
     """(A6) Synchronization gap G(u, w) = max(0, k·u + ⌊u(u − w)/a⌋), cm; u, w in cm/s."""
     g = k * u + (u * (u - w)) // a
     return g if g > 0 else 0
 
 
-@njit(cache=True)
+@kernel
 def braking_distance(u, b):
     """(A10) X_d(u) = bτ²(αβ + α(α − 1)/2) = α·u − b·α(α + 1)/2 with α = ⌊u/b⌋, cm."""
     alpha = u // b
     return alpha * u - b * ((alpha * (alpha + 1)) // 2)
 
 
-@njit(cache=True)
+@kernel
 def safe_speed(g, v_l, b):
     """(A8, A9) ⌊v^(safe)⌋ for gap g (cm) behind a leader at v_l (cm/s), cm/s."""
     y = g + braking_distance(v_l, b)
@@ -45,26 +45,26 @@ def safe_speed(g, v_l, b):
     return (b * ((alpha * (alpha + 1)) // 2) + y) // (alpha + 1)
 
 
-@njit(cache=True)
+@kernel
 def anticipated_leader_speed(v_safe_l, v_l, g_l, a):
     """(A11) v_ℓ^(a) = max(0, min(v_ℓ^(safe), v_ℓ, g_ℓ/τ) − aτ), cm/s."""
     m = min(v_safe_l, v_l, g_l) - a
     return m if m > 0 else 0
 
 
-@njit(cache=True)
+@kernel
 def p0_of_speed(v, kp):
     """(A15) p_0(v), v in cm/s (float64 expression fixed by docs/model.md)."""
     return kp.p0_low + (kp.p0_high - kp.p0_low) * min(1.0, v / kp.v01)
 
 
-@njit(cache=True)
+@kernel
 def p2_of_speed(v, kp):
     """(A15) p_2(v) = p2_high if v ≥ v21 else p2_low, v in cm/s."""
     return kp.p2_high if v >= kp.v21 else kp.p2_low
 
 
-@njit(cache=True)
+@kernel
 def speed_fluctuation(s_new, v, r, kp):
     """(A16)–(A18) ξ_n in cm/s² for the new state S_{n+1} = s_new, speed v (cm/s), uniform r."""
     if s_new == 1:
@@ -78,7 +78,7 @@ def speed_fluctuation(s_new, v, r, kp):
     return 0
 
 
-@njit(cache=True)
+@kernel
 def kk_new_speed(v, g, v_l, v_s, s, v_free, r1, r, kp):
     """New speed and state S of a human driver, (A1), (A3)–(A5), (A12)–(A14), (A16).
 

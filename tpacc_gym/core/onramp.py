@@ -5,14 +5,13 @@ Numba kernels over a `TrafficState`; integer cm and cm/s; order and details: doc
 
 from __future__ import annotations
 
-from numba import njit
-
+from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.kk import INF, sync_gap
 from tpacc_gym.core.road import open_slot
 from tpacc_gym.core.state import MAIN, RAMP
 
 
-@njit(cache=True)
+@kernel
 def adaptation_target(x_plus, v_plus, has_plus, x, kp):
     """(B1) Gap g⁺ (cm) and speed v̂⁺ (cm/s) that an on-ramp vehicle at x adapts to."""
     if not has_plus:
@@ -21,7 +20,7 @@ def adaptation_target(x_plus, v_plus, has_plus, x, kp):
     return x_plus - x - kp.d, v_hat
 
 
-@njit(cache=True)
+@kernel
 def passes_middle(x, x_prev, xp_plus, xm_plus, xp_minus, xm_minus):
     """(B3) Did the vehicle pass the middle of the +/- gap between steps n−1 and n?
 
@@ -32,7 +31,7 @@ def passes_middle(x, x_prev, xp_plus, xm_plus, xp_minus, xm_minus):
     return (d_before <= 0 <= d_now) or (d_now <= 0 <= d_before)
 
 
-@njit(cache=True)
+@kernel
 def merge_target(st, b, j, p, kp):
     """Merging decision (B2, B3) for on-ramp slot j, with p main-road vehicles at x ≥ its x.
 
@@ -71,7 +70,7 @@ def merge_target(st, b, j, p, kp):
     return False, x, v
 
 
-@njit(cache=True)
+@kernel
 def apply_merges(st, b, kp):
     """Merge step of one realisation (docs/model.md, step 1): downstream to upstream, each merge
     applied at once; the on-ramp lane is compacted in place. Returns the number of merges."""

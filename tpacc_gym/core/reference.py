@@ -175,7 +175,7 @@ class ReferenceSimulation:
             len(vehicles), len(SNAPSHOT_COLUMNS))
 
     def _main_neighbours(self, x: int) -> tuple[int, int]:
-        """Indices in `main` of "+" (nearest with x⁺ ≥ x) and "−" (nearest with x⁻ < x); −1: none."""
+        """Indices in `main` of "+" (nearest, x⁺ ≥ x) and "−" (nearest, x⁻ < x); −1 if none."""
         i_plus = -1
         i_minus = -1
         for i, veh in enumerate(self.main):   # downstream first
@@ -194,7 +194,7 @@ class ReferenceSimulation:
     # ---------------------------------------------------------------------------------------
 
     def _merge_phase(self) -> None:
-        """Try every on-ramp vehicle in [x_on, x_on + L_m], downstream to upstream; apply at once."""
+        """Try each on-ramp vehicle in [x_on, x_on + L_m], downstream to upstream; apply at once."""
         p = self.p
         for veh in list(self.ramp):           # downstream first; merged ones leave self.ramp
             if not self._in_merging_region(veh.x):
@@ -294,8 +294,9 @@ class ReferenceSimulation:
                     v_lead_a = max(0, min(lead_safe, v_lead, lead_gap) - p.a)
                     # (A7) v_s = min(v^(safe), g + v_ℓ^(a))
                     v_s = min(v_safes[i], g + v_lead_a)
-                # Gap and speed that (A4)-(A6) compare with.
-                g_sync, v_sync = g, v_lead
+                # Gap and speed that (A4)-(A6) compare with. The end-of-lane obstacle acts only
+                # through the safe speed (A7) (MODEL_SPEC 3.1: "see via (A7)"): no leader here.
+                g_sync, v_sync = (INF, v_free) if (is_ramp and i == 0) else (g, v_lead)
                 if is_ramp and self._in_merging_region(veh.x):
                     # (B1) adapt to "+" of the main road: g⁺ and v̂⁺ in (A4)-(A6)
                     i_plus, _ = self._main_neighbours(veh.x)

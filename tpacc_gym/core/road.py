@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
+from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.state import MAIN
 
 
-@njit(cache=True)
+@kernel
 def compact_lane(st, b, lane):
     """Move the vehicles of a lane to slots 0.. so that slots after them are free."""
     h = st.head[b, lane]
@@ -29,7 +28,7 @@ def compact_lane(st, b, lane):
     st.head[b, lane] = 0
 
 
-@njit(cache=True)
+@kernel
 def open_slot(st, b, lane, index):
     """Make lane position `index` (0 = most downstream) free by shifting the vehicles behind it
     upstream by one slot; returns the slot. Raises if the lane is full."""
@@ -51,7 +50,7 @@ def open_slot(st, b, lane, index):
     return slot
 
 
-@njit(cache=True)
+@kernel
 def remove_exited(st, b, length):
     """Exit: drop main-road vehicles with x > L from the downstream end; returns how many."""
     n = 0
@@ -64,7 +63,7 @@ def remove_exited(st, b, length):
     return n
 
 
-@njit(cache=True)
+@kernel
 def vehicles_due(q_veh_h, steps):
     """Vehicles due after `steps` s of regular arrivals at q veh/h: ⌊q·n/3600⌋ (MODEL_SPEC 3.4)."""
     if steps <= 0:
@@ -72,7 +71,7 @@ def vehicles_due(q_veh_h, steps):
     return int(math.floor(q_veh_h * steps / 3600.0))
 
 
-@njit(cache=True)
+@kernel
 def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, next_id):
     """Entrance of one lane (MODEL_SPEC 3.4, docs/model.md): let at most one due vehicle in.
 

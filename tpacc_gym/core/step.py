@@ -11,8 +11,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.kk import INF, anticipated_leader_speed, kk_new_speed, safe_speed
 from tpacc_gym.core.onramp import adaptation_target, apply_merges
 from tpacc_gym.core.road import remove_exited, try_enter, vehicles_due
@@ -44,7 +44,7 @@ class Recorders(NamedTuple):
     traj_n: np.ndarray      # (1,) int64, rows used
 
 
-@njit(cache=True)
+@kernel
 def next_uniform(noise, b):
     """Take the next number of realisation b's stream."""
     c = noise.cursor[b]
@@ -54,7 +54,7 @@ def next_uniform(noise, b):
     return noise.values[b, c]
 
 
-@njit(cache=True)
+@kernel
 def lane_safe_speeds(st, b, lane, kp, gap, v_safe):
     """Gaps to the leader (cm) and safe speeds (A8) of every vehicle of a lane, into scratch."""
     h = st.head[b, lane]
@@ -73,7 +73,7 @@ def lane_safe_speeds(st, b, lane, kp, gap, v_safe):
         v_safe[lane, i] = vs
 
 
-@njit(cache=True)
+@kernel
 def lane_new_speeds(st, b, lane, kp, noise, gap, v_safe, v_new, s_new):
     """New speed and S of every vehicle of a lane (A1)–(A18), (B1) in the merging region."""
     h = st.head[b, lane]
@@ -90,9 +90,10 @@ def lane_new_speeds(st, b, lane, kp, noise, gap, v_safe, v_new, s_new):
             v_l = st.v[b, lane, j - 1]
             v_a = anticipated_leader_speed(v_safe[lane, i - 1], v_l, gap[lane, i - 1], kp.a)
             v_s = min(v_safe[lane, i], g + v_a)                       # (A7)
-        elif lane == RAMP:                                            # obstacle: v = 0
-            v_l = 0
+        elif lane == RAMP:              # end obstacle (v = 0): seen only through (A7)
             v_s = min(v_safe[lane, i], g + anticipated_leader_speed(INF, 0, INF, kp.a))
+            g = INF
+            v_l = v_free
         else:
             v_l = v_free
             v_s = INF
@@ -108,7 +109,7 @@ def lane_new_speeds(st, b, lane, kp, noise, gap, v_safe, v_new, s_new):
         s_new[lane, i] = sn
 
 
-@njit(cache=True)
+@kernel
 def record_detectors(rec, b, minute, x_old, x_new, v):
     """Count a main-road vehicle moving x_old → x_new (cm) at each detector it passes."""
     pos = rec.det_pos
@@ -120,7 +121,7 @@ def record_detectors(rec, b, minute, x_old, x_new, v):
             rec.det_vsum[b, minute, k] += v
 
 
-@njit(cache=True)
+@kernel
 def move_lane(st, b, lane, kp, rec, v_new, s_new, t_ob):
     """(A2) Move every vehicle of a lane with its new speed; record observables of the main road."""
     h = st.head[b, lane]
@@ -157,7 +158,7 @@ def move_lane(st, b, lane, kp, rec, v_new, s_new, t_ob):
                 rec.traj_n[0] = n + 1
 
 
-@njit(cache=True)
+@kernel
 def enter_lane(st, b, lane, kp, noise, q, due, x_b, v_free, share):
     """Entrance of one lane; draws the type uniform only for a vehicle that enters."""
     if due - st.entered[b, lane] <= 0:
@@ -170,7 +171,7 @@ def enter_lane(st, b, lane, kp, noise, q, due, x_b, v_free, share):
         noise.cursor[b] = c + 1
 
 
-@njit(cache=True)
+@kernel
 def step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new):
     """One step n → n+1 of realisation b (docs/model.md order)."""
     apply_merges(st, b, kp)                                             # 1. (B2), (B3)
@@ -190,7 +191,7 @@ def step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new):
     st.t[b] = n_next
 
 
-@njit(cache=True)
+@kernel
 def advance(st, kp, noise, rec, n_steps):
     """Run `n_steps` steps of every realisation in the batch (in place)."""
     cap = st.x.shape[2]

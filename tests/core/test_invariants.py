@@ -1,0 +1,82 @@
+"""Invariants over random rollouts with hypothesis-drawn flows and parameters (STYLE.md 9c)."""
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.params import KKParams, RoadParams
+from tpacc_gym.core.road import vehicles_due
+from tpacc_gym.core.runner import BatchSimulator
+from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.core.state import MAIN, RAMP, lane_table
+
+probability = st.floats(0.0, 1.0)
+
+
+@st.composite
+def scenarios(draw):
+    """Short roads (2-6 km) so a rollout fills them; any flows and KK probabilities."""
+    length = draw(st.sampled_from([2000.0, 4000.0, 6000.0]))
+    merge_length = draw(st.sampled_from([50.0, 300.0, 600.0]))
+    ramp_length = draw(st.sampled_from([0.0, 200.0, 500.0]))
+    x_on = draw(st.floats(ramp_length, length - merge_length)).__round__(2)
+    road = RoadParams(length=length, x_on=x_on, merge_length=merge_length,
+                      ramp_length=ramp_length, v_free_on=draw(st.sampled_from([15.0, 22.2, 30.0])))
+    kk = KKParams(p1=draw(probability), pa=draw(probability), pb=draw(probability),
+                  p_zero=draw(st.floats(0.0, 0.5)), p0_low=draw(probability),
+                  p0_high=draw(probability), p2_low=draw(probability), p2_high=draw(probability),
+                  v_free=draw(st.sampled_from([20.0, 30.0, 40.0])))
+    return Scenario(q_in=draw(st.floats(0.0, 3600.0)), q_on=draw(st.floats(0.0, 3600.0)),
+                    kk=kk, road=road, warmup=draw(st.sampled_from([0.0, 60.0])))
+
+
+def check_invariants(sim: BatchSimulator, b: int) -> None:
+    kp, state = sim.kp, sim.state
+    v_free = {MAIN: kp.v_free, RAMP: kp.v_free_on}
+    ids = []
+    for lane in (MAIN, RAMP):
+        rows = lane_table(state, b, lane)
+        x, v = rows[:, 0], rows[:, 1]
+        gaps = x[:-1] - x[1:] - kp.d
+        assert (gaps >= 0).all(), f"lane {lane}: negative gap {gaps.min()}"
+        assert (np.diff(x) < 0).all(), f"lane {lane}: order broken"
+        # merged vehicles keep the speed they had on the ramp lane (<= v̂ <= v_free)
+        assert ((v >= 0) & (v <= max(v_free[lane], v_free[MAIN]))).all()
+        if lane == RAMP:
+            assert (v <= kp.v_free_on).all()
+            assert ((x >= kp.ramp_start) & (x <= kp.merge_end)).all()
+        else:
+            assert (x >= 0).all() and (x <= kp.length).all()
+        ids.extend(rows[:, 4].tolist())
+    assert len(ids) == len(set(ids)), "duplicate vehicle ids"
+    n = int(state.t[b])
+    due = (vehicles_due(kp.q_in, n), vehicles_due(kp.q_on, n - kp.n_warm))
+    entered = state.entered[b]
+    on_road = int(state.count[b].sum())
+    assert entered.sum() == state.exited[b] + on_road, "vehicles not conserved"
+    assert (entered <= np.array(due)).all(), "more vehicles entered than were due"
+    assert (np.array(due) - entered >= 0).all()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenario=scenarios(), seed=st.integers(0, 2**32 - 1))
+def test_rollout_invariants(scenario, seed):
+    sim = BatchSimulator(scenario, [realisation_rng(seed, 0), realisation_rng(seed, 1)],
+                         duration=600)
+    steps = np.random.default_rng(seed)
+    for _ in range(40):
+        sim.advance(int(steps.integers(1, 30)))
+        for b in range(2):
+            check_invariants(sim, b)
+
+
+def test_invariants_hold_in_a_long_congested_run():
+    """Paper's road with a strong on-ramp: merges, queues and jams all happen."""
+    sim = BatchSimulator(Scenario(q_in=2000, q_on=900), [realisation_rng(3, 0)], duration=1800)
+    while int(sim.state.t[0]) < sim.total_steps:
+        sim.advance(60)
+        check_invariants(sim, 0)
+    assert sim.state.merges[0] > 300
+    kp = sim.kp
+    assert vehicles_due(kp.q_on, int(sim.state.t[0]) - kp.n_warm) > sim.state.entered[0, RAMP]

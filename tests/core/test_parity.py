@@ -1,0 +1,94 @@
+"""Fast path (numba) and plain-Python reference: identical integer states on the same noise."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.reference import ReferenceSimulation
+from tpacc_gym.core.runner import BatchSimulator, snapshot
+from tpacc_gym.core.scenario import Scenario
+
+
+def assert_same_state(fast: dict, ref: dict, where: str) -> None:
+    assert fast.keys() == ref.keys()
+    for key in fast:
+        assert np.array_equal(np.asarray(fast[key]), np.asarray(ref[key])), (
+            f"{where}: '{key}' differs\nfast={fast[key]}\nref={ref[key]}")
+
+
+def run_parity(scenario: Scenario, seed: int, steps: int, every: int) -> dict:
+    """Advance both for `steps` steps, comparing every `every` steps; returns the last state."""
+    fast = BatchSimulator(scenario, [realisation_rng(seed, 0)], duration=steps)
+    ref = ReferenceSimulation(scenario, realisation_rng(seed, 0))
+    done = 0
+    while done < steps:
+        n = min(every, steps - done)
+        fast.advance(n)
+        ref.run(n)
+        done += n
+        assert_same_state(snapshot(fast, 0), ref.snapshot(), f"step {done}")
+    return ref.snapshot()
+
+
+def test_parity_on_ramp_with_merges_and_queues():
+    """>= 1,000 steps of the paper's road at a strong on-ramp inflow: merges,
+    a congested merge and an on-ramp queue all happen, and the states stay identical."""
+    scenario = Scenario(q_in=2000, q_on=900, warmup=200)
+    last = run_parity(scenario, seed=7, steps=1500, every=25)
+    assert last["merges"] > 150
+    assert last["queued"][1] > 0, "the on-ramp queue never formed"
+    assert (last["main"][:, 1] < 1000).any(), "no congestion formed"
+
+
+def test_parity_with_blocked_main_entrance():
+    """A jam reaching the entrance of a short road: the main-road queue fills and drains."""
+    from tpacc_gym.core.params import RoadParams
+
+    road = RoadParams(length=2000.0, x_on=1000.0, merge_length=200.0, ramp_length=300.0)
+    scenario = Scenario(q_in=2400, q_on=1500, road=road, warmup=0)
+    fast = BatchSimulator(scenario, [realisation_rng(11, 0)], duration=1200)
+    ref = ReferenceSimulation(scenario, realisation_rng(11, 0))
+    queued_main = 0
+    for _ in range(60):
+        fast.advance(20)
+        ref.run(20)
+        snap = ref.snapshot()
+        assert_same_state(snapshot(fast, 0), snap, f"t={snap['t']}")
+        queued_main = max(queued_main, int(snap["queued"][0]))
+    assert queued_main > 0
+
+
+def test_kernels_run_unchanged_without_jit():
+    """NUMBA_DISABLE_JIT=1 runs the same Python source: same states as the compiled kernels."""
+    code = (
+        "import numpy as np, sys; from tpacc_gym.core.params import RoadParams;"
+        "from tpacc_gym.core.scenario import Scenario;"
+        "from tpacc_gym.core.runner import BatchSimulator, snapshot;"
+        "from tpacc_gym.core.noise import realisation_rng;"
+        "road = RoadParams(length=1500.0, x_on=800.0, merge_length=200.0, ramp_length=300.0);"
+        "sim = BatchSimulator(Scenario(q_in=2200, q_on=900, road=road, warmup=30),"
+        " [realisation_rng(5, 0)], duration=200); sim.advance(200); s = snapshot(sim, 0);"
+        "np.save(sys.argv[1], np.concatenate([s['main'].ravel(), s['ramp'].ravel(),"
+        " s['entered'], s['queued'], [s['exited'], s['merges']]]))"
+    )
+    out = {}
+    for flag in ("0", "1"):
+        path = f"{os.environ.get('TMPDIR', '/tmp')}/tpacc_nojit_{flag}_{os.getpid()}.npy"
+        env = dict(os.environ, NUMBA_DISABLE_JIT=flag)
+        subprocess.run([sys.executable, "-c", code, path], env=env, check=True, timeout=600)
+        out[flag] = np.load(path)
+        os.remove(path)
+    assert out["0"].size > 20
+    assert np.array_equal(out["0"], out["1"])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_parity_at_the_papers_flows(seed):
+    """q_in = 2000, q_on = 320 veh/h, through the warm-up and 400 s of observation."""
+    scenario = Scenario(q_in=2000, q_on=320)
+    last = run_parity(scenario, seed=seed, steps=scenario.warmup_steps + 400, every=100)
+    assert last["merges"] > 10

@@ -1,0 +1,35 @@
+"""The numba decorator of every core kernel, with a cache that cannot go stale.
+
+numba's on-disk cache checks only the source file of the cached function itself, so editing a rule
+in kk.py would leave a stale compiled `step.advance` in use. Unless NUMBA_CACHE_DIR is set, the
+cache therefore lives in a folder named by a digest of all core sources: any edit starts afresh.
+Kernels run unchanged under NUMBA_DISABLE_JIT=1.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+from numba import config, njit
+
+
+def core_source_digest() -> str:
+    """sha256 (first 16 hex digits) over the contents of tpacc_gym/core/*.py."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> str:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "tpacc-gym", "numba-" + core_source_digest())
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    config.CACHE_DIR = _cache_dir()
+
+kernel = njit(cache=True)
