@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from tpacc_gym.metrics import (
     Interval,
     LogisticFit,
-    breakdown_probability,
     fit_logistic,
+    proportion_interval,
     wilson_interval,
 )
 
@@ -44,11 +44,11 @@ def test_wilson_no_trials_and_confidence():
     assert wilson_interval(np.int64(3), np.int64(10)) == wilson_interval(3, 10)
 
 
-def test_breakdown_probability():
-    iv = breakdown_probability(37, 100)
+def test_proportion_interval():
+    iv = proportion_interval(37, 100)
     assert isinstance(iv, Interval) and iv.p == 0.37
     assert (iv.low, iv.high) == wilson_interval(37, 100)
-    empty = breakdown_probability(0, 0)
+    empty = proportion_interval(0, 0)
     assert math.isnan(empty.p) and (empty.low, empty.high) == (0.0, 1.0)
 
 

@@ -12,6 +12,8 @@ import functools
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 # Largest inflow of one lane with τ = 1 s: one vehicle per step (docs/model.md, "Entrances").
 MAX_FLOW_VEH_H = 3600.0
 
@@ -38,7 +40,9 @@ def check_number(owner: str, name: str, value, low: float, high: float, *,
                  low_open: bool = False, integer: bool = False) -> None:
     """Raise TypeError/ValueError naming `owner.name`, the value and the allowed range."""
     kind = "an integer" if integer else "a number"
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+        value, (int, float, np.integer, np.floating)
+    ) or (
         integer and not float(value).is_integer()
     ):
         raise TypeError(f"{owner}.{name} = {value!r} ({type(value).__name__}) must be {kind}")

@@ -13,8 +13,8 @@ from tpacc_gym.metrics.detectors import detector_series, speed_map
 from tpacc_gym.metrics.probability import (
     Interval,
     LogisticFit,
-    breakdown_probability,
     fit_logistic,
+    proportion_interval,
     wilson_interval,
 )
 
@@ -23,7 +23,7 @@ __all__ = [
     "BreakdownCriterion",
     "Interval",
     "LogisticFit",
-    "breakdown_probability",
+    "proportion_interval",
     "detect_breakdown",
     "detect_breakdowns",
     "detector_series",

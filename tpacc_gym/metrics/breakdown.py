@@ -10,24 +10,10 @@ traffic).
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
-
-def _check_real(owner: str, name: str, value, low: float, high: float, *,
-                low_open: bool = False, integer: bool = False) -> None:
-    """Raise TypeError/ValueError naming `owner` `name`, the value and the allowed range."""
-    kind = "an integer" if integer else "a number"
-    if isinstance(value, (bool, np.bool_)) or not isinstance(
-        value, (int, float, np.integer, np.floating)
-    ) or (integer and not float(value).is_integer()):
-        raise TypeError(f"{owner}: {name} = {value!r} ({type(value).__name__}) must be {kind}")
-    bracket = "(" if low_open else "["
-    if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
-        raise ValueError(
-            f"{owner}: {name} = {value!r} is outside the allowed range {bracket}{low:g}, {high:g}]"
-        )
+from tpacc_gym.core.params import check_number
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,14 +31,14 @@ class BreakdownCriterion:
     min_minutes: int = 5
 
     def __post_init__(self):
-        _check_real("BreakdownCriterion", "detector_offset", self.detector_offset, -1e9, 1e9)
-        _check_real("BreakdownCriterion", "speed_threshold", self.speed_threshold, 0.0, 1000.0,
+        check_number("BreakdownCriterion", "detector_offset", self.detector_offset, -1e9, 1e9)
+        check_number("BreakdownCriterion", "speed_threshold", self.speed_threshold, 0.0, 1000.0,
                     low_open=True)
-        _check_real("BreakdownCriterion", "min_minutes", self.min_minutes, 1, 10**9, integer=True)
+        check_number("BreakdownCriterion", "min_minutes", self.min_minutes, 1, 10**9, integer=True)
 
     def detector_position(self, x_on_m: float) -> float:
         """Position (m) of the breakdown detector on a road whose on-ramp starts at `x_on_m` (m)."""
-        _check_real("BreakdownCriterion.detector_position", "x_on_m", x_on_m, -1e9, 1e9)
+        check_number("BreakdownCriterion.detector_position", "x_on_m", x_on_m, -1e9, 1e9)
         return float(x_on_m) + float(self.detector_offset)
 
 
@@ -79,7 +65,7 @@ def _check_criterion_and_minute(owner: str, criterion, minute_s) -> None:
     if not isinstance(criterion, BreakdownCriterion):
         raise TypeError(f"{owner}: criterion = {criterion!r} must be a BreakdownCriterion, "
                         f"not {type(criterion).__name__}")
-    _check_real(owner, "minute_s", minute_s, 0.0, 1e9, low_open=True)
+    check_number(owner, "minute_s", minute_s, 0.0, 1e9, low_open=True)
 
 
 def _first_breakdown_minute(speed: np.ndarray, criterion: BreakdownCriterion) -> np.ndarray:

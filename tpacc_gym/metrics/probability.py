@@ -72,7 +72,7 @@ def wilson_interval(successes, trials, confidence: float = 0.95) -> tuple[float,
     return low, high
 
 
-def breakdown_probability(n_breakdowns, n_runs, confidence: float = 0.95) -> Interval:
+def proportion_interval(n_breakdowns, n_runs, confidence: float = 0.95) -> Interval:
     """P(B) = n_breakdowns / n_runs with its Wilson interval; p is NaN when n_runs = 0."""
     low, high = wilson_interval(n_breakdowns, n_runs, confidence)
     p = n_breakdowns / n_runs if n_runs else math.nan

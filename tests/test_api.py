@@ -1,0 +1,181 @@
+"""Public API: Scenario validation, simulate / breakdown_probability results, determinism."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import tpacc_gym as tg
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.runner import BatchSimulator, snapshot
+
+SHORT_ROAD = tg.RoadParams(length=3000.0, x_on=2000.0, merge_length=300.0, ramp_length=500.0)
+
+
+# ---------------------------------------------------------------- Scenario ----------------------
+
+def test_scenario_defaults_are_the_papers():
+    sc = tg.Scenario()
+    assert (sc.road.length, sc.road.x_on, sc.road.merge_length, sc.road.ramp_length) == (
+        15000.0, 10000.0, 300.0, 500.0)
+    assert (sc.kk.v_free, sc.kk.a, sc.kk.b, sc.kk.k, sc.kk.p1) == (30.0, 0.5, 1.0, 3, 0.3)
+    assert (sc.road.v_free_on, sc.road.lambda_b, sc.road.dv_r1, sc.road.dv_r2) == (
+        22.2, 0.75, 10.0, 5.0)
+    assert sc.warmup_steps == 800          # L / v_free + 5 min
+    kp = sc.kernel_params()
+    assert (kp.d, kp.v_free, kp.a, kp.b, kp.a_zero, kp.merge_end, kp.ramp_start) == (
+        750, 3000, 50, 100, 10, 1_030_000, 950_000)
+
+
+def test_scenario_is_frozen_and_its_repr_names_every_field():
+    sc = tg.Scenario(q_in=1900, q_on=300)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sc.q_in = 1
+    text = repr(sc)
+    for f in dataclasses.fields(sc):
+        assert f"{f.name}=" in text
+    for f in dataclasses.fields(sc.kk):
+        assert f"{f.name}=" in text
+    assert dataclasses.replace(sc, q_on=400).q_on == 400
+
+
+@pytest.mark.parametrize(("kwargs", "exc", "words"), [
+    ({"q_in": -1.0}, ValueError, ["q_in", "-1.0", "[0, 3600]"]),
+    ({"q_on": float("nan")}, ValueError, ["q_on", "nan", "[0, 3600]"]),
+    ({"q_in": 4000}, ValueError, ["q_in", "4000", "[0, 3600]"]),
+    ({"q_in": "2000"}, TypeError, ["q_in", "'2000'", "number"]),
+    ({"q_in": True}, TypeError, ["q_in", "True"]),
+    ({"kk": {"a": 0.5}}, TypeError, ["kk", "KKParams"]),
+    ({"q_ramp": 10}, TypeError, ["q_ramp", "allowed fields", "q_on"]),
+    ({"warmup": -5}, ValueError, ["warmup", "-5"]),
+])
+def test_bad_scenario_fields_name_field_value_and_range(kwargs, exc, words):
+    with pytest.raises(exc) as info:
+        tg.Scenario(**kwargs)
+    for w in words:
+        assert w in str(info.value)
+
+
+@pytest.mark.parametrize(("group", "kwargs", "words"), [
+    (tg.KKParams, {"p1": 1.5}, ["p1", "1.5", "[0, 1]"]),
+    (tg.KKParams, {"pa": -0.1}, ["pa", "-0.1", "[0, 1]"]),
+    (tg.KKParams, {"k": 2.5}, ["k", "integer"]),
+    (tg.KKParams, {"v_free": 0.0}, ["v_free", "(0, 60]"]),
+    (tg.RoadParams, {"x_on": 14900.0}, ["x_on", "14900", "[500, 14700]"]),
+    (tg.RoadParams, {"x_on": 100.0}, ["x_on", "100", "[500, 14700]"]),
+    (tg.RoadParams, {"merge_length": 20000.0}, ["merge_length", "20000"]),
+    (tg.RoadParams, {"lenght": 1.0}, ["lenght", "allowed fields", "length"]),
+])
+def test_bad_parameter_groups(group, kwargs, words):
+    with pytest.raises((ValueError, TypeError)) as info:
+        group(**kwargs)
+    for w in words:
+        assert w in str(info.value)
+
+
+@pytest.mark.parametrize(("kwargs", "words"), [
+    ({"duration": 0}, ["duration", "0"]),
+    ({"duration": 10.5}, ["duration", "integer"]),
+    ({"seed": -1}, ["seed", "-1"]),
+    ({"detectors": [16000.0]}, ["detectors[0]", "16000", "[0, 15000]"]),
+    ({"map_dx": 0.0}, ["map_dx", "0"]),
+])
+def test_bad_simulate_arguments_fail_before_simulating(kwargs, words):
+    with pytest.raises((ValueError, TypeError)) as info:
+        tg.simulate(tg.Scenario(), progress=False, **kwargs)
+    for w in words:
+        assert w in str(info.value)
+
+
+def test_simulate_rejects_a_non_scenario():
+    with pytest.raises(TypeError, match="scenario"):
+        tg.simulate({"q_in": 2000}, duration=60)
+
+
+def test_breakdown_probability_bad_runs():
+    with pytest.raises(ValueError, match=r"runs = 0 .*\[1, 100000\]"):
+        tg.breakdown_probability(tg.Scenario(), runs=0)
+
+
+# ---------------------------------------------------------------- SimResult ---------------------
+
+@pytest.fixture(scope="module")
+def short_result():
+    sc = tg.Scenario(q_in=2000, q_on=600, road=SHORT_ROAD, warmup=120)
+    return tg.simulate(sc, duration=600, seed=3, trajectories=True, progress=False)
+
+
+def test_sim_result_shapes_and_units(short_result):
+    r = short_result
+    assert r.detector_speed.shape == r.detector_flow.shape == (10, 3)
+    assert np.array_equal(r.detector_times, 60.0 * np.arange(10))
+    assert r.detector_positions.tolist() == [1500.0, 2150.0, 2800.0]
+    assert r.speed_map.shape == (60, 60)                 # 10 s x 50 m bins of 600 s x 3 km
+    assert r.map_times[1] == 10.0 and r.map_positions[1] == 50.0
+    finite = r.speed_map[np.isfinite(r.speed_map)]
+    assert finite.size > 0 and finite.min() >= 0 and finite.max() <= 30.0
+    flows = r.detector_flow[:, 0]
+    assert 1500 < flows.mean() < 2500                    # about q_in upstream
+    assert isinstance(r.breakdown, bool)
+    assert (r.breakdown_time is None) == (not r.breakdown)
+
+
+def test_sim_result_counts_are_conserved(short_result):
+    c = short_result.counts
+    assert c.entered == c.exited + c.on_road
+    assert c.due == c.entered + c.queued
+    assert c.due_main == math.floor(2000 * (120 + 600) / 3600.0)
+    assert c.due_ramp == math.floor(600 * 600 / 3600.0)
+    assert c.merges > 0
+
+
+def test_trajectories_follow_vehicles(short_result):
+    tr = short_result.trajectories
+    n = len(tr["t"])
+    assert n > 1000 and all(len(v) == n for v in tr.values())
+    one = tr["vid"] == tr["vid"][0]
+    t, x, v = tr["t"][one], tr["x"][one], tr["v"][one]
+    assert np.all(np.diff(t) == 1.0)
+    assert np.allclose(np.diff(x), v[1:])                # (A2) x_{n+1} = x_n + v_{n+1}
+
+
+def test_summary_is_json_ready(short_result):
+    import json
+
+    text = json.dumps(short_result.summary())
+    assert '"breakdown"' in text and '"counts"' in text
+
+
+# ---------------------------------------------------------------- determinism -------------------
+
+def test_same_seed_same_result_different_seed_differs():
+    sc = tg.Scenario(q_in=2000, q_on=500, road=SHORT_ROAD, warmup=60)
+    a = tg.simulate(sc, duration=300, seed=5, progress=False)
+    b = tg.simulate(sc, duration=300, seed=5, progress=False)
+    c = tg.simulate(sc, duration=300, seed=6, progress=False)
+    assert a == b
+    assert a != c
+    assert not np.array_equal(a.final_state["main"], c.final_state["main"])
+
+
+def test_realisation_does_not_depend_on_batch_or_chunking():
+    sc = tg.Scenario(q_in=2100, q_on=700, road=SHORT_ROAD, warmup=30)
+    batch = BatchSimulator(sc, [realisation_rng(9, i) for i in range(3)], duration=400)
+    batch.advance(430)
+    alone = BatchSimulator(sc, [realisation_rng(9, 2)], duration=400)
+    for _ in range(43):
+        alone.advance(10)
+    for key, value in snapshot(batch, 2).items():
+        assert np.array_equal(value, snapshot(alone, 0)[key]), key
+
+
+def test_breakdown_probability_run_zero_is_simulate():
+    sc = tg.Scenario(q_in=2000, q_on=900, road=SHORT_ROAD, warmup=60)
+    est = tg.breakdown_probability(sc, runs=4, duration=600, seed=2, progress=False)
+    one = tg.simulate(sc, duration=600, seed=2, progress=False)
+    assert est.runs == 4 and 0 <= est.breakdowns <= 4
+    assert est.low <= est.p <= est.high
+    assert one.breakdown == (not math.isnan(est.breakdown_times[0]))
+    if one.breakdown:
+        assert one.breakdown_time == est.breakdown_times[0]

@@ -1,0 +1,60 @@
+"""Smoke runs of the `tpacc-gym` command (tiny budgets)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tpacc_gym.cli.main import main
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", *args],
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_simulate_json_and_plot(tmp_path):
+    png = tmp_path / "map.png"
+    out = run_cli("simulate", "--q-in", "2000", "--q-on", "400", "--duration", "120",
+                  "--seed", "1", "--plot", str(png), "--json")
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout)
+    assert summary["q_on"] == 400 and summary["duration_s"] == 120
+    assert summary["counts"]["entered_main"] > 0
+    assert png.stat().st_size > 10_000
+
+
+def test_simulate_text_output(capsys):
+    assert main(["simulate", "--duration", "60", "--q-on", "0"]) == 0
+    assert "no breakdown" in capsys.readouterr().out
+
+
+def test_probability_json():
+    out = run_cli("probability", "--q-on", "0", "--duration", "60", "--runs", "3", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["runs"] == 3 and result["breakdowns"] == 0 and result["high"] > 0
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["simulate", "--q-in", "-5"], ["q_in", "-5", "[0, 3600]"]),
+    (["simulate", "--q-on", "nan"], ["q_on", "nan"]),
+    (["simulate", "--duration", "0"], ["duration", "0"]),
+])
+def test_bad_input_is_a_clear_error(args, words):
+    out = run_cli(*args)
+    assert out.returncode == 2
+    for w in words:
+        assert w in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_bench_core_json():
+    out = run_cli("bench", "core", "--batch", "1", "2", "--steps", "30", "--repeats", "1",
+                  "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert set(result["veh_updates_per_s"]) == {"1", "2"}
+    assert all(v > 0 for v in result["veh_updates_per_s"].values())
+    assert result["machine"] and result["commit"]
