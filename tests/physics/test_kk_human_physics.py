@@ -60,7 +60,8 @@ def test_breakdown_probability_rises_from_zero_to_one_with_q_on():
         p.append(est.p)
         n_b.append(est.breakdowns)
     assert p[0] <= 0.1 and p[-1] >= 0.9, p
-    assert all(b >= a - 0.15 for a, b in zip(p[:-1], p[1:], strict=True)), f"not monotone within noise: {p}"
+    rises = [b >= a - 0.15 for a, b in zip(p[:-1], p[1:], strict=True)]
+    assert all(rises), f"not monotone within noise: {p}"
     fit = fit_logistic(Q_IN + q_on, n_b, [40] * len(q_on))
     assert fit.converged
     assert Q_IN + q_on[0] < fit.q_p < Q_IN + q_on[-1]
