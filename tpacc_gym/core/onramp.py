@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.kk import INF, sync_gap
-from tpacc_gym.core.road import open_slot
+from tpacc_gym.core.road import copy_vehicle, open_slot
 from tpacc_gym.core.state import MAIN, RAMP
 
 
@@ -90,22 +90,13 @@ def apply_merges(st, b, kp):
             merged, x_new, v_new = merge_target(st, b, j, p, kp)
             if merged:
                 slot = open_slot(st, b, MAIN, p)
+                copy_vehicle(st, b, RAMP, j, MAIN, slot)     # keeps S, x_prev, id, type
                 st.x[b, MAIN, slot] = x_new
                 st.v[b, MAIN, slot] = v_new
-                st.x_prev[b, MAIN, slot] = st.x_prev[b, RAMP, j]
-                st.s[b, MAIN, slot] = st.s[b, RAMP, j]
-                st.vtype[b, MAIN, slot] = st.vtype[b, RAMP, j]
-                st.vid[b, MAIN, slot] = st.vid[b, RAMP, j]
                 n_merged += 1
         if not merged:
-            k = h_r + w
-            if k != j:
-                st.x[b, RAMP, k] = st.x[b, RAMP, j]
-                st.v[b, RAMP, k] = st.v[b, RAMP, j]
-                st.x_prev[b, RAMP, k] = st.x_prev[b, RAMP, j]
-                st.s[b, RAMP, k] = st.s[b, RAMP, j]
-                st.vtype[b, RAMP, k] = st.vtype[b, RAMP, j]
-                st.vid[b, RAMP, k] = st.vid[b, RAMP, j]
+            if w != i:
+                copy_vehicle(st, b, RAMP, j, RAMP, h_r + w)
             w += 1
     st.count[b, RAMP] = w
     st.merges[b] += n_merged

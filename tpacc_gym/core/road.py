@@ -12,19 +12,24 @@ from tpacc_gym.core.state import MAIN
 
 
 @kernel
+def copy_vehicle(st, b, lane_from, slot_from, lane_to, slot_to):
+    """Copy every per-vehicle field of one slot to another (same realisation)."""
+    st.x[b, lane_to, slot_to] = st.x[b, lane_from, slot_from]
+    st.v[b, lane_to, slot_to] = st.v[b, lane_from, slot_from]
+    st.x_prev[b, lane_to, slot_to] = st.x_prev[b, lane_from, slot_from]
+    st.s[b, lane_to, slot_to] = st.s[b, lane_from, slot_from]
+    st.vtype[b, lane_to, slot_to] = st.vtype[b, lane_from, slot_from]
+    st.vid[b, lane_to, slot_to] = st.vid[b, lane_from, slot_from]
+
+
+@kernel
 def compact_lane(st, b, lane):
     """Move the vehicles of a lane to slots 0.. so that slots after them are free."""
     h = st.head[b, lane]
     if h == 0:
         return
     for i in range(st.count[b, lane]):
-        src = h + i
-        st.x[b, lane, i] = st.x[b, lane, src]
-        st.v[b, lane, i] = st.v[b, lane, src]
-        st.x_prev[b, lane, i] = st.x_prev[b, lane, src]
-        st.s[b, lane, i] = st.s[b, lane, src]
-        st.vtype[b, lane, i] = st.vtype[b, lane, src]
-        st.vid[b, lane, i] = st.vid[b, lane, src]
+        copy_vehicle(st, b, lane, h + i, lane, i)
     st.head[b, lane] = 0
 
 
@@ -40,12 +45,7 @@ def open_slot(st, b, lane, index):
     h = st.head[b, lane]
     slot = h + index
     for src in range(h + st.count[b, lane] - 1, slot - 1, -1):
-        st.x[b, lane, src + 1] = st.x[b, lane, src]
-        st.v[b, lane, src + 1] = st.v[b, lane, src]
-        st.x_prev[b, lane, src + 1] = st.x_prev[b, lane, src]
-        st.s[b, lane, src + 1] = st.s[b, lane, src]
-        st.vtype[b, lane, src + 1] = st.vtype[b, lane, src]
-        st.vid[b, lane, src + 1] = st.vid[b, lane, src]
+        copy_vehicle(st, b, lane, src, lane, src + 1)
     st.count[b, lane] += 1
     return slot
 
