@@ -13,8 +13,6 @@ from tpacc_gym.core._jit import kernel
 # "No leader": an infinite gap or speed (cm, cm/s). Far above any real gap or speed on a road.
 INF = 10**12
 
-VTYPE_HUMAN = 0
-
 
 @kernel
 def sync_gap(u, w, k, a):

@@ -18,11 +18,12 @@ def realisation_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(index,))))
 
 
-def draws_bound(vehicles: int, n_steps: int) -> int:
+def draws_bound(vehicles, n_steps: int):
     """Most uniforms one realisation can use in `n_steps` steps starting with `vehicles` vehicles.
 
     Two per vehicle per step and one per entering vehicle; at most one vehicle enters per lane
     per step, so step s has at most vehicles + 2s vehicles: sum = 2·n·(vehicles + n).
+    Works elementwise on an array of vehicle counts.
     """
     return 2 * n_steps * (vehicles + n_steps)
 

@@ -125,6 +125,60 @@ class RoadParams:
         check_number(own, "dv_r2", self.dv_r2, 0.0, 60.0)
 
 
+def _check_controller(own: str, obj, gains: tuple[str, ...], times: tuple[str, ...]) -> None:
+    """Gains >= 0 (s⁻¹ or s⁻²), time constants >= 0 s, a_max and b_max in (0, 10] m/s²."""
+    for name in gains:
+        check_number(own, name, getattr(obj, name), 0.0, 10.0)
+    for name in times:
+        check_number(own, name, getattr(obj, name), 0.0, 10.0)
+    check_number(own, "a_max", obj.a_max, 0.0, 10.0, low_open=True)
+    check_number(own, "b_max", obj.b_max, 0.0, 10.0, low_open=True)
+
+
+@strict_fields
+@dataclasses.dataclass(frozen=True)
+class ACCParams:
+    """Classical ACC (MODEL_SPEC.md 4.1, C1-C3); defaults of the seed paper's Figs. 2-4."""
+
+    k1: float = 0.3          # s⁻², gap gain K1 (C1)
+    k2: float = 0.6          # s⁻¹, speed-difference gain K2 (C1); 0.3 in Fig. 1
+    tau_d: float = 1.3       # s, desired time headway τ_d (C1)
+    a_max: float = 3.0       # m/s², largest acceleration (C2)
+    b_max: float = 3.0       # m/s², largest deceleration (C2)
+
+    def __post_init__(self):
+        _check_controller("ACCParams", self, ("k1", "k2"), ("tau_d",))
+
+
+@strict_fields
+@dataclasses.dataclass(frozen=True)
+class TPACCParams:
+    """Three-phase ACC (MODEL_SPEC.md 4.2: C4 with C2-C3); the seed paper's Figs. 2-4 defaults."""
+
+    k1: float = 0.3          # s⁻², gap gain K1 outside the synchronization range (C4)
+    k2: float = 0.6          # s⁻¹, speed-difference gain K2 outside it (C4)
+    k_dv: float = 0.6        # s⁻¹, speed-adaptation gain K_Δv inside it (C4); 0.3 in Fig. 1
+    tau_p: float = 1.3       # s, time headway τ_p of the gap term (C4)
+    tau_g: float = 1.4       # s, synchronization range G = v τ_G (C4)
+    a_max: float = 3.0       # m/s² (C2)
+    b_max: float = 3.0       # m/s² (C2)
+
+    def __post_init__(self):
+        _check_controller("TPACCParams", self, ("k1", "k2", "k_dv"), ("tau_p", "tau_g"))
+
+
+@strict_fields
+@dataclasses.dataclass(frozen=True)
+class ExternalParams:
+    """Limits of externally controlled vehicles (MODEL_SPEC.md 4.3): requests are clipped here."""
+
+    a_max: float = 3.0       # m/s² (C2)
+    b_max: float = 3.0       # m/s² (C2)
+
+    def __post_init__(self):
+        _check_controller("ExternalParams", self, (), ())
+
+
 class KernelParams(NamedTuple):
     """Everything a kernel needs, on the integer grid (cm, cm/s, cm/s²) or as float probabilities.
 
@@ -162,6 +216,21 @@ class KernelParams(NamedTuple):
     share_in: float       # automated share of the main inflow (0 for human-only)
     share_on: float       # automated share of the on-ramp inflow
     n_warm: int           # warm-up steps (s)
+    av_type: int          # vehicle type given to automated vehicles that enter (state.VTYPE_*)
+    acc_k1: float         # ACC (C1), SI: s⁻², s⁻¹, s
+    acc_k2: float
+    acc_tau_d: float
+    acc_a_max: int        # cm/s² (C2)
+    acc_b_max: int
+    tp_k1: float          # TPACC (C4), SI
+    tp_k2: float
+    tp_k_dv: float
+    tp_tau_p: float
+    tp_tau_g: float
+    tp_a_max: int         # cm/s² (C2)
+    tp_b_max: int
+    ext_a_max: int        # cm/s², externally controlled (MODEL_SPEC 4.3)
+    ext_b_max: int
 
 
 def to_grid(value_si: float) -> int:
@@ -170,8 +239,13 @@ def to_grid(value_si: float) -> int:
 
 
 def kernel_params(kk: KKParams, road: RoadParams, q_in: float, q_on: float, n_warm: int,
-                  share_in: float = 0.0, share_on: float = 0.0) -> KernelParams:
+                  share_in: float = 0.0, share_on: float = 0.0, av_type: int = 0,
+                  acc: ACCParams | None = None, tpacc: TPACCParams | None = None,
+                  external: ExternalParams | None = None) -> KernelParams:
     """Derive the kernels' integer parameters from the SI groups (the only place this is done)."""
+    acc = ACCParams() if acc is None else acc
+    tpacc = TPACCParams() if tpacc is None else tpacc
+    external = ExternalParams() if external is None else external
     return KernelParams(
         d=to_grid(kk.d), v_free=to_grid(kk.v_free), v_free_on=to_grid(road.v_free_on),
         a=to_grid(kk.a), b=to_grid(kk.b), k=int(kk.k), a_accel=to_grid(kk.a_accel),
@@ -184,5 +258,11 @@ def kernel_params(kk: KKParams, road: RoadParams, q_in: float, q_on: float, n_wa
         ramp_start=to_grid(road.x_on - road.ramp_length),
         dv_r1=to_grid(road.dv_r1), dv_r2=to_grid(road.dv_r2), lambda_b=float(road.lambda_b),
         q_in=float(q_in), q_on=float(q_on), share_in=float(share_in), share_on=float(share_on),
-        n_warm=int(n_warm),
+        n_warm=int(n_warm), av_type=int(av_type),
+        acc_k1=float(acc.k1), acc_k2=float(acc.k2), acc_tau_d=float(acc.tau_d),
+        acc_a_max=to_grid(acc.a_max), acc_b_max=to_grid(acc.b_max),
+        tp_k1=float(tpacc.k1), tp_k2=float(tpacc.k2), tp_k_dv=float(tpacc.k_dv),
+        tp_tau_p=float(tpacc.tau_p), tp_tau_g=float(tpacc.tau_g),
+        tp_a_max=to_grid(tpacc.a_max), tp_b_max=to_grid(tpacc.b_max),
+        ext_a_max=to_grid(external.a_max), ext_b_max=to_grid(external.b_max),
     )

@@ -1,17 +1,19 @@
 """Slow, plain-Python, scalar reference of one realisation of the KK on-ramp simulation.
 
-Used only by parity tests against the fast (numba) path. It follows `MODEL_SPEC.md` sections 1-3
-(equations A1-A18, B1-B3, boundaries 3.4) and every implementation decision of `docs/model.md`
-line by line: the order of one step, the order in which noise is consumed, the integer formulas,
-the end-of-lane obstacle, the entrance rule, the merge rules, the due counts and the vehicle ids.
+Used only by parity tests against the fast (numba) path. It follows `MODEL_SPEC.md` sections 1-4
+(equations A1-A18, B1-B3, boundaries 3.4, automated vehicles C1-C4) and every implementation
+decision of `docs/model.md` line by line: the order of one step (merges last), the order in which
+noise is consumed, the integer formulas, the end-of-lane obstacle, the entrance rule, the merge
+rules, the due counts, the vehicle ids, the float expressions of the ACC/TPACC laws, the external
+requests with their safety interventions, and the observations of external vehicles.
 
 All state is Python `int` (arbitrary precision; `//` floors towards -inf) in cm, cm/s, cm/s².
-float64 is used only where docs/model.md says so: p_0 (A15), the λ_b test (B3), the due counts and
-the entrance spacing v·3600/q (3.4); and, of course, for the comparisons with the uniform numbers.
+float64 is used only where docs/model.md says so: p_0 (A15), the λ_b test (B3), the due counts,
+the entrance spacing v·3600/q (3.4), the ACC/TPACC laws and external requests (C1, C2, C4) and
+the observations; and, of course, for the comparisons with the uniform numbers.
 
-Every vehicle model here is the human-driver KK model. The entrance still draws the number u of
-each entering vehicle and records `vtype = 1 if u < share else 0` (share = the automated share of
-its inflow), but the update treats every vehicle as human.
+Vehicle types (`tpacc_gym.core.state`): 0 human (KK), 1 ACC, 2 TPACC, 3 external. An entering
+vehicle gets `kp.av_type` if its u < the automated share of its inflow, else 0.
 """
 
 from __future__ import annotations
@@ -21,6 +23,13 @@ import math
 import numpy as np
 
 from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.core.state import (
+    HISTORY_STEPS,
+    VTYPE_ACC,
+    VTYPE_EXTERNAL,
+    VTYPE_HUMAN,
+    VTYPE_TPACC,
+)
 
 # Infinity (no leader), cm or cm/s (docs/model.md, "Units").
 INF = 10**12
@@ -30,6 +39,16 @@ RAMP = "ramp"
 
 # Columns of the snapshot arrays.
 SNAPSHOT_COLUMNS = ("x", "v", "S", "vtype", "vid", "x_prev")
+
+VTYPES = (VTYPE_HUMAN, VTYPE_ACC, VTYPE_TPACC, VTYPE_EXTERNAL)
+
+# Columns of one observation row of an external vehicle; the same names and order as
+# `tpacc_gym.core.control.OBS_FIELDS` (written down here again so the reference stays independent
+# of the fast path; a parity test compares the two).
+OBS_FIELDS = (
+    "v", "gap", "v_leader", "v_safe", "x_rel_merge", "lane", "in_merge",
+    "other_dx", "other_v", "has_other",
+) + tuple(f"v_leader_lag{k}" for k in range(1, HISTORY_STEPS))
 
 
 # --------------------------------------------------------------------------------------------
@@ -66,10 +85,41 @@ def safe_speed(g: int, v_lead: int, b: int) -> int:
     return (b * alpha_s * (alpha_s + 1) // 2 + y) // (alpha_s + 1)  # (A8) floor
 
 
-class Vehicle:
-    """One vehicle: position x (cm), speed v (cm/s), state S (A14), type, id, x at step n−1."""
+def grid_accel(a: float, a_max: int, b_max: int) -> int:
+    """(C2) ⌊a⌋ on the 0.01 m/s² grid, `floor(a * 100.0 + 1e-9)` cm/s², clipped to [−b_max, a_max].
 
-    __slots__ = ("x", "v", "S", "vtype", "vid", "x_prev")
+    a in m/s² (float64); a_max, b_max in cm/s² (integers).
+    """
+    return max(-b_max, min(math.floor(a * 100.0 + 1e-9), a_max))
+
+
+def acc_law(g: int, v: int, v_l: int, k1: float, k2: float, tau_d: float) -> float:
+    """(C1) a = k1 (g − v τ_d) + k2 (v_ℓ − v) in m/s², from g (cm), v, v_ℓ (cm/s)."""
+    g_m = g / 100.0
+    v_m = v / 100.0
+    v_l_m = v_l / 100.0
+    return k1 * (g_m - v_m * tau_d) + k2 * (v_l_m - v_m)
+
+
+def tpacc_law(g: int, v: int, v_l: int, k1: float, k2: float, k_dv: float, tau_p: float,
+              tau_g: float) -> float:
+    """(C4) a = k_Δv (v_ℓ − v) if g ≤ v τ_G (exact float comparison), else
+    k1 (g − v τ_p) + k2 (v_ℓ − v); m/s², from g (cm), v, v_ℓ (cm/s)."""
+    g_m = g / 100.0
+    v_m = v / 100.0
+    v_l_m = v_l / 100.0
+    if g_m <= v_m * tau_g:
+        return k_dv * (v_l_m - v_m)
+    return k1 * (g_m - v_m * tau_p) + k2 * (v_l_m - v_m)
+
+
+class Vehicle:
+    """One vehicle: position x (cm), speed v (cm/s), state S (A14), type, id, x at step n−1,
+    the requested acceleration a_ext (m/s², used by external vehicles) and its own speed history
+    `hist` (hist[k] = its speed k steps ago, k = 0 .. HISTORY_STEPS − 1; filled with the entry
+    speed on entry)."""
+
+    __slots__ = ("x", "v", "S", "vtype", "vid", "x_prev", "a_ext", "hist")
 
     def __init__(self, x: int, v: int, S: int, vtype: int, vid: int, x_prev: int):
         self.x = x
@@ -78,6 +128,8 @@ class Vehicle:
         self.vtype = vtype
         self.vid = vid
         self.x_prev = x_prev
+        self.a_ext = 0.0
+        self.hist = [v] * HISTORY_STEPS
 
     def row(self) -> list[int]:
         return [self.x, self.v, self.S, self.vtype, self.vid, self.x_prev]
@@ -85,6 +137,22 @@ class Vehicle:
     def __repr__(self) -> str:
         return (f"Vehicle(x={self.x}, v={self.v}, S={self.S}, vtype={self.vtype}, "
                 f"vid={self.vid}, x_prev={self.x_prev})")
+
+
+class SpeedInputs:
+    """What the update of one vehicle reads from the state at n (docs/model.md): the safe speed
+    v_s (A7), the gap and the speed ahead that (A4)-(A6), (C1), (C4) use (leader in the lane,
+    (B1)'s g⁺ and v̂⁺ in the merging region, INF and the lane's v_free for the first vehicle of a
+    lane), and the leader vehicle in the lane (None for the first one: no leader or the obstacle).
+    """
+
+    __slots__ = ("v_s", "g", "v_l", "leader")
+
+    def __init__(self, v_s: int, g: int, v_l: int, leader: Vehicle | None):
+        self.v_s = v_s
+        self.g = g
+        self.v_l = v_l
+        self.leader = leader
 
 
 class ReferenceSimulation:
@@ -108,6 +176,7 @@ class ReferenceSimulation:
         self.due = [0, 0]        # vehicles due by the end of the last step, main, ramp
         self.exited = 0
         self.merges = 0
+        self.capped = 0          # safety interventions: external requests capped by v_s (A7)
         self.next_id = 0
 
     # ---------------------------------------------------------------------------------------
@@ -117,11 +186,11 @@ class ReferenceSimulation:
     def step(self) -> None:
         """Advance one step n → n+1 in the order of docs/model.md ("Order of one time step")."""
         n_new = self.t + 1
-        self._merge_phase()                  # 1. merges (B2, B3)
-        new = self._speed_phase()            # 2., 3. safe speeds and new speeds
-        self._move_phase(new)                # 4. move (A2)
-        self._exit_phase()                   # 5. exit
-        self._entrance_phase(n_new)          # 6. entrances (3.4)
+        new = self._speed_phase()            # 1., 2. safe speeds and new speeds (state at n)
+        self._move_phase(new)                # 3. move (A2), speed history
+        self._exit_phase()                   # 4. exit
+        self._entrance_phase(n_new)          # 5. entrances (3.4)
+        self._merge_phase()                  # 6. merges (B2, B3) from the state at n+1
         self.t = n_new
 
     def run(self, n_steps: int) -> None:
@@ -140,7 +209,64 @@ class ReferenceSimulation:
             "queued": np.array([self.due[0] - self.entered[0], self.due[1] - self.entered[1]],
                                dtype=np.int64),
             "merges": self.merges,
+            "capped": self.capped,
         }
+
+    def set_vehicle_type(self, vid: int, vtype: int) -> None:
+        """Change the type of the vehicle with id `vid` (KeyError if it is not on the road).
+
+        Only the type changes (S, speed, history, request are kept); an automated type sets S
+        to 0 at its next update.
+        """
+        if vtype not in VTYPES:
+            raise ValueError(f"vtype = {vtype!r} must be one of {VTYPES}")
+        self._find(vid).vtype = int(vtype)
+
+    def set_external_accelerations(self, accel: dict[int, float]) -> None:
+        """Requested accelerations (m/s²) by vehicle id, used by the next `step()`.
+
+        A request persists until changed; a vehicle starts with 0.0. KeyError for an id not on
+        the road, ValueError for a non-finite request.
+        """
+        for vid, a in accel.items():
+            a = float(a)
+            if not math.isfinite(a):
+                raise ValueError(f"acceleration request {a!r} of vehicle {vid} is not finite")
+            self._find(vid).a_ext = a
+
+    def external_observations(self) -> list[tuple[int, int, list[float]]]:
+        """(vid, lane, row) of every external vehicle: main road downstream to upstream, then the
+        on-ramp; row follows `OBS_FIELDS` (float64, SI), from the state the next update reads."""
+        p = self.p
+        out = []
+        for lane_no, vehicles, is_ramp in ((0, self.main, False), (1, self.ramp, True)):
+            if not any(veh.vtype == VTYPE_EXTERNAL for veh in vehicles):
+                continue
+            inputs = self._lane_inputs(vehicles, is_ramp)
+            for veh, inp in zip(vehicles, inputs):
+                if veh.vtype != VTYPE_EXTERNAL:
+                    continue
+                v_leader = inp.v_l / 100.0
+                if inp.leader is None:
+                    lags = [v_leader] * (HISTORY_STEPS - 1)      # no leader / the obstacle
+                else:
+                    lags = [inp.leader.hist[k] / 100.0 for k in range(1, HISTORY_STEPS)]
+                other = self._nearest_other(veh.x, is_ramp)
+                if other is None:
+                    other_cols = [0.0, 0.0, 0.0]
+                else:
+                    other_cols = [(other.x - veh.x) / 100.0, other.v / 100.0, 1.0]
+                row = [
+                    veh.v / 100.0,
+                    inp.g / 100.0,
+                    v_leader,
+                    inp.v_s / 100.0,
+                    (veh.x - p.x_on) / 100.0,
+                    float(lane_no),
+                    1.0 if self._in_merging_region(veh.x) else 0.0,
+                ] + other_cols + lags
+                out.append((veh.vid, lane_no, row))
+        return out
 
     # ---------------------------------------------------------------------------------------
     # Test helper
@@ -150,11 +276,14 @@ class ReferenceSimulation:
               vtype: int = 0) -> Vehicle:
         """Put a vehicle on `lane` ("main" or "ramp") at x (cm) with speed v (cm/s): for tests.
 
-        It gets the next id, x_prev = x unless given, and is inserted in downstream-first order.
-        It does not count as entered (so entered = exited + on road does not hold after `place`).
+        It gets the next id, x_prev = x unless given, a speed history full of v, request 0.0,
+        and is inserted in downstream-first order. It does not count as entered (so
+        entered = exited + on road does not hold after `place`).
         """
         if lane not in (MAIN, RAMP):
             raise ValueError(f"lane = {lane!r} must be 'main' or 'ramp'")
+        if vtype not in VTYPES:
+            raise ValueError(f"vtype = {vtype!r} must be one of {VTYPES}")
         veh = Vehicle(int(x), int(v), int(S), int(vtype), self.next_id,
                       int(x if x_prev is None else x_prev))
         self.next_id += 1
@@ -174,6 +303,12 @@ class ReferenceSimulation:
         return np.array([veh.row() for veh in vehicles], dtype=np.int64).reshape(
             len(vehicles), len(SNAPSHOT_COLUMNS))
 
+    def _find(self, vid: int) -> Vehicle:
+        for veh in self.main + self.ramp:
+            if veh.vid == vid:
+                return veh
+        raise KeyError(f"no vehicle with id {vid} on the road")
+
     def _main_neighbours(self, x: int) -> tuple[int, int]:
         """Indices in `main` of "+" (nearest, x⁺ ≥ x) and "−" (nearest, x⁻ < x); −1 if none."""
         i_plus = -1
@@ -186,11 +321,26 @@ class ReferenceSimulation:
                 break
         return i_plus, i_minus
 
+    def _nearest_other(self, x: int, is_ramp: bool) -> Vehicle | None:
+        """Nearest vehicle of the other lane (observations): for an on-ramp vehicle the "+" of
+        the main road; for a main-road vehicle the on-ramp vehicle with the smallest |x_r − x|,
+        the more downstream one on a tie. None if there is none."""
+        if is_ramp:
+            i_plus, _ = self._main_neighbours(x)
+            return self.main[i_plus] if i_plus >= 0 else None
+        best = None
+        best_d = None
+        for veh in self.ramp:                 # downstream first: strict < keeps the downstream
+            dist = abs(veh.x - x)
+            if best_d is None or dist < best_d:
+                best, best_d = veh, dist
+        return best
+
     def _in_merging_region(self, x: int) -> bool:
         return self.p.x_on <= x <= self.p.merge_end
 
     # ---------------------------------------------------------------------------------------
-    # 1. Merges (B2, B3)
+    # 6. Merges (B2, B3), from the state at n+1 (x = x_{n+1}, x_prev = x_n)
     # ---------------------------------------------------------------------------------------
 
     def _merge_phase(self) -> None:
@@ -231,7 +381,9 @@ class ReferenceSimulation:
             if new_x is None:
                 continue
 
-            # Merge: keeps S, x_prev, id and type; speed becomes v̂; inserted between "+" and "−".
+            # Merge: keeps S, x_prev, id, type, request and speed history (the history is not
+            # rewritten: it holds the speeds of the moves, docs/model.md step 3); speed becomes v̂;
+            # inserted between "+" and "−".
             self.ramp.remove(veh)
             veh.x = new_x
             veh.v = v_hat
@@ -239,13 +391,15 @@ class ReferenceSimulation:
             self.merges += 1
 
     # ---------------------------------------------------------------------------------------
-    # 2., 3. Safe speeds and new speeds (parallel update from the state after the merges)
+    # 1., 2. Safe speeds and new speeds (parallel update from the state at n)
     # ---------------------------------------------------------------------------------------
 
-    def _lane_leaders(self, vehicles: list[Vehicle], is_ramp: bool):
-        """Per vehicle: (gap g, leader speed v_ℓ, v^(safe)) (A8-A10), and per vehicle the
-        leader's (v_ℓ^(safe), g_ℓ) for (A11). INF where there is no leader."""
+    def _lane_inputs(self, vehicles: list[Vehicle], is_ramp: bool) -> list[SpeedInputs]:
+        """Per vehicle of one lane (downstream first): v_s (A7)-(A11), the gap and speed ahead
+        for (A4)-(A6)/(C1)/(C4) (with B1 in the merging region), and the leader in the lane."""
         p = self.p
+        v_free = p.v_free_on if is_ramp else p.v_free   # (A1) the lane's v_free
+        # Safe-speed leader per vehicle: gap, speed and v^(safe) (A8)-(A10); INF: no leader.
         gaps, v_leads, v_safes = [], [], []
         for i, veh in enumerate(vehicles):
             if i > 0:
@@ -264,52 +418,78 @@ class ReferenceSimulation:
             gaps.append(g)
             v_leads.append(v_lead)
             v_safes.append(safe_speed(g, v_lead, p.b))   # (A8)-(A10)
-        # Leader's own safe speed and gap (A11); the obstacle and a head vehicle have none: ∞.
-        lead_info = []
-        for i in range(len(vehicles)):
-            if i > 0:
-                lead_info.append((v_safes[i - 1], gaps[i - 1]))
+
+        out = []
+        for i, veh in enumerate(vehicles):
+            g = gaps[i]
+            v_lead = v_leads[i]
+            if v_lead is None:
+                v_s = INF                     # no leader: v_s = ∞ (and g = ∞)
             else:
-                lead_info.append((INF, INF))
-        return gaps, v_leads, v_safes, lead_info
+                # Leader's own safe speed and gap (A11); the obstacle and a head vehicle: ∞.
+                lead_safe, lead_gap = (v_safes[i - 1], gaps[i - 1]) if i > 0 else (INF, INF)
+                # (A11) v_ℓ^(a) = max(0, min(v_ℓ^(safe), v_ℓ, g_ℓ) − a)
+                v_lead_a = max(0, min(lead_safe, v_lead, lead_gap) - p.a)
+                # (A7) v_s = min(v^(safe), g + v_ℓ^(a))
+                v_s = min(v_safes[i], g + v_lead_a)
+            # Gap and speed ahead for the laws. The end-of-lane obstacle acts only through the
+            # safe speed (A7) (MODEL_SPEC 3.1: "see via (A7)"): the first vehicle of a lane has
+            # g = ∞ and v_ℓ = the lane's v_free.
+            if i > 0:
+                g_law, v_law, leader = g, v_lead, vehicles[i - 1]
+            else:
+                g_law, v_law, leader = INF, v_free, None
+            if is_ramp and self._in_merging_region(veh.x):
+                # (B1) adapt to "+" of the main road: g⁺ and v̂⁺
+                i_plus, _ = self._main_neighbours(veh.x)
+                if i_plus >= 0:
+                    plus = self.main[i_plus]
+                    g_law = plus.x - veh.x - p.d
+                    v_law = max(0, min(v_free, plus.v + p.dv_r2))
+                else:
+                    g_law = INF
+                    v_law = v_free
+            out.append(SpeedInputs(v_s, g_law, v_law, leader))
+        return out
 
     def _speed_phase(self) -> list[tuple[Vehicle, int, int]]:
         """New speed and S of every vehicle (main first, then ramp; downstream to upstream),
-        drawing r_1 then r for each in that order. Returns [(vehicle, v_new, S_new)]."""
-        p = self.p
+        drawing r_1 then r for each in that order, whatever its type.
+        Returns [(vehicle, v_new, S_new)]."""
         out = []
         for vehicles, is_ramp in ((self.main, False), (self.ramp, True)):
-            v_free = p.v_free_on if is_ramp else p.v_free   # (A1) the lane's v_free
-            gaps, v_leads, v_safes, lead_info = self._lane_leaders(vehicles, is_ramp)
-            for i, veh in enumerate(vehicles):
+            v_free = self.p.v_free_on if is_ramp else self.p.v_free   # (A1)
+            inputs = self._lane_inputs(vehicles, is_ramp)
+            for veh, inp in zip(vehicles, inputs):
                 r1 = self.rng.random()
                 r = self.rng.random()
-                g = gaps[i]
-                v_lead = v_leads[i]
-                if v_lead is None:
-                    v_s = INF                  # no leader: v_s = ∞ (and g = ∞)
+                if veh.vtype == VTYPE_HUMAN:
+                    v_new, s_new = self._kk_speed(veh, inp.v_s, inp.g, inp.v_l, v_free, r1, r)
                 else:
-                    lead_safe, lead_gap = lead_info[i]
-                    # (A11) v_ℓ^(a) = max(0, min(v_ℓ^(safe), v_ℓ, g_ℓ) − a)
-                    v_lead_a = max(0, min(lead_safe, v_lead, lead_gap) - p.a)
-                    # (A7) v_s = min(v^(safe), g + v_ℓ^(a))
-                    v_s = min(v_safes[i], g + v_lead_a)
-                # Gap and speed that (A4)-(A6) compare with. The end-of-lane obstacle acts only
-                # through the safe speed (A7) (MODEL_SPEC 3.1: "see via (A7)"): no leader here.
-                g_sync, v_sync = (INF, v_free) if (is_ramp and i == 0) else (g, v_lead)
-                if is_ramp and self._in_merging_region(veh.x):
-                    # (B1) adapt to "+" of the main road: g⁺ and v̂⁺ in (A4)-(A6)
-                    i_plus, _ = self._main_neighbours(veh.x)
-                    if i_plus >= 0:
-                        plus = self.main[i_plus]
-                        g_sync = plus.x - veh.x - p.d
-                        v_sync = max(0, min(v_free, plus.v + p.dv_r2))
-                    else:
-                        g_sync = INF
-                        v_sync = v_free
-                v_new, s_new = self._kk_speed(veh, v_s, g_sync, v_sync, v_free, r1, r)
+                    v_new = self._automated_speed(veh, inp, v_free)
+                    s_new = 0                 # automated vehicles have no S
                 out.append((veh, v_new, s_new))
         return out
+
+    def _automated_speed(self, veh: Vehicle, inp: SpeedInputs, v_free: int) -> int:
+        """(C1)/(C4) or the external request, then (C2), (C3). Counts safety interventions."""
+        p = self.p
+        v = veh.v
+        if veh.vtype == VTYPE_ACC:
+            a = acc_law(inp.g, v, inp.v_l, p.acc_k1, p.acc_k2, p.acc_tau_d)        # (C1)
+            a_cm = grid_accel(a, p.acc_a_max, p.acc_b_max)                          # (C2)
+        elif veh.vtype == VTYPE_TPACC:
+            a = tpacc_law(inp.g, v, inp.v_l, p.tp_k1, p.tp_k2, p.tp_k_dv, p.tp_tau_p,
+                          p.tp_tau_g)                                               # (C4)
+            a_cm = grid_accel(a, p.tp_a_max, p.tp_b_max)                            # (C2)
+        elif veh.vtype == VTYPE_EXTERNAL:
+            a_cm = grid_accel(veh.a_ext, p.ext_a_max, p.ext_b_max)                  # (C2)
+        else:
+            raise ValueError(f"vehicle {veh.vid} has unknown type {veh.vtype}")
+        v_c = v + a_cm                                                              # (C2) τ = 1
+        if veh.vtype == VTYPE_EXTERNAL and inp.v_s < min(v_free, v_c):
+            self.capped += 1              # safety intervention: v_s binds below the request
+        return max(0, min(v_free, v_c, inp.v_s))                                    # (C3)
 
     def _p0(self, v: int) -> float:
         """(A15) p_0(v) in float64, v and v01 in cm/s."""
@@ -320,10 +500,10 @@ class ReferenceSimulation:
         """(A15) p_2(v) = p2_high if v ≥ v21 else p2_low."""
         return self.p.p2_high if v >= self.p.v21 else self.p.p2_low
 
-    def _kk_speed(self, veh: Vehicle, v_s: int, g: int, v_lead, v_free: int,
+    def _kk_speed(self, veh: Vehicle, v_s: int, g: int, v_lead: int, v_free: int,
                   r1: float, r: float) -> tuple[int, int]:
         """(A1), (A3)-(A6), (A12)-(A18) for one vehicle; g, v_lead: what (A4)-(A6) compare with
-        (v_lead None and g = ∞ without a leader). Returns (v_{n+1}, S_{n+1})."""
+        (g = ∞ without a leader, so g > G always). Returns (v_{n+1}, S_{n+1})."""
         p = self.p
         v = veh.v
         # (A13)
@@ -333,7 +513,7 @@ class ReferenceSimulation:
         a_n = p.a if r1 <= big_p0 else 0
         b_n = p.a if r1 <= big_p1 else 0
         # (A4)-(A6)
-        if v_lead is not None and g <= sync_gap(v, v_lead, p.k, p.a):    # (A6) G_n
+        if g <= sync_gap(v, v_lead, p.k, p.a):                           # (A6) G_n
             delta = max(-b_n, min(a_n, v_lead - v))                       # (A5)
             v_c = v + delta                                               # (A4) adaptation
         else:
@@ -363,7 +543,7 @@ class ReferenceSimulation:
         return v_new, s_new
 
     # ---------------------------------------------------------------------------------------
-    # 4. Move, 5. exit, 6. entrances
+    # 3. Move, 4. exit, 5. entrances
     # ---------------------------------------------------------------------------------------
 
     @staticmethod
@@ -373,6 +553,7 @@ class ReferenceSimulation:
             veh.x = veh.x + v_new                                         # (A2)
             veh.v = v_new
             veh.S = s_new
+            veh.hist = [v_new] + veh.hist[:-1]                            # speed history
 
     def _exit_phase(self) -> None:
         """(3.4) main-road vehicles with x > L leave and are counted."""
@@ -403,7 +584,7 @@ class ReferenceSimulation:
                 x = max(x_b, last.x - max(spacing, last.v + p.d))
                 v = last.v
             u = self.rng.random()
-            vtype = 1 if u < share else 0
-            vehicles.append(Vehicle(x, v, 0, vtype, self.next_id, x))
+            vtype = p.av_type if u < share else VTYPE_HUMAN
+            vehicles.append(Vehicle(x, v, 0, vtype, self.next_id, x))  # history full of v
             self.next_id += 1
             self.entered[j] += 1

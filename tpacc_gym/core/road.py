@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 from tpacc_gym.core._jit import kernel
-from tpacc_gym.core.state import MAIN
+from tpacc_gym.core.state import MAIN, VTYPE_HUMAN
 
 
 @kernel
@@ -20,6 +20,9 @@ def copy_vehicle(st, b, lane_from, slot_from, lane_to, slot_to):
     st.s[b, lane_to, slot_to] = st.s[b, lane_from, slot_from]
     st.vtype[b, lane_to, slot_to] = st.vtype[b, lane_from, slot_from]
     st.vid[b, lane_to, slot_to] = st.vid[b, lane_from, slot_from]
+    st.a_ext[b, lane_to, slot_to] = st.a_ext[b, lane_from, slot_from]
+    for k in range(st.v_hist.shape[3]):
+        st.v_hist[b, lane_to, slot_to, k] = st.v_hist[b, lane_from, slot_from, k]
 
 
 @kernel
@@ -72,11 +75,11 @@ def vehicles_due(q_veh_h, steps):
 
 
 @kernel
-def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, next_id):
+def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, av_type, next_id):
     """Entrance of one lane (MODEL_SPEC 3.4, docs/model.md): let at most one due vehicle in.
 
-    u: the uniform deciding the vehicle type (automated if u < share). Returns 1 if a vehicle
-    entered, else 0.
+    u: the uniform deciding the vehicle type (av_type if u < share, else human). Returns 1 if a
+    vehicle entered, else 0.
     """
     if due - st.entered[b, lane] <= 0:
         return 0
@@ -98,7 +101,10 @@ def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, next_id):
     st.x_prev[b, lane, slot] = x_new
     st.v[b, lane, slot] = v_new
     st.s[b, lane, slot] = 0
-    st.vtype[b, lane, slot] = 1 if u < share else 0
+    st.vtype[b, lane, slot] = av_type if u < share else VTYPE_HUMAN
     st.vid[b, lane, slot] = next_id
+    st.a_ext[b, lane, slot] = 0.0
+    for k in range(st.v_hist.shape[3]):
+        st.v_hist[b, lane, slot, k] = v_new
     st.entered[b, lane] += 1
     return 1

@@ -11,11 +11,19 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from tpacc_gym.core.control import N_OBS, apply_external, gather_external
 from tpacc_gym.core.noise import NoiseStreams, draws_bound
-from tpacc_gym.core.road import vehicles_due
+from tpacc_gym.core.params import to_grid
+from tpacc_gym.core.road import open_slot, vehicles_due
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, RAMP, TrafficState, allocate_state, lane_capacity, lane_table
 from tpacc_gym.core.step import Recorders, advance
+
+# A batched policy: observation rows (K, N_OBS) -> accelerations (K,), m/s².
+Controller = Callable[[np.ndarray], np.ndarray]
+
+# Ids of vehicles put on the road by `place_vehicle` (entering vehicles count up from 0).
+PLACED_ID_BASE = 1 << 40
 
 # Steps per kernel call: long enough to hide Python overhead, short enough for small noise buffers.
 CHUNK_STEPS = 30
@@ -65,6 +73,10 @@ class BatchSimulator:
             detectors_m = default_detectors(scenario)
         self.recorders = make_recorders(batch, scenario, self.duration, detectors_m, map_dt,
                                         map_dx_m, trajectories)
+        self._obs = np.zeros((max(4, batch), N_OBS))
+        self._where = np.zeros((max(4, batch), 4), np.int64)
+        self._n_ext = 0
+        self._placed = 0
 
     @property
     def total_steps(self) -> int:
@@ -87,20 +99,97 @@ class BatchSimulator:
 
     def advance(self, n_steps: int) -> None:
         """Run n_steps steps of every realisation."""
-        needed = np.array([draws_bound(int(n), n_steps) for n in self.vehicles()], np.int64)
-        buffers = self.noise.ensure(needed)
+        buffers = self.noise.ensure(draws_bound(self.vehicles(), n_steps))
         self._grow_trajectories(n_steps)
         advance(self.state, self.kp, buffers, self.recorders, n_steps)
 
-    def run(self, progress: Callable[[int], None] | None = None) -> None:
-        """Run from the current step to warm-up + duration; progress(n) after each chunk."""
+    def run(self, progress: Callable[[int], None] | None = None,
+            controller: Controller | None = None) -> None:
+        """Run from the current step to warm-up + duration; progress(n) after each chunk.
+
+        controller: maps the observation rows of the external vehicles (K, N_OBS) to their
+        accelerations (K,) in m/s², called once per step for the whole batch (see `control`).
+        """
         left = self.total_steps - int(self.state.t[0])
         while left > 0:
             n = min(CHUNK_STEPS, left)
-            self.advance(n)
+            if controller is None:
+                self.advance(n)
+            else:
+                for _ in range(n):
+                    self.control_step(controller)
             left -= n
             if progress is not None:
                 progress(n)
+
+    # ------------------------------------------------------------------ external control -----
+
+    def external_observations(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (K, N_OBS) float64 of `control.OBS_FIELDS` for every external vehicle of every
+        realisation, and where each is (K, 4) int64 [batch, lane, slot, vid]. Views into reused
+        buffers: valid until the next step."""
+        n = gather_external(self.state, self.kp, self._obs, self._where)
+        if n < 0:
+            self._obs = np.zeros((2 * -n, N_OBS))
+            self._where = np.zeros((2 * -n, 4), np.int64)
+            n = gather_external(self.state, self.kp, self._obs, self._where)
+        self._n_ext = n
+        return self._obs[:n], self._where[:n]
+
+    def set_external_accelerations(self, accel) -> None:
+        """Requested accelerations (m/s²) for the rows of the last `external_observations()`;
+        used by the next step. NaN or inf raises ValueError and changes nothing."""
+        a = np.asarray(accel, dtype=np.float64).reshape(-1)
+        if a.shape[0] != self._n_ext:
+            raise ValueError(f"accelerations: got {a.shape[0]} values for {self._n_ext} "
+                             f"externally controlled vehicles")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ValueError(f"accelerations must be finite m/s²; got {a[bad[:5]].tolist()} at "
+                             f"rows {bad[:5].tolist()}")
+        apply_external(self.state, self._where, a, a.shape[0])
+
+    def control_step(self, controller: Controller) -> None:
+        """One step with the external vehicles driven by `controller` (batched)."""
+        obs, _ = self.external_observations()
+        if obs.shape[0]:
+            self.set_external_accelerations(controller(obs))
+        self.advance(1)
+
+    def place_vehicle(self, b: int, lane: int, x_m: float, v_mps: float, vtype: int) -> int:
+        """Put a vehicle upstream of all others of a lane of realisation b (tests, platoons).
+
+        x_m (m) and v_mps (m/s) are rounded to the grid. Placed vehicles get ids from
+        PLACED_ID_BASE on and are not counted as entered. Returns the id.
+        """
+        st = self.state
+        x, v = to_grid(x_m), to_grid(v_mps)
+        c = int(st.count[b, lane])
+        if c and x > st.x[b, lane, st.head[b, lane] + c - 1] - self.kp.d:
+            raise ValueError(f"place_vehicle: x = {x_m} m overlaps the last vehicle of lane {lane}")
+        vid = PLACED_ID_BASE + self._placed
+        self._placed += 1
+        slot = open_slot(st, b, lane, c)
+        st.x[b, lane, slot] = st.x_prev[b, lane, slot] = x
+        st.v[b, lane, slot] = v
+        st.v_hist[b, lane, slot, :] = v
+        st.s[b, lane, slot] = 0
+        st.vtype[b, lane, slot] = vtype
+        st.vid[b, lane, slot] = vid
+        st.a_ext[b, lane, slot] = 0.0
+        return vid
+
+    def set_vehicle_type(self, b: int, vid: int, vtype: int) -> None:
+        """Give the vehicle `vid` of realisation b another type (e.g. VTYPE_EXTERNAL)."""
+        st = self.state
+        for lane in (MAIN, RAMP):
+            lo = int(st.head[b, lane])
+            hit = np.flatnonzero(st.vid[b, lane, lo: lo + int(st.count[b, lane])] == vid)
+            if hit.size:
+                st.vtype[b, lane, lo + hit[0]] = vtype
+                st.a_ext[b, lane, lo + hit[0]] = 0.0
+                return
+        raise KeyError(f"no vehicle {vid} on the road of realisation {b}")
 
     def trajectories(self) -> np.ndarray:
         """Recorded rows [t (s of observation), vid, lane, x (cm), v (cm/s), vtype] of run 0."""

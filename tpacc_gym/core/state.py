@@ -16,6 +16,15 @@ import numpy as np
 MAIN = 0
 RAMP = 1
 N_LANES = 2
+
+# Vehicle types (one per vehicle, any mix in both lanes).
+VTYPE_HUMAN = 0       # Kerner–Klenov driver (MODEL_SPEC.md 2)
+VTYPE_ACC = 1         # classical ACC (4.1)
+VTYPE_TPACC = 2       # three-phase ACC (4.2)
+VTYPE_EXTERNAL = 3    # acceleration supplied from outside each step (4.3)
+AV_MODELS = {"acc": VTYPE_ACC, "tpacc": VTYPE_TPACC, "external": VTYPE_EXTERNAL}
+# Speeds kept per vehicle for the leader-speed history of observations, s.
+HISTORY_STEPS = 8
 # Slots per lane beyond the most vehicles a lane can hold: room before a compaction is needed.
 SLACK_SLOTS = 512
 
@@ -27,14 +36,17 @@ class TrafficState(NamedTuple):
     v: np.ndarray        # (B, 2, cap) int64, speed, cm/s
     x_prev: np.ndarray   # (B, 2, cap) int64, position one step earlier, cm (B3)
     s: np.ndarray        # (B, 2, cap) int64, KK acceleration state S in {-1, 0, 1} (A14)
-    vtype: np.ndarray    # (B, 2, cap) int64, vehicle type (0 = human; room for ACC/TPACC/external)
+    vtype: np.ndarray    # (B, 2, cap) int64, vehicle type VTYPE_*
     vid: np.ndarray      # (B, 2, cap) int64, vehicle id, unique per realisation
+    a_ext: np.ndarray    # (B, 2, cap) float64, requested acceleration of external vehicles, m/s²
+    v_hist: np.ndarray   # (B, 2, cap, H) int64, own speed at step t in [.., t % H], cm/s
     head: np.ndarray     # (B, 2) int64, first occupied slot per lane
     count: np.ndarray    # (B, 2) int64, vehicles per lane
     t: np.ndarray        # (B,) int64, steps done (s since the start of the run)
     entered: np.ndarray  # (B, 2) int64, vehicles that entered each lane
     exited: np.ndarray   # (B,) int64, vehicles that left the main road downstream
     merges: np.ndarray   # (B,) int64, on-ramp -> main road lane changes
+    capped: np.ndarray   # (B,) int64, safety interventions: external requests capped by (A7)
 
 
 def lane_capacity(length_cm: int, d_cm: int) -> int:
@@ -49,9 +61,11 @@ def allocate_state(batch: int, capacity: int) -> TrafficState:
         x=np.zeros(per_vehicle, np.int64), v=np.zeros(per_vehicle, np.int64),
         x_prev=np.zeros(per_vehicle, np.int64), s=np.zeros(per_vehicle, np.int64),
         vtype=np.zeros(per_vehicle, np.int64), vid=np.full(per_vehicle, -1, np.int64),
+        a_ext=np.zeros(per_vehicle), v_hist=np.zeros(per_vehicle + (HISTORY_STEPS,), np.int64),
         head=np.zeros((batch, N_LANES), np.int64), count=np.zeros((batch, N_LANES), np.int64),
         t=np.zeros(batch, np.int64), entered=np.zeros((batch, N_LANES), np.int64),
         exited=np.zeros(batch, np.int64), merges=np.zeros(batch, np.int64),
+        capped=np.zeros(batch, np.int64),
     )
 
 

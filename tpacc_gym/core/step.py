@@ -1,8 +1,8 @@
 """The one orchestrator of a time step (docs/model.md, "Order of one time step").
 
-`advance` runs `n_steps` steps of every realisation of a batch: merges, safe speeds of all vehicles,
-new speeds of all vehicles from the old state (parallel update), move, exit, entrances; it consumes
-each realisation's noise stream in the documented order and accumulates the observables of
+`advance` runs `n_steps` steps of every realisation of a batch: safe speeds of all vehicles, new
+speeds of all vehicles from the old state (parallel update), move, exit, entrances, merges; it
+consumes each realisation's noise stream in the documented order and accumulates the observables of
 `Recorders` during the observation period (t ≥ n_warm).
 """
 
@@ -13,10 +13,11 @@ from typing import NamedTuple
 import numpy as np
 
 from tpacc_gym.core._jit import kernel
+from tpacc_gym.core.acc_tpacc import automated_new_speed, grid_acceleration, law_acceleration
 from tpacc_gym.core.kk import INF, anticipated_leader_speed, kk_new_speed, safe_speed
 from tpacc_gym.core.onramp import adaptation_target, apply_merges
 from tpacc_gym.core.road import remove_exited, try_enter, vehicles_due
-from tpacc_gym.core.state import MAIN, RAMP
+from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL, VTYPE_HUMAN
 
 
 class NoiseBuffers(NamedTuple):
@@ -55,58 +56,91 @@ def next_uniform(noise, b):
 
 
 @kernel
+def gap_and_safe_speed(st, b, lane, i, kp):
+    """Gap to the leader (cm) and safe speed v^(safe) (A8) of vehicle i of a lane."""
+    j = st.head[b, lane] + i
+    if i > 0:
+        g = st.x[b, lane, j - 1] - st.x[b, lane, j] - kp.d
+        return g, safe_speed(g, st.v[b, lane, j - 1], kp.b)
+    if lane == RAMP:                     # end-of-lane obstacle, rear at x_on + L_m, v = 0
+        g = kp.merge_end - st.x[b, lane, j]
+        return g, safe_speed(g, 0, kp.b)
+    return INF, INF                      # free road ahead of the first main-road vehicle
+
+
+@kernel
 def lane_safe_speeds(st, b, lane, kp, gap, v_safe):
-    """Gaps to the leader (cm) and safe speeds (A8) of every vehicle of a lane, into scratch."""
-    h = st.head[b, lane]
+    """Gaps and safe speeds of every vehicle of a lane, into scratch."""
     for i in range(st.count[b, lane]):
-        j = h + i
-        if i > 0:
-            g = st.x[b, lane, j - 1] - st.x[b, lane, j] - kp.d
-            vs = safe_speed(g, st.v[b, lane, j - 1], kp.b)
-        elif lane == RAMP:               # end-of-lane obstacle, rear at x_on + L_m, v = 0
-            g = kp.merge_end - st.x[b, lane, j]
-            vs = safe_speed(g, 0, kp.b)
-        else:                            # free road ahead of the first main-road vehicle
-            g = INF
-            vs = INF
-        gap[lane, i] = g
-        v_safe[lane, i] = vs
+        gap[lane, i], v_safe[lane, i] = gap_and_safe_speed(st, b, lane, i, kp)
+
+
+@kernel
+def main_ahead_count(st, b, x):
+    """Number of main-road vehicles at positions ≥ x (binary search; the lane is sorted)."""
+    lo = 0
+    hi = st.count[b, MAIN]
+    h = st.head[b, MAIN]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if st.x[b, MAIN, h + mid] >= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@kernel
+def speed_inputs(st, b, lane, i, kp, g, v_safe_self, g_l, v_safe_l):
+    """What vehicle i's speed update refers to: (g, v_ℓ, v_s) in cm and cm/s.
+
+    g, v_safe_self: its gap and safe speed; g_l, v_safe_l: its leader's (unused for i = 0).
+    (A7), (A11); the on-ramp end obstacle only through v_s; (B1) inside the merging region.
+    """
+    j = st.head[b, lane] + i
+    v_free = kp.v_free if lane == MAIN else kp.v_free_on
+    if i > 0:
+        v_l = st.v[b, lane, j - 1]
+        v_s = min(v_safe_self, g + anticipated_leader_speed(v_safe_l, v_l, g_l, kp.a))  # (A7)
+    elif lane == RAMP:
+        v_s = min(v_safe_self, g + anticipated_leader_speed(INF, 0, INF, kp.a))
+        g = INF
+        v_l = v_free
+    else:
+        v_l = v_free
+        v_s = INF
+    x = st.x[b, lane, j]
+    if lane == RAMP and kp.x_on <= x <= kp.merge_end:                  # (B1)
+        p = main_ahead_count(st, b, x)
+        plus = st.head[b, MAIN] + max(p - 1, 0)
+        g, v_l = adaptation_target(st.x[b, MAIN, plus], st.v[b, MAIN, plus], p > 0, x, kp)
+    return g, v_l, v_s
 
 
 @kernel
 def lane_new_speeds(st, b, lane, kp, noise, gap, v_safe, v_new, s_new):
-    """New speed and S of every vehicle of a lane (A1)–(A18), (B1) in the merging region."""
+    """New speed and S of every vehicle of a lane: (A1)–(A18) for humans, (C1)–(C4) otherwise."""
     h = st.head[b, lane]
     v_free = kp.v_free if lane == MAIN else kp.v_free_on
-    p = 0                                 # main-road vehicles at x ≥ this on-ramp vehicle's x
-    h_m = st.head[b, MAIN]
-    c_m = st.count[b, MAIN]
     for i in range(st.count[b, lane]):
         j = h + i
-        x = st.x[b, lane, j]
         v = st.v[b, lane, j]
-        g = gap[lane, i]
-        if i > 0:
-            v_l = st.v[b, lane, j - 1]
-            v_a = anticipated_leader_speed(v_safe[lane, i - 1], v_l, gap[lane, i - 1], kp.a)
-            v_s = min(v_safe[lane, i], g + v_a)                       # (A7)
-        elif lane == RAMP:              # end obstacle (v = 0): seen only through (A7)
-            v_s = min(v_safe[lane, i], g + anticipated_leader_speed(INF, 0, INF, kp.a))
-            g = INF
-            v_l = v_free
-        else:
-            v_l = v_free
-            v_s = INF
-        if lane == RAMP and kp.x_on <= x <= kp.merge_end:             # (B1)
-            while p < c_m and st.x[b, MAIN, h_m + p] >= x:
-                p += 1
-            plus = h_m + max(p - 1, 0)
-            g, v_l = adaptation_target(st.x[b, MAIN, plus], st.v[b, MAIN, plus], p > 0, x, kp)
+        i_l = max(i - 1, 0)
+        g, v_l, v_s = speed_inputs(st, b, lane, i, kp, gap[lane, i], v_safe[lane, i],
+                                   gap[lane, i_l], v_safe[lane, i_l])
         r1 = next_uniform(noise, b)
         r = next_uniform(noise, b)
-        vn, sn = kk_new_speed(v, g, v_l, v_s, st.s[b, lane, j], v_free, r1, r, kp)
-        v_new[lane, i] = vn
-        s_new[lane, i] = sn
+        vtype = st.vtype[b, lane, j]
+        if vtype == VTYPE_HUMAN:
+            v_new[lane, i], s_new[lane, i] = kk_new_speed(v, g, v_l, v_s, st.s[b, lane, j],
+                                                          v_free, r1, r, kp)
+            continue
+        a, a_max, b_max = law_acceleration(vtype, g, v, v_l, st.a_ext[b, lane, j], kp)
+        a_grid = grid_acceleration(a, a_max, b_max)                           # (C2)
+        v_new[lane, i] = automated_new_speed(v, a_grid, v_s, v_free)         # (C3)
+        s_new[lane, i] = 0
+        if vtype == VTYPE_EXTERNAL and v_s < min(v_free, v + a_grid):
+            st.capped[b] += 1                                                # safety intervention
 
 
 @kernel
@@ -130,6 +164,7 @@ def move_lane(st, b, lane, kp, rec, v_new, s_new, t_ob):
     tbin = t_ob // rec.map_dt if rec.map_dt > 0 else 0
     map_on = lane == MAIN and t_ob >= 0 and tbin < rec.map_count.shape[1]
     traj_on = b == 0 and t_ob >= 0 and rec.traj.shape[0] > 0
+    hist = (st.t[b] + 1) % st.v_hist.shape[3]
     for i in range(st.count[b, lane]):
         j = h + i
         x_old = st.x[b, lane, j]
@@ -139,6 +174,7 @@ def move_lane(st, b, lane, kp, rec, v_new, s_new, t_ob):
         st.x[b, lane, j] = x_new
         st.v[b, lane, j] = vn
         st.s[b, lane, j] = s_new[lane, i]
+        st.v_hist[b, lane, j, hist] = vn
         if det_on:
             record_detectors(rec, b, minute, x_old, x_new, vn)
         if map_on and x_new <= kp.length:
@@ -167,28 +203,29 @@ def enter_lane(st, b, lane, kp, noise, q, due, x_b, v_free, share):
     if c >= noise.filled[b]:
         raise ValueError("noise stream exhausted: refill before advancing")
     next_id = st.entered[b, MAIN] + st.entered[b, RAMP]
-    if try_enter(st, b, lane, due, x_b, v_free, q, kp.d, noise.values[b, c], share, next_id):
+    if try_enter(st, b, lane, due, x_b, v_free, q, kp.d, noise.values[b, c], share, kp.av_type,
+                 next_id):
         noise.cursor[b] = c + 1
 
 
 @kernel
 def step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new):
     """One step n → n+1 of realisation b (docs/model.md order)."""
-    apply_merges(st, b, kp)                                             # 1. (B2), (B3)
-    lane_safe_speeds(st, b, MAIN, kp, gap, v_safe)                      # 2. (A8)
+    lane_safe_speeds(st, b, MAIN, kp, gap, v_safe)                      # 1. (A8)
     lane_safe_speeds(st, b, RAMP, kp, gap, v_safe)
-    lane_new_speeds(st, b, MAIN, kp, noise, gap, v_safe, v_new, s_new)  # 3. parallel update
+    lane_new_speeds(st, b, MAIN, kp, noise, gap, v_safe, v_new, s_new)  # 2. parallel update
     lane_new_speeds(st, b, RAMP, kp, noise, gap, v_safe, v_new, s_new)
     t_ob = st.t[b] - kp.n_warm
-    move_lane(st, b, MAIN, kp, rec, v_new, s_new, t_ob)                 # 4. (A2)
+    move_lane(st, b, MAIN, kp, rec, v_new, s_new, t_ob)                 # 3. (A2)
     move_lane(st, b, RAMP, kp, rec, v_new, s_new, t_ob)
-    remove_exited(st, b, kp.length)                                     # 5. exit
-    n_next = st.t[b] + 1                                                # 6. entrances
+    remove_exited(st, b, kp.length)                                     # 4. exit
+    n_next = st.t[b] + 1                                                # 5. entrances
     enter_lane(st, b, MAIN, kp, noise, kp.q_in, vehicles_due(kp.q_in, n_next), 0,
                kp.v_free, kp.share_in)
     enter_lane(st, b, RAMP, kp, noise, kp.q_on, vehicles_due(kp.q_on, n_next - kp.n_warm),
                kp.ramp_start, kp.v_free_on, kp.share_on)
     st.t[b] = n_next
+    apply_merges(st, b, kp)                                             # 6. (B2), (B3)
 
 
 @kernel
