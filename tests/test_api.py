@@ -179,3 +179,62 @@ def test_breakdown_probability_run_zero_is_simulate():
     assert one.breakdown == (not math.isnan(est.breakdown_times[0]))
     if one.breakdown:
         assert one.breakdown_time == est.breakdown_times[0]
+
+
+# ---------------------------------------------------------------- automated vehicles ------------
+
+def test_automated_defaults_are_the_papers():
+    sc = tg.Scenario()
+    assert (sc.acc.k1, sc.acc.k2, sc.acc.tau_d, sc.acc.a_max, sc.acc.b_max) == (
+        0.3, 0.6, 1.3, 3.0, 3.0)
+    t = sc.tpacc
+    assert (t.k1, t.k2, t.k_dv, t.tau_p, t.tau_g, t.a_max, t.b_max) == (
+        0.3, 0.6, 0.6, 1.3, 1.4, 3.0, 3.0)
+    assert sc.av_share == 0.0 and sc.av_model == "tpacc"
+
+
+def test_av_share_applies_to_both_inflows_unless_overridden():
+    sc = tg.Scenario(av_share=0.2)
+    assert (sc.share_in, sc.share_on) == (0.2, 0.2)
+    sc = tg.Scenario(av_share=0.2, av_share_on=0.0)
+    assert (sc.share_in, sc.share_on) == (0.2, 0.0)
+    kp = tg.Scenario(av_share=0.5, av_model="acc").kernel_params()
+    assert (kp.share_in, kp.share_on, kp.av_type) == (0.5, 0.5, 1)
+
+
+@pytest.mark.parametrize(("make", "words"), [
+    (lambda: tg.ACCParams(k1=-0.1), ["ACCParams.k1", "-0.1", "[0, 10]"]),
+    (lambda: tg.ACCParams(k2=-1), ["ACCParams.k2", "-1"]),
+    (lambda: tg.ACCParams(a_max=0.0), ["ACCParams.a_max", "(0, 10]"]),
+    (lambda: tg.TPACCParams(tau_g=-1.0), ["TPACCParams.tau_g", "-1.0", "[0, 10]"]),
+    (lambda: tg.TPACCParams(k_dv=-0.3), ["TPACCParams.k_dv"]),
+    (lambda: tg.TPACCParams(b_max=0), ["TPACCParams.b_max", "(0, 10]"]),
+    (lambda: tg.Scenario(av_share=1.5), ["av_share", "1.5", "[0, 1]"]),
+    (lambda: tg.Scenario(av_share_on=-0.1), ["av_share_on", "-0.1", "[0, 1]"]),
+    (lambda: tg.Scenario(av_model="cacc"), ["av_model", "'cacc'", "acc", "tpacc"]),
+    (lambda: tg.Scenario(acc=tg.TPACCParams()), ["acc", "ACCParams"]),
+    (lambda: tg.TPACCParams(tau_d=1.3), ["tau_d", "allowed fields", "tau_p"]),
+])
+def test_bad_automated_parameters(make, words):
+    with pytest.raises((ValueError, TypeError)) as info:
+        make()
+    for w in words:
+        assert w in str(info.value)
+
+
+def test_shares_give_the_expected_mix_of_types():
+    sc = tg.Scenario(q_in=2000, q_on=400, av_share=0.2, av_model="acc", road=SHORT_ROAD,
+                     warmup=60)
+    r = tg.simulate(sc, duration=900, seed=1, trajectories=True, progress=False)
+    vt = {}
+    for vid, t in zip(r.trajectories["vid"], r.trajectories["vtype"], strict=True):
+        vt[vid] = t
+    types = np.array(list(vt.values()))
+    assert set(types) == {0, 1}
+    assert 0.12 < (types == 1).mean() < 0.28
+
+
+def test_external_model_needs_a_controller():
+    sc = tg.Scenario(av_share=0.1, av_model="external")
+    with pytest.raises(ValueError, match="controller"):
+        tg.simulate(sc, duration=60, progress=False)

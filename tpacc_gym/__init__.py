@@ -1,9 +1,10 @@
 """tpacc-gym: car-following control in Kerner's three-phase traffic.
 
-Public API: `Scenario` (with `KKParams`, `RoadParams`), `simulate`, `breakdown_probability`.
+Public API: `Scenario` (with `KKParams`, `RoadParams`, `ACCParams`, `TPACCParams`,
+`ExternalParams`), `simulate`, `breakdown_probability`.
 """
 
-from tpacc_gym.core.params import KKParams, RoadParams
+from tpacc_gym.core.params import ACCParams, ExternalParams, KKParams, RoadParams, TPACCParams
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.simulation import (
     BreakdownEstimate,
@@ -16,11 +17,14 @@ from tpacc_gym.simulation import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "ACCParams",
     "BreakdownEstimate",
+    "ExternalParams",
     "KKParams",
     "RoadParams",
     "Scenario",
     "SimResult",
+    "TPACCParams",
     "VehicleCounts",
     "breakdown_probability",
     "simulate",

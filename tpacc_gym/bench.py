@@ -7,6 +7,7 @@ the batch on one thread, so this is a single-core figure.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import statistics
@@ -35,27 +36,40 @@ def _timed_updates(sim: BatchSimulator, n_steps: int) -> tuple[float, float]:
     return updates, elapsed
 
 
-def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 0) -> dict:
-    """Vehicle-updates per second per batch size (median of `repeats`), with machine and commit."""
-    scenario = Scenario(q_in=2000.0, q_on=320.0)
-    rates: dict[int, float] = {}
-    spread: dict[int, list[float]] = {}
+def _rates(scenario: Scenario, batches, steps: int, repeats: int, seed: int):
+    """Median vehicle-updates per second per batch size, and all samples."""
+    rates: dict[str, float] = {}
+    samples: dict[str, list[float]] = {}
     for batch in batches:
         sim = BatchSimulator(scenario, [realisation_rng(seed, i) for i in range(batch)],
                              duration=steps * repeats)
         sim.advance(scenario.warmup_steps)          # compiles, fills the road; not timed
-        samples = []
+        runs = []
         for _ in range(repeats):
             updates, seconds = _timed_updates(sim, steps)
-            samples.append(updates / seconds)
-        rates[batch] = statistics.median(samples)
-        spread[batch] = samples
+            runs.append(updates / seconds)
+        rates[str(batch)] = round(statistics.median(runs))
+        samples[str(batch)] = [round(r) for r in runs]
+    return rates, samples
+
+
+def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 0,
+               av_share: float = 0.2, av_model: str = "tpacc") -> dict:
+    """Vehicle-updates per second per batch size (median of `repeats`), human-only and with
+    `av_share` automated vehicles of `av_model` (timed alternately in one run), with the ratio."""
+    human = Scenario(q_in=2000.0, q_on=320.0)
+    mixed = dataclasses.replace(human, av_share=av_share, av_model=av_model)
+    rates, samples = _rates(human, batches, steps, repeats, seed)
+    rates_av, samples_av = _rates(mixed, batches, steps, repeats, seed)
     return {
         "benchmark": "core",
-        "scenario": {"q_in": scenario.q_in, "q_on": scenario.q_on},
+        "scenario": {"q_in": human.q_in, "q_on": human.q_on},
         "steps_per_timing": steps, "repeats": repeats,
-        "veh_updates_per_s": {str(b): round(r) for b, r in rates.items()},
-        "samples": {str(b): [round(s) for s in v] for b, v in spread.items()},
+        "veh_updates_per_s": rates, "samples": samples,
+        "automated": {"av_share": av_share, "av_model": av_model,
+                      "veh_updates_per_s": rates_av, "samples": samples_av,
+                      "ratio_to_human_only": {b: round(rates_av[b] / rates[b], 3)
+                                              for b in rates}},
         "machine": machine_info(), "commit": git_commit(),
     }
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import check_group, check_number
-from tpacc_gym.core.runner import BatchSimulator, default_detectors, snapshot
+from tpacc_gym.core.runner import BatchSimulator, Controller, default_detectors, snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_series, speed_map
@@ -135,11 +135,17 @@ class BreakdownEstimate:
     duration: int
 
 
-def _check_run_args(scenario, duration, seed, criterion) -> None:
+def _check_run_args(scenario, duration, seed, criterion, controller) -> None:
     check_group("simulate", "scenario", scenario, Scenario)
     check_number("simulate", "duration", duration, 1, MAX_DURATION_S, integer=True)
     check_number("simulate", "seed", seed, 0, 2**63 - 1, integer=True)
     check_group("simulate", "criterion", criterion, BreakdownCriterion)
+    external = scenario.av_model == "external" and max(scenario.share_in, scenario.share_on) > 0
+    if external and controller is None:
+        raise ValueError("simulate: scenario.av_model = 'external' needs a controller "
+                         "(obs rows (K, N_OBS) -> accelerations (K,) in m/s²)")
+    if controller is not None and not callable(controller):
+        raise TypeError(f"simulate: controller = {controller!r} must be callable")
 
 
 def _detectors_with_criterion(scenario: Scenario, detectors, criterion) -> list[float]:
@@ -165,10 +171,10 @@ def _progress_bar(total: int, progress, desc: str):
     return tqdm(total=total, desc=desc, unit="s", unit_scale=True, leave=False)
 
 
-def _run(sim: BatchSimulator, progress, desc: str) -> None:
+def _run(sim: BatchSimulator, progress, desc: str, controller=None) -> None:
     bar = _progress_bar(sim.total_steps, progress, desc)
     try:
-        sim.run(bar.update if bar is not None else None)
+        sim.run(bar.update if bar is not None else None, controller=controller)
     finally:
         if bar is not None:
             bar.close()
@@ -186,6 +192,7 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
              detectors: Sequence[float] | None = None, map_dt: int = 10,
              map_dx: float = 50.0, trajectories: bool = False,
              criterion: BreakdownCriterion = DEFAULT_CRITERION,
+             controller: Controller | None = None,
              progress: bool | None = None) -> SimResult:
     """Simulate one realisation: warm-up, then `duration` s of observation.
 
@@ -193,17 +200,19 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
     seed (realisation 0 of that seed, the same as run 0 of `breakdown_probability`);
     detectors: main-road detector positions, m (default MODEL_SPEC.md 5; the breakdown detector is
     always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
-    vehicle every step; criterion: the breakdown rule; progress: show a progress bar
+    vehicle every step; criterion: the breakdown rule; controller: drives the externally
+    controlled vehicles (batched: observation rows -> accelerations in m/s², see
+    `tpacc_gym.core.control`), needed when av_model = "external"; progress: show a progress bar
     (None: only on a terminal).
     """
-    _check_run_args(scenario, duration, seed, criterion)
+    _check_run_args(scenario, duration, seed, criterion, controller)
     check_number("simulate", "map_dt", map_dt, 1, MAX_DURATION_S, integer=True)
     check_number("simulate", "map_dx", map_dx, 0.01, scenario.road.length)
     positions = _detectors_with_criterion(scenario, detectors, criterion)
     sim = BatchSimulator(scenario, [realisation_rng(int(seed), 0)], duration=int(duration),
                          detectors_m=positions, map_dt=int(map_dt), map_dx_m=float(map_dx),
                          trajectories=bool(trajectories))
-    _run(sim, progress, "simulate")
+    _run(sim, progress, "simulate", controller)
     flags, times = _breakdowns(sim, positions, criterion, scenario)
     rec = sim.recorders
     flow, speed = detector_series(rec.det_count[0], rec.det_vsum[0])
@@ -239,19 +248,20 @@ def _trajectory_dict(rows: np.ndarray) -> dict:
 
 def breakdown_probability(scenario: Scenario, runs: int = 100, duration: int = 1800,
                           seed: int = 0, *, criterion: BreakdownCriterion = DEFAULT_CRITERION,
-                          confidence: float = 0.95,
+                          confidence: float = 0.95, controller: Controller | None = None,
                           progress: bool | None = None) -> BreakdownEstimate:
     """P(B): the share of `runs` realisations (one batch) that break down within `duration` s.
 
     Realisation i uses the noise stream (seed, i). Returns the estimate with its Wilson interval.
+    controller: as in `simulate`, called once per step for the external vehicles of all runs.
     """
-    _check_run_args(scenario, duration, seed, criterion)
+    _check_run_args(scenario, duration, seed, criterion, controller)
     check_number("breakdown_probability", "runs", runs, 1, MAX_RUNS, integer=True)
     check_number("breakdown_probability", "confidence", confidence, 0.0, 1.0, low_open=True)
     positions = _detectors_with_criterion(scenario, None, criterion)
     rngs = [realisation_rng(int(seed), i) for i in range(int(runs))]
     sim = BatchSimulator(scenario, rngs, duration=int(duration), detectors_m=positions)
-    _run(sim, progress, f"P(B) q_sum={scenario.q_sum:g}")
+    _run(sim, progress, f"P(B) q_sum={scenario.q_sum:g}", controller)
     flags, times = _breakdowns(sim, positions, criterion, scenario)
     n_b = int(flags.sum())
     low, high = wilson_interval(n_b, int(runs), confidence)

@@ -1,11 +1,12 @@
 """Invariants over random rollouts with hypothesis-drawn flows and parameters (STYLE.md 9c)."""
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tpacc_gym.core.noise import realisation_rng
-from tpacc_gym.core.params import KKParams, RoadParams
+from tpacc_gym.core.params import ACCParams, ExternalParams, KKParams, RoadParams, TPACCParams
 from tpacc_gym.core.road import vehicles_due
 from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.scenario import Scenario
@@ -27,8 +28,38 @@ def scenarios(draw):
                   p_zero=draw(st.floats(0.0, 0.5)), p0_low=draw(probability),
                   p0_high=draw(probability), p2_low=draw(probability), p2_high=draw(probability),
                   v_free=draw(st.sampled_from([20.0, 30.0, 40.0])))
+    gain = st.floats(0.0, 10.0)
+    limit = st.floats(0.01, 10.0)
+    acc = ACCParams(k1=draw(gain), k2=draw(gain), tau_d=draw(st.floats(0.0, 10.0)),
+                    a_max=draw(limit), b_max=draw(limit))
+    tpacc = TPACCParams(k1=draw(gain), k2=draw(gain), k_dv=draw(gain),
+                        tau_p=draw(st.floats(0.0, 10.0)), tau_g=draw(st.floats(0.0, 10.0)),
+                        a_max=draw(limit), b_max=draw(limit))
     return Scenario(q_in=draw(st.floats(0.0, 3600.0)), q_on=draw(st.floats(0.0, 3600.0)),
+                    av_share=draw(st.sampled_from([0.0, 0.02, 0.5, 1.0])),
+                    av_share_on=draw(st.one_of(st.none(), probability)),
+                    av_model=draw(st.sampled_from(["acc", "tpacc", "external"])),
+                    acc=acc, tpacc=tpacc,
+                    external=ExternalParams(a_max=draw(limit), b_max=draw(limit)),
                     kk=kk, road=road, warmup=draw(st.sampled_from([0.0, 60.0])))
+
+
+def adversarial_controller(seed: int):
+    """Random and extreme requests: full throttle, full braking, alternating, uniform noise."""
+    rng = np.random.default_rng(seed)
+    mode = rng.integers(4)
+
+    def controller(obs):
+        n = obs.shape[0]
+        if mode == 0:
+            return np.full(n, 50.0)
+        if mode == 1:
+            return np.full(n, -50.0)
+        if mode == 2:
+            return np.where(rng.random(n) < 0.5, 20.0, -20.0)
+        return rng.uniform(-12.0, 12.0, n)
+
+    return controller
 
 
 def check_invariants(sim: BatchSimulator, b: int) -> None:
@@ -59,16 +90,35 @@ def check_invariants(sim: BatchSimulator, b: int) -> None:
     assert (np.array(due) - entered >= 0).all()
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(scenario=scenarios(), seed=st.integers(0, 2**32 - 1))
 def test_rollout_invariants(scenario, seed):
     sim = BatchSimulator(scenario, [realisation_rng(seed, 0), realisation_rng(seed, 1)],
                          duration=600)
     steps = np.random.default_rng(seed)
+    controller = adversarial_controller(seed)
     for _ in range(40):
-        sim.advance(int(steps.integers(1, 30)))
+        n = int(steps.integers(1, 30))
+        if scenario.av_model == "external":
+            for _ in range(n):
+                sim.control_step(controller)
+        else:
+            sim.advance(n)
         for b in range(2):
             check_invariants(sim, b)
+
+
+@pytest.mark.parametrize("model", ["acc", "tpacc"])
+@pytest.mark.parametrize("share", [0.02, 0.2, 1.0])
+def test_invariants_with_automated_vehicles_on_the_papers_road(model, share):
+    sim = BatchSimulator(Scenario(q_in=2000, q_on=700, av_share=share, av_model=model,
+                                  acc=ACCParams(k2=0.3)),
+                         [realisation_rng(5, 0)], duration=1200)
+    while int(sim.state.t[0]) < sim.total_steps:
+        sim.advance(50)
+        check_invariants(sim, 0)
+    vtypes = np.concatenate([lane_table(sim.state, 0, lane)[:, 3] for lane in (MAIN, RAMP)])
+    assert 0 < (vtypes > 0).sum() and (share < 1.0) == (vtypes == 0).any()
 
 
 def test_invariants_hold_in_a_long_congested_run():

@@ -92,3 +92,48 @@ def test_parity_at_the_papers_flows(seed):
     scenario = Scenario(q_in=2000, q_on=320)
     last = run_parity(scenario, seed=seed, steps=scenario.warmup_steps + 400, every=100)
     assert last["merges"] > 10
+
+
+def controllers_with_extremes(seed: int):
+    """Random requests including full throttle and full braking (m/s²)."""
+    rng = np.random.default_rng(seed)
+
+    def controller(obs):
+        a = rng.uniform(-4.0, 4.0, obs.shape[0])
+        a[rng.random(obs.shape[0]) < 0.2] = 9.0
+        a[rng.random(obs.shape[0]) < 0.2] = -9.0
+        return a
+
+    return controller
+
+
+@pytest.mark.parametrize("model", ["acc", "tpacc", "external"])
+def test_parity_with_automated_vehicles(model):
+    """Half of both inflows automated: same states, same observations of external vehicles."""
+    from tpacc_gym.core.params import ACCParams, TPACCParams
+
+    scenario = Scenario(q_in=2000, q_on=900, av_share=0.5, av_model=model, warmup=200,
+                        acc=ACCParams(k2=0.3), tpacc=TPACCParams(k_dv=0.3, k2=0.3))
+    fast = BatchSimulator(scenario, [realisation_rng(7, 0)], duration=1300)
+    ref = ReferenceSimulation(scenario, realisation_rng(7, 0))
+    requests = controllers_with_extremes(1)
+    for step in range(1500):
+        if model == "external":
+            obs, where = fast.external_observations()
+            ref_obs = ref.external_observations()
+            assert [int(w) for w in where[:, 3]] == [vid for vid, _, _ in ref_obs]
+            assert np.array_equal(obs, np.array([row for _, _, row in ref_obs]).reshape(
+                obs.shape)), f"observations differ at step {step}"
+            accel = requests(obs)
+            fast.set_external_accelerations(accel)
+            ref.set_external_accelerations(
+                {int(vid): float(a) for vid, a in zip(where[:, 3], accel, strict=True)})
+        fast.advance(1)
+        ref.step()
+        if step % 25 == 24:
+            assert_same_state(snapshot(fast, 0), ref.snapshot(), f"step {step + 1}")
+    last = ref.snapshot()
+    assert (last["main"][:, 3] > 0).sum() > 50
+    assert last["merges"] > 100
+    if model == "external":
+        assert last["capped"] > 0

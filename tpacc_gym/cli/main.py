@@ -72,15 +72,19 @@ def cmd_probability(args) -> int:
 def cmd_bench(args) -> int:
     from tpacc_gym.bench import bench_core
 
-    result = bench_core(batches=tuple(args.batch), steps=args.steps, repeats=args.repeats)
+    result = bench_core(batches=tuple(args.batch), steps=args.steps, repeats=args.repeats,
+                        av_share=args.av_share, av_model=args.av_model)
     if args.json:
         print(json.dumps(result))
-    else:
-        print(f"core benchmark, q_in=2000 q_on=320 veh/h, single core; commit "
-              f"{result['commit']}; {result['machine']}")
-        for b, rate in result["veh_updates_per_s"].items():
-            print(f"  batch {b:>4}: {rate / 1e6:8.2f} M vehicle-updates/s "
-                  f"(median of {args.repeats} x {args.steps} steps)")
+        return 0
+    print(f"core benchmark, q_in=2000 q_on=320 veh/h, single core; commit "
+          f"{result['commit']}; {result['machine']}")
+    av = result["automated"]
+    for b, rate in result["veh_updates_per_s"].items():
+        print(f"  batch {b:>4}: human only {rate / 1e6:7.2f} M vehicle-updates/s, "
+              f"{av['av_share']:.0%} {av['av_model']} {av['veh_updates_per_s'][b] / 1e6:7.2f} M/s "
+              f"(ratio {av['ratio_to_human_only'][b]:.2f}; medians of {args.repeats} x "
+              f"{args.steps} steps)")
     return 0
 
 
@@ -105,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--batch", type=int, nargs="+", default=[1, 64], help="batch sizes")
     b.add_argument("--steps", type=int, default=600, help="timed steps per repeat")
     b.add_argument("--repeats", type=int, default=5, help="repeats; the median is reported")
+    b.add_argument("--av-share", type=float, default=0.2,
+                   help="automated share of the second measurement (default 0.2)")
+    b.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench)
     return parser

@@ -3,7 +3,7 @@
 Imports nothing of gymnasium, matplotlib or torch.
 """
 
-from tpacc_gym.core.params import KKParams, RoadParams
+from tpacc_gym.core.params import ACCParams, ExternalParams, KKParams, RoadParams, TPACCParams
 from tpacc_gym.core.scenario import Scenario
 
-__all__ = ["KKParams", "RoadParams", "Scenario"]
+__all__ = ["ACCParams", "ExternalParams", "KKParams", "RoadParams", "Scenario", "TPACCParams"]

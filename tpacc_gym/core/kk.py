@@ -44,9 +44,10 @@ def safe_speed(g, v_l, b):
 
 
 @kernel
-def anticipated_leader_speed(v_safe_l, v_l, g_l, a):
-    """(A11) v_ℓ^(a) = max(0, min(v_ℓ^(safe), v_ℓ, g_ℓ/τ) − aτ), cm/s."""
-    m = min(v_safe_l, v_l, g_l) - a
+def anticipated_leader_speed(v_safe_l, v_l, g_l, drop):
+    """(A11) v_ℓ^(a) = max(0, min(v_ℓ^(safe), v_ℓ, g_ℓ/τ) − drop), cm/s; drop = aτ for a human
+    leader (docs/model.md: more for an automated one)."""
+    m = min(v_safe_l, v_l, g_l) - drop
     return m if m > 0 else 0
 
 

@@ -243,7 +243,7 @@ class ReferenceSimulation:
             if not any(veh.vtype == VTYPE_EXTERNAL for veh in vehicles):
                 continue
             inputs = self._lane_inputs(vehicles, is_ramp)
-            for veh, inp in zip(vehicles, inputs):
+            for veh, inp in zip(vehicles, inputs, strict=True):
                 if veh.vtype != VTYPE_EXTERNAL:
                     continue
                 v_leader = inp.v_l / 100.0
@@ -428,8 +428,19 @@ class ReferenceSimulation:
             else:
                 # Leader's own safe speed and gap (A11); the obstacle and a head vehicle: ∞.
                 lead_safe, lead_gap = (v_safes[i - 1], gaps[i - 1]) if i > 0 else (INF, INF)
-                # (A11) v_ℓ^(a) = max(0, min(v_ℓ^(safe), v_ℓ, g_ℓ) − a)
-                v_lead_a = max(0, min(lead_safe, v_lead, lead_gap) - p.a)
+                # (A11) v_ℓ^(a) = max(0, min(v_ℓ^(safe), v_ℓ, g_ℓ) − drop): drop = a behind a
+                # human; max(a, b_max of its type) behind an automated leader (docs/model.md,
+                # "Followers of automated vehicles"). The obstacle is a standing "human".
+                drop = p.a
+                if i > 0:
+                    lead_type = vehicles[i - 1].vtype
+                    if lead_type == 1:
+                        drop = max(p.a, p.acc_b_max)
+                    elif lead_type == 2:
+                        drop = max(p.a, p.tp_b_max)
+                    elif lead_type == 3:
+                        drop = max(p.a, p.ext_b_max)
+                v_lead_a = max(0, min(lead_safe, v_lead, lead_gap) - drop)
                 # (A7) v_s = min(v^(safe), g + v_ℓ^(a))
                 v_s = min(v_safes[i], g + v_lead_a)
             # Gap and speed ahead for the laws. The end-of-lane obstacle acts only through the
@@ -460,7 +471,7 @@ class ReferenceSimulation:
         for vehicles, is_ramp in ((self.main, False), (self.ramp, True)):
             v_free = self.p.v_free_on if is_ramp else self.p.v_free   # (A1)
             inputs = self._lane_inputs(vehicles, is_ramp)
-            for veh, inp in zip(vehicles, inputs):
+            for veh, inp in zip(vehicles, inputs, strict=True):
                 r1 = self.rng.random()
                 r = self.rng.random()
                 if veh.vtype == VTYPE_HUMAN:

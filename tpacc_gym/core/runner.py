@@ -205,5 +205,5 @@ def snapshot(sim: BatchSimulator, b: int) -> dict:
     return {
         "t": n, "main": lane_table(st, b, MAIN), "ramp": lane_table(st, b, RAMP),
         "entered": entered, "exited": int(st.exited[b]), "queued": due - entered,
-        "merges": int(st.merges[b]),
+        "merges": int(st.merges[b]), "capped": int(st.capped[b]),
     }

@@ -17,7 +17,14 @@ from tpacc_gym.core.acc_tpacc import automated_new_speed, grid_acceleration, law
 from tpacc_gym.core.kk import INF, anticipated_leader_speed, kk_new_speed, safe_speed
 from tpacc_gym.core.onramp import adaptation_target, apply_merges
 from tpacc_gym.core.road import remove_exited, try_enter, vehicles_due
-from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL, VTYPE_HUMAN
+from tpacc_gym.core.state import (
+    MAIN,
+    RAMP,
+    VTYPE_ACC,
+    VTYPE_EXTERNAL,
+    VTYPE_HUMAN,
+    VTYPE_TPACC,
+)
 
 
 class NoiseBuffers(NamedTuple):
@@ -91,6 +98,20 @@ def main_ahead_count(st, b, x):
 
 
 @kernel
+def leader_speed_drop(vtype_l, kp):
+    """Speed drop (cm/s per step) that (A11) anticipates for a leader of type vtype_l: aτ for a
+    human (MODEL_SPEC), max(aτ, b_max τ) for an automated or external leader, which can brake at
+    b_max (docs/model.md, "Followers of automated vehicles")."""
+    if vtype_l == VTYPE_HUMAN:
+        return kp.a
+    if vtype_l == VTYPE_ACC:
+        return max(kp.a, kp.acc_b_max)
+    if vtype_l == VTYPE_TPACC:
+        return max(kp.a, kp.tp_b_max)
+    return max(kp.a, kp.ext_b_max)
+
+
+@kernel
 def speed_inputs(st, b, lane, i, kp, g, v_safe_self, g_l, v_safe_l):
     """What vehicle i's speed update refers to: (g, v_ℓ, v_s) in cm and cm/s.
 
@@ -101,7 +122,8 @@ def speed_inputs(st, b, lane, i, kp, g, v_safe_self, g_l, v_safe_l):
     v_free = kp.v_free if lane == MAIN else kp.v_free_on
     if i > 0:
         v_l = st.v[b, lane, j - 1]
-        v_s = min(v_safe_self, g + anticipated_leader_speed(v_safe_l, v_l, g_l, kp.a))  # (A7)
+        drop = leader_speed_drop(st.vtype[b, lane, j - 1], kp)
+        v_s = min(v_safe_self, g + anticipated_leader_speed(v_safe_l, v_l, g_l, drop))  # (A7)
     elif lane == RAMP:
         v_s = min(v_safe_self, g + anticipated_leader_speed(INF, 0, INF, kp.a))
         g = INF
