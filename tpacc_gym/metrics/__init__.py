@@ -17,6 +17,12 @@ from tpacc_gym.metrics.probability import (
     proportion_interval,
     wilson_interval,
 )
+from tpacc_gym.metrics.string_stability import (
+    StringStabilityReport,
+    continuous_acc_gain,
+    linear_gain,
+    string_stability,
+)
 
 __all__ = [
     "DEFAULT_CRITERION",
@@ -29,5 +35,9 @@ __all__ = [
     "detector_series",
     "fit_logistic",
     "speed_map",
+    "StringStabilityReport",
+    "continuous_acc_gain",
+    "linear_gain",
+    "string_stability",
     "wilson_interval",
 ]

@@ -80,6 +80,33 @@ class StringStabilityReport:
         }
 
 
+def linear_gain(controller: str, params, omegas) -> np.ndarray:
+    """|H(e^{iω})| of the linearised discrete-time law (τ = 1 s), no grid, no safe speed.
+
+    ACC (C1)-(C3): v_{n+1} = v_n + K1 (g_n − τ_d v_n) + K2 (u_n − v_n), g_{n+1} = g_n + u_{n+1} −
+    v_{n+1} give H(z) = (K1 z + K2 (z − 1)) / ((z − c)(z − 1) + K1 z), c = 1 − K1 τ_d − K2.
+    TPACC inside its band: H(z) = K_Δv / (z − 1 + K_Δv) (MODEL_SPEC.md 4.4), never above 1.
+    """
+    z = np.exp(1j * np.asarray(omegas, float))
+    if controller == "acc":
+        c = 1.0 - params.k1 * params.tau_d - params.k2
+        h = (params.k1 * z + params.k2 * (z - 1.0)) / ((z - c) * (z - 1.0) + params.k1 * z)
+    elif controller == "tpacc":
+        h = params.k_dv / (z - 1.0 + params.k_dv)
+    else:
+        raise ValueError(f"linear_gain: controller = {controller!r} is not one of "
+                         f"['acc', 'tpacc']")
+    return np.abs(h)
+
+
+def continuous_acc_gain(params: ACCParams, omegas) -> np.ndarray:
+    """|G(iω)| of continuous-time linear ACC, G(s) = (K2 s + K1) / (s² + (K2 + K1 τ_d) s + K1);
+    string-stable iff K2 ≥ (2 − K1 τ_d²) / (2 τ_d) (MODEL_SPEC.md 4.4)."""
+    s = 1j * np.asarray(omegas, float)
+    k1, k2, td = params.k1, params.k2, params.tau_d
+    return np.abs((k2 * s + k1) / (s ** 2 + (k2 + k1 * td) * s + k1))
+
+
 def _sine_amplitude(v: np.ndarray, omega: float, t: np.ndarray) -> float:
     """Amplitude of the ω component of v(t) by least squares (constant, cos, sin)."""
     basis = np.stack([np.ones_like(t), np.cos(omega * t), np.sin(omega * t)], axis=1)

@@ -11,8 +11,10 @@ from pathlib import Path
 
 from tpacc_gym.plots.breakdown_curve import plot_breakdown_curve
 from tpacc_gym.plots.time_space import plot_speed_map
+from tpacc_gym.plots.trajectories import plot_fragments, speed_limits
 
-__all__ = ["plot_breakdown_curve", "plot_speed_map", "save_figure"]
+__all__ = ["plot_breakdown_curve", "plot_fragments", "plot_speed_map", "save_figure",
+           "speed_limits"]
 
 
 def save_figure(fig, path, *, dpi: int = 150) -> Path:

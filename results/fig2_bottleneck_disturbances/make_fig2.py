@@ -1,0 +1,166 @@
+"""Seed paper Fig. 2: speed disturbances at the on-ramp in stable free flow of 100 % automated
+vehicles, classical ACC vs TPACC, K2 = K_Δv = 0.6 s⁻¹ (other parameters as in Fig. 1),
+q_in = 2002.6, q_on = 320 veh/h.
+
+    python results/fig2_bottleneck_disturbances/make_fig2.py              # data, figures, table
+    python results/fig2_bottleneck_disturbances/make_fig2.py --plot-only  # figures from data
+
+Writes into --out (default: this folder): runs.npz (speed maps; trajectories near the merge
+from 9 to 15 min), drops.json,
+table.md, fig2_speed_maps.png, fig2_fragments.png, meta.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tpacc_gym as tg
+from tpacc_gym.bench import git_commit, machine_info
+from tpacc_gym.metrics.disturbances import merge_neighbourhood, merge_speed_drops, minimum_speed
+from tpacc_gym.plots import plot_fragments, plot_speed_map, save_figure, speed_limits
+
+HERE = Path(__file__).resolve().parent
+Q_IN, Q_ON, GAIN = 2002.6, 320.0, 0.6
+ROAD = tg.RoadParams()
+# The stretch whose passage is scored: 500 m upstream of the merging region to 500 m beyond it.
+WINDOW = (ROAD.x_on - 500.0, ROAD.x_on + ROAD.merge_length + 500.0)
+FRAGMENT_AFTER_S = 600.0              # first merge after this observation time is shown
+FRAGMENT_S = 90.0                     # length of the trajectory fragments
+MODELS = {
+    "acc": ("ACC, K2 = 0.6", tg.ACCParams(k2=GAIN)),
+    "tpacc": ("TPACC, K_dv = K2 = 0.6", tg.TPACCParams(k_dv=GAIN, k2=GAIN)),
+}
+
+
+def scenario(model: str) -> tg.Scenario:
+    params = MODELS[model][1]
+    kw = {"acc": params} if model == "acc" else {"tpacc": params}
+    return tg.Scenario(q_in=Q_IN, q_on=Q_ON, av_share=1.0, av_model=model, **kw)
+
+
+def simulate(duration: int, out: Path) -> None:
+    """Both runs with trajectories; writes runs.npz and drops.json."""
+    arrays, drops = {}, {}
+    for model in MODELS:
+        r = tg.simulate(scenario(model), duration=duration, seed=0, trajectories=True,
+                        progress=False)
+        arrays[f"{model}_speed_map"] = r.speed_map
+        arrays["map_times"], arrays["map_positions"] = r.map_times, r.map_positions
+        tr = r.trajectories
+        keep = ((tr["t"] >= FRAGMENT_AFTER_S - 60) & (tr["t"] <= FRAGMENT_AFTER_S + 300)
+                & (np.abs(tr["x"] - ROAD.x_on) < 2000.0))       # what the fragments need
+        for key, col in tr.items():
+            arrays[f"{model}_traj_{key}"] = col[keep]
+        md = merge_speed_drops(r.trajectories, *WINDOW)
+        drops[model] = {
+            "vehicles": int(md.vid.size), "merged": int(md.merged.sum()),
+            "largest_drop_mps": round(md.largest_drop, 3),
+            "largest_drop_merged_mps": round(float(md.drop[md.merged].max()), 3),
+            "largest_drop_main_mps": round(float(md.drop[~md.merged].max()), 3),
+            "mean_drop_main_mps": round(float(md.drop[~md.merged].mean()), 4),
+            "min_speed_main_mps": round(float(md.v_min.min()), 3),
+            "min_map_speed_upstream_mps": round(minimum_speed(
+                r.speed_map, r.map_positions, ROAD.x_on - 5000.0, ROAD.x_on), 3),
+        }
+    np.savez_compressed(out / "runs.npz", **arrays)
+    (out / "drops.json").write_text(json.dumps(drops, indent=2) + "\n")
+
+
+def table(out: Path) -> str:
+    drops = json.loads((out / "drops.json").read_text())
+    a, t = drops["acc"], drops["tpacc"]
+    rows = [
+        ("main-road vehicles scored in the stretch (of them merged)",
+         f"{a['vehicles']} ({a['merged']})", f"{t['vehicles']} ({t['merged']})"),
+        ("largest speed drop while passing the merge (m/s)",
+         f"{a['largest_drop_mps']:.2f}", f"{t['largest_drop_mps']:.2f}"),
+        ("  of vehicles that came from the on-ramp", f"{a['largest_drop_merged_mps']:.2f}",
+         f"{t['largest_drop_merged_mps']:.2f}"),
+        ("  of vehicles that were on the main road", f"{a['largest_drop_main_mps']:.2f}",
+         f"{t['largest_drop_main_mps']:.2f}"),
+        ("mean drop of main-road vehicles (m/s)", f"{a['mean_drop_main_mps']:.3f}",
+         f"{t['mean_drop_main_mps']:.3f}"),
+        ("lowest speed on the main road in the stretch (m/s)",
+         f"{a['min_speed_main_mps']:.2f}", f"{t['min_speed_main_mps']:.2f}"),
+        ("lowest map speed upstream, x_on − 5 km .. x_on (m/s)",
+         f"{a['min_map_speed_upstream_mps']:.2f}", f"{t['min_map_speed_upstream_mps']:.2f}"),
+    ]
+    ratio = a["largest_drop_mps"] / max(t["largest_drop_mps"], 1e-9)
+    lines = [f"| | {MODELS['acc'][0]} | {MODELS['tpacc'][0]} |", "|---|---|---|"]
+    lines += [f"| {n} | {x} | {y} |" for n, x, y in rows]
+    lines.append(f"\nLargest drop ACC / TPACC = {ratio:.1f}. The stretch scored is "
+                 f"{WINDOW[0] / 1000:g}–{WINDOW[1] / 1000:g} km (the merging region ± 500 m); a "
+                 "drop is a vehicle's speed on entering it (on the main road) minus its lowest "
+                 "speed in it.")
+    return "\n".join(lines) + "\n"
+
+
+def _traj(d, model: str) -> dict:
+    return {k: d[f"{model}_traj_{k}"] for k in ("t", "vid", "lane", "x", "v", "vtype")}
+
+
+def plot(out: Path) -> None:
+    """Figures from the data files only."""
+    from matplotlib.figure import Figure
+
+    d = np.load(out / "runs.npz")
+    fig = Figure(figsize=(16, 4.5), layout="constrained")
+    axes = fig.subplots(1, 3)
+    for ax, (model, vmin) in zip(axes, (("acc", 0.0), ("tpacc", 0.0)), strict=False):
+        plot_speed_map(d[f"{model}_speed_map"], d["map_times"], d["map_positions"], ax=ax,
+                       title=MODELS[model][0], x_on_m=ROAD.x_on,
+                       merge_end_m=ROAD.x_on + ROAD.merge_length, vmin=vmin)
+        ax.set_ylim(8, 12)
+    plot_speed_map(d["tpacc_speed_map"], d["map_times"], d["map_positions"], ax=axes[2],
+                   title="TPACC, finer speed scale", x_on_m=ROAD.x_on,
+                   merge_end_m=ROAD.x_on + ROAD.merge_length, vmin=28.0, vmax=30.0)
+    axes[2].set_ylim(8, 12)
+    save_figure(fig, out / "fig2_speed_maps.png")
+
+    fig = Figure(figsize=(15, 7), layout="constrained")
+    grid = fig.subplots(2, 3, sharex="col")
+    for col, model in enumerate(("acc", "tpacc", "tpacc")):
+        traj = _traj(d, model)
+        vids = merge_neighbourhood(traj, FRAGMENT_AFTER_S, n_followers=3)
+        t_m = traj["t"][(traj["vid"] == vids[1]) & (traj["lane"] == 0)].min()
+        sel = np.isin(traj["vid"], vids) & (np.abs(traj["t"] - t_m) < FRAGMENT_S / 2)
+        v_range = None if col < 2 else speed_limits(traj["v"][sel & (traj["lane"] == 0)])
+        plot_fragments(traj, vids, t_m - FRAGMENT_S / 3, t_m + 2 * FRAGMENT_S / 3,
+                       ax_x=grid[0, col], ax_v=grid[1, col],
+                       labels=["1 (leader)", "2 (merging)", "3", "4", "5"],
+                       x_on_m=ROAD.x_on, merge_end_m=ROAD.x_on + ROAD.merge_length,
+                       v_range=(15.0, 30.5) if col < 2 else v_range)
+        grid[0, col].set_title(MODELS[model][0] + (" (finer scale)" if col == 2 else ""))
+    save_figure(fig, out / "fig2_fragments.png")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--duration", type=int, default=1800, help="T_ob, s")
+    parser.add_argument("--out", type=Path, default=HERE)
+    parser.add_argument("--plot-only", action="store_true")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if not args.plot_only:
+        simulate(args.duration, args.out)
+        meta = {"command": "python results/fig2_bottleneck_disturbances/make_fig2.py"
+                + ("" if args.duration == 1800 else f" --duration {args.duration}"),
+                "runtime_s": round(time.perf_counter() - t0, 1), "commit": git_commit(),
+                "machine": machine_info()}
+        (args.out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    text = table(args.out)
+    (args.out / "table.md").write_text(text)
+    plot(args.out)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,99 @@
+"""Speed disturbances at the bottleneck (seed paper Figs. 1-2): minimum speeds, moving jams,
+the speed drops of vehicles passing the merge. Pure numpy on `SimResult` arrays (m, s, m/s).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+def minimum_speed(speed_map_mps: np.ndarray, map_positions_m: np.ndarray, x_from_m: float,
+                  x_to_m: float) -> float:
+    """Lowest cell speed (m/s) of a speed map (T, X) in the road stretch [x_from, x_to) m."""
+    cols = (map_positions_m >= x_from_m) & (map_positions_m < x_to_m)
+    if not cols.any():
+        raise ValueError(f"minimum_speed: no map bin in [{x_from_m}, {x_to_m}) m")
+    with np.errstate(all="ignore"):
+        return float(np.nanmin(speed_map_mps[:, cols]))
+
+
+def count_dips(series_mps: np.ndarray, threshold_mps: float) -> int:
+    """Number of separate episodes of a time series (m/s) below `threshold_mps` (NaN = not)."""
+    below = np.nan_to_num(np.asarray(series_mps, float), nan=np.inf) < threshold_mps
+    starts = below & ~np.concatenate([[False], below[:-1]])
+    return int(starts.sum())
+
+
+def moving_jams(speed_map_mps: np.ndarray, map_positions_m: np.ndarray, x_m: float,
+                threshold_mps: float) -> int:
+    """Low-speed episodes passing location x_m (m): the map column holding x_m, `count_dips`."""
+    k = int(np.searchsorted(map_positions_m, x_m, side="right") - 1)
+    if k < 0:
+        raise ValueError(f"moving_jams: x_m = {x_m} m is upstream of the map")
+    return count_dips(speed_map_mps[:, k], threshold_mps)
+
+
+@dataclasses.dataclass(frozen=True)
+class MergeDrops:
+    """Per vehicle that drove the main road through [x_from, x_to] m: id, whether it came from
+    the on-ramp, its speed when it entered that stretch on the main road, its lowest speed there
+    (m/s) and the drop = entry speed − lowest speed."""
+
+    vid: np.ndarray
+    merged: np.ndarray
+    v_entry: np.ndarray
+    v_min: np.ndarray
+    drop: np.ndarray
+
+    @property
+    def largest_drop(self) -> float:
+        return float(self.drop.max()) if self.drop.size else 0.0
+
+
+def merge_speed_drops(trajectories: dict, x_from_m: float, x_to_m: float) -> MergeDrops:
+    """Speed drops of main-road vehicles around the merge from `SimResult.trajectories`.
+
+    Merged vehicles enter the stretch when they appear on the main road (their entry speed is
+    the merging speed v̂); vehicles already inside at the start of the record are skipped.
+    """
+    t, vid, lane = trajectories["t"], trajectories["vid"], trajectories["lane"]
+    x, v = trajectories["x"], trajectories["v"]
+    order = np.lexsort((t, vid))
+    t, vid, lane, x, v = t[order], vid[order], lane[order], x[order], v[order]
+    inside = (lane == 0) & (x >= x_from_m) & (x <= x_to_m)
+    rows = []
+    bounds = np.flatnonzero(np.diff(vid)) + 1
+    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, vid.size], strict=True):
+        sel = inside[lo:hi]
+        if not sel.any():
+            continue
+        first = lo + int(np.argmax(sel))
+        came_from_ramp = bool((lane[lo:first] == 1).any())
+        if first == lo and not came_from_ramp and x[first] > x_from_m + 40.0:
+            continue                              # already inside when recording started
+        v_in = v[lo:hi][sel]
+        rows.append((vid[lo], came_from_ramp, v[first], v_in.min()))
+    if not rows:
+        empty = np.zeros(0)
+        return MergeDrops(empty.astype(int), empty.astype(bool), empty, empty, empty)
+    ids, merged, v_entry, v_min = (np.array(c) for c in zip(*rows, strict=True))
+    return MergeDrops(ids, merged, v_entry, v_min, v_entry - v_min)
+
+
+def merge_neighbourhood(trajectories: dict, after_s: float, n_followers: int = 3) -> list[int]:
+    """Ids [main-road leader, merging vehicle, its followers...] of the first merge after
+    `after_s` s (as in the seed paper's Fig. 2 b, e): order on the main road right after it."""
+    t, vid, lane, x = (trajectories[k] for k in ("t", "vid", "lane", "x"))
+    on_ramp = set(vid[lane == 1].tolist())
+    main = lane == 0
+    for tm in np.unique(t[main & (t >= after_s)]):
+        now = main & (t == tm)
+        ids = vid[now][np.argsort(-x[now])]
+        before = set(vid[(t == tm - 1) & main].tolist())
+        for k, v_id in enumerate(ids):
+            if v_id in on_ramp and v_id not in before and 0 < k < len(ids) - n_followers:
+                return [int(i) for i in ids[k - 1: k + 1 + n_followers]]
+    raise ValueError(f"merge_neighbourhood: no merge after {after_s} s with {n_followers} "
+                     f"followers in the record")
