@@ -23,3 +23,22 @@ def test_kk_human_script_writes_data_and_figures(tmp_path):
     replot = subprocess.run([sys.executable, str(script), "--plot-only", "--out", str(tmp_path)],
                             capture_output=True, text=True, timeout=600)
     assert replot.returncode == 0, replot.stderr
+
+
+def test_fig1_and_fig2_scripts(tmp_path):
+    for name, script, files in (
+        ("fig1", "fig1_string_instability/make_fig1.py",
+         ("maps.npz", "string_stability.json", "table.md", "fig1_speed_maps.png",
+          "fig1_gain.png", "meta.json")),
+        ("fig2", "fig2_bottleneck_disturbances/make_fig2.py",
+         ("runs.npz", "drops.json", "table.md", "fig2_speed_maps.png", "fig2_fragments.png",
+          "meta.json")),
+    ):
+        out = tmp_path / name
+        run = subprocess.run([sys.executable, str(ROOT / "results" / script), "--duration",
+                              "900", "--out", str(out)], capture_output=True, text=True,
+                             timeout=600)
+        assert run.returncode == 0, run.stderr
+        for f in files:
+            assert (out / f).stat().st_size > 0, (name, f)
+        assert "|---|" in (out / "table.md").read_text()

@@ -159,17 +159,28 @@ class _Platoons:
                 self.sim.place_vehicle(b, MAIN, x0 - i * (d + v0 * time_gap), v0, vtype)
         self.n = n_vehicles + 1
 
+    def _column(self, values: np.ndarray) -> np.ndarray:
+        st = self.sim.state
+        idx = st.head[:, MAIN][:, None] + np.arange(self.n)[None, :]
+        return np.take_along_axis(values[:, MAIN, :], idx, axis=1) / 100.0
+
     def speeds(self) -> np.ndarray:
         """(B, N+1) speeds in m/s, leader first."""
-        st = self.sim.state
-        h = st.head[:, MAIN]
-        idx = h[:, None] + np.arange(self.n)[None, :]
-        return np.take_along_axis(st.v[:, MAIN, :], idx, axis=1) / 100.0
+        return self._column(self.sim.state.v)
+
+    def time_gaps(self) -> np.ndarray:
+        """(B, N) net time headways g / v of the followers, s."""
+        x = self._column(self.sim.state.x)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (x[:, :-1] - x[:, 1:] - self.sim.kp.d / 100.0) / self.speeds()[:, 1:]
 
     def run(self, script: np.ndarray, follower: Callable | None) -> np.ndarray:
-        """Drive the leaders through script (T+1, B) m/s; returns speeds (T+1, B, N+1)."""
+        """Drive the leaders through script (T+1, B) m/s; returns speeds (T+1, B, N+1) and
+        keeps the followers' time headways in `self.headways` (T+1, B, N)."""
         out = np.empty((script.shape[0],) + (script.shape[1], self.n))
+        self.headways = np.empty((script.shape[0], script.shape[1], self.n - 1))
         out[0] = self.speeds()
+        self.headways[0] = self.time_gaps()
         for k in range(script.shape[0] - 1):
             obs, where = self.sim.external_observations()
             leader = where[:, 1] == MAIN
@@ -182,6 +193,7 @@ class _Platoons:
             self.sim.set_external_accelerations(accel)
             self.sim.advance(1)
             out[k + 1] = self.speeds()
+            self.headways[k + 1] = self.time_gaps()
         return out
 
 
@@ -238,6 +250,12 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     gain_per_omega = np.array([np.nanmax(r) if np.isfinite(r).any() else 0.0 for r in ratios])
     gain = float(gain_per_omega.max())
     capped = int(platoons.sim.state.capped.sum())
+    headway = platoons.headways[SETTLE_S:]
+    settings["time_gap_range_s"] = [round(float(np.nanmin(headway)), 3),
+                                    round(float(np.nanmax(headway)), 3)]
+    if "tpacc" in kwargs:                   # share of follower-steps outside TPACC's band
+        settings["outside_band_share"] = round(float(np.mean(
+            headway > kwargs["tpacc"].tau_g)), 4)
 
     # --- braking pulse ----------------------------------------------------------------------
     down = (pulse_speed - pulse_low) / pulse_decel
