@@ -36,20 +36,26 @@ def _timed_updates(sim: BatchSimulator, n_steps: int) -> tuple[float, float]:
     return updates, elapsed
 
 
-def _rates(scenario: Scenario, batches, steps: int, repeats: int, seed: int):
-    """Median vehicle-updates per second per batch size, and all samples."""
-    rates: dict[str, float] = {}
-    samples: dict[str, list[float]] = {}
+def _interleaved_rates(scenarios, batches, steps: int, repeats: int, seed: int):
+    """Median vehicle-updates per second per scenario and batch size, and all samples. The
+    scenarios' timings alternate within each repeat, so they see the same machine noise."""
+    rates = [{} for _ in scenarios]
+    samples = [{} for _ in scenarios]
     for batch in batches:
-        sim = BatchSimulator(scenario, [realisation_rng(seed, i) for i in range(batch)],
-                             duration=steps * repeats)
-        sim.advance(scenario.warmup_steps)          # compiles, fills the road; not timed
-        runs = []
+        sims = []
+        for sc in scenarios:
+            sim = BatchSimulator(sc, [realisation_rng(seed, i) for i in range(batch)],
+                                 duration=steps * repeats)
+            sim.advance(sc.warmup_steps)            # compiles, fills the road; not timed
+            sims.append(sim)
+        runs = [[] for _ in scenarios]
         for _ in range(repeats):
-            updates, seconds = _timed_updates(sim, steps)
-            runs.append(updates / seconds)
-        rates[str(batch)] = round(statistics.median(runs))
-        samples[str(batch)] = [round(r) for r in runs]
+            for k, sim in enumerate(sims):
+                updates, seconds = _timed_updates(sim, steps)
+                runs[k].append(updates / seconds)
+        for k in range(len(scenarios)):
+            rates[k][str(batch)] = round(statistics.median(runs[k]))
+            samples[k][str(batch)] = [round(r) for r in runs[k]]
     return rates, samples
 
 
@@ -59,8 +65,8 @@ def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 
     `av_share` automated vehicles of `av_model` (timed alternately in one run), with the ratio."""
     human = Scenario(q_in=2000.0, q_on=320.0)
     mixed = dataclasses.replace(human, av_share=av_share, av_model=av_model)
-    rates, samples = _rates(human, batches, steps, repeats, seed)
-    rates_av, samples_av = _rates(mixed, batches, steps, repeats, seed)
+    (rates, rates_av), (samples, samples_av) = _interleaved_rates(
+        (human, mixed), batches, steps, repeats, seed)
     return {
         "benchmark": "core",
         "scenario": {"q_in": human.q_in, "q_on": human.q_on},

@@ -79,7 +79,7 @@ def test_observation_rows_name_every_column_and_match_the_state():
             assert row[G] == (st.x[b, lane, slot - 1] - st.x[b, lane, slot] - kp.d) / 100.0
             assert row[VL] == st.v[b, lane, slot - 1] / 100.0
             assert row[OBS_INDEX["v_leader_lag1"]] == st.v_hist[
-                b, lane, slot - 1, (st.t[b] - 1) % st.v_hist.shape[3]] / 100.0
+                b, lane, (st.t[b] - 1) % st.v_hist.shape[2], slot - 1] / 100.0
         assert row[OBS_INDEX["v_safe"]] >= 0
 
 

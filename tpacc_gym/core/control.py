@@ -79,11 +79,11 @@ def write_observation(st, b, lane, i, kp, row):
     row[7] = (x_o - x) / 100.0 if found else 0.0
     row[8] = v_o / 100.0 if found else 0.0
     row[9] = 1.0 if found else 0.0
-    hist = st.v_hist.shape[3]
+    hist = st.v_hist.shape[2]
     t = st.t[b]
     for k in range(1, hist):
         if i > 0:
-            row[9 + k] = st.v_hist[b, lane, j - 1, (t - k) % hist] / 100.0
+            row[9 + k] = st.v_hist[b, lane, (t - k) % hist, j - 1] / 100.0
         else:
             row[9 + k] = row[2]        # no leader (or the standing obstacle): v_leader
 

@@ -21,8 +21,8 @@ def copy_vehicle(st, b, lane_from, slot_from, lane_to, slot_to):
     st.vtype[b, lane_to, slot_to] = st.vtype[b, lane_from, slot_from]
     st.vid[b, lane_to, slot_to] = st.vid[b, lane_from, slot_from]
     st.a_ext[b, lane_to, slot_to] = st.a_ext[b, lane_from, slot_from]
-    for k in range(st.v_hist.shape[3]):
-        st.v_hist[b, lane_to, slot_to, k] = st.v_hist[b, lane_from, slot_from, k]
+    for k in range(st.v_hist.shape[2]):
+        st.v_hist[b, lane_to, k, slot_to] = st.v_hist[b, lane_from, k, slot_from]
 
 
 @kernel
@@ -104,7 +104,7 @@ def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, av_type, next
     st.vtype[b, lane, slot] = av_type if u < share else VTYPE_HUMAN
     st.vid[b, lane, slot] = next_id
     st.a_ext[b, lane, slot] = 0.0
-    for k in range(st.v_hist.shape[3]):
-        st.v_hist[b, lane, slot, k] = v_new
+    for k in range(st.v_hist.shape[2]):
+        st.v_hist[b, lane, k, slot] = v_new
     st.entered[b, lane] += 1
     return 1

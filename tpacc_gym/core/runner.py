@@ -172,7 +172,7 @@ class BatchSimulator:
         slot = open_slot(st, b, lane, c)
         st.x[b, lane, slot] = st.x_prev[b, lane, slot] = x
         st.v[b, lane, slot] = v
-        st.v_hist[b, lane, slot, :] = v
+        st.v_hist[b, lane, :, slot] = v
         st.s[b, lane, slot] = 0
         st.vtype[b, lane, slot] = vtype
         st.vid[b, lane, slot] = vid

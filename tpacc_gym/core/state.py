@@ -39,7 +39,7 @@ class TrafficState(NamedTuple):
     vtype: np.ndarray    # (B, 2, cap) int64, vehicle type VTYPE_*
     vid: np.ndarray      # (B, 2, cap) int64, vehicle id, unique per realisation
     a_ext: np.ndarray    # (B, 2, cap) float64, requested acceleration of external vehicles, m/s²
-    v_hist: np.ndarray   # (B, 2, cap, H) int64, own speed at step t in [.., t % H], cm/s
+    v_hist: np.ndarray   # (B, 2, H, cap) int64, own speed at step t in [.., t % H, ..], cm/s
     head: np.ndarray     # (B, 2) int64, first occupied slot per lane
     count: np.ndarray    # (B, 2) int64, vehicles per lane
     t: np.ndarray        # (B,) int64, steps done (s since the start of the run)
@@ -61,7 +61,7 @@ def allocate_state(batch: int, capacity: int) -> TrafficState:
         x=np.zeros(per_vehicle, np.int64), v=np.zeros(per_vehicle, np.int64),
         x_prev=np.zeros(per_vehicle, np.int64), s=np.zeros(per_vehicle, np.int64),
         vtype=np.zeros(per_vehicle, np.int64), vid=np.full(per_vehicle, -1, np.int64),
-        a_ext=np.zeros(per_vehicle), v_hist=np.zeros(per_vehicle + (HISTORY_STEPS,), np.int64),
+        a_ext=np.zeros(per_vehicle), v_hist=np.zeros((batch, N_LANES, HISTORY_STEPS, capacity), np.int64),
         head=np.zeros((batch, N_LANES), np.int64), count=np.zeros((batch, N_LANES), np.int64),
         t=np.zeros(batch, np.int64), entered=np.zeros((batch, N_LANES), np.int64),
         exited=np.zeros(batch, np.int64), merges=np.zeros(batch, np.int64),

@@ -131,11 +131,12 @@ def speed_inputs(st, b, lane, i, kp, g, v_safe_self, g_l, v_safe_l):
     else:
         v_l = v_free
         v_s = INF
-    x = st.x[b, lane, j]
-    if lane == RAMP and kp.x_on <= x <= kp.merge_end:                  # (B1)
-        p = main_ahead_count(st, b, x)
-        plus = st.head[b, MAIN] + max(p - 1, 0)
-        g, v_l = adaptation_target(st.x[b, MAIN, plus], st.v[b, MAIN, plus], p > 0, x, kp)
+    if lane == RAMP:
+        x = st.x[b, lane, j]
+        if kp.x_on <= x <= kp.merge_end:                                 # (B1)
+            p = main_ahead_count(st, b, x)
+            plus = st.head[b, MAIN] + max(p - 1, 0)
+            g, v_l = adaptation_target(st.x[b, MAIN, plus], st.v[b, MAIN, plus], p > 0, x, kp)
     return g, v_l, v_s
 
 
@@ -186,7 +187,7 @@ def move_lane(st, b, lane, kp, rec, v_new, s_new, t_ob):
     tbin = t_ob // rec.map_dt if rec.map_dt > 0 else 0
     map_on = lane == MAIN and t_ob >= 0 and tbin < rec.map_count.shape[1]
     traj_on = b == 0 and t_ob >= 0 and rec.traj.shape[0] > 0
-    hist = (st.t[b] + 1) % st.v_hist.shape[3]
+    hist = (st.t[b] + 1) % st.v_hist.shape[2]
     for i in range(st.count[b, lane]):
         j = h + i
         x_old = st.x[b, lane, j]
@@ -196,7 +197,7 @@ def move_lane(st, b, lane, kp, rec, v_new, s_new, t_ob):
         st.x[b, lane, j] = x_new
         st.v[b, lane, j] = vn
         st.s[b, lane, j] = s_new[lane, i]
-        st.v_hist[b, lane, j, hist] = vn
+        st.v_hist[b, lane, hist, j] = vn
         if det_on:
             record_detectors(rec, b, minute, x_old, x_new, vn)
         if map_on and x_new <= kp.length:
