@@ -74,8 +74,10 @@ def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 
         "veh_updates_per_s": rates, "samples": samples,
         "automated": {"av_share": av_share, "av_model": av_model,
                       "veh_updates_per_s": rates_av, "samples": samples_av,
-                      "ratio_to_human_only": {b: round(rates_av[b] / rates[b], 3)
-                                              for b in rates}},
+                      # median of the ratios of timings taken back to back (paired noise)
+                      "ratio_to_human_only": {b: round(statistics.median(
+                          a / h for a, h in zip(samples_av[b], samples[b], strict=True)), 3)
+                          for b in rates}},
         "machine": machine_info(), "commit": git_commit(),
     }
 
