@@ -14,6 +14,8 @@ import statistics
 import subprocess
 import time
 
+import numpy as np
+
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import CHUNK_STEPS, BatchSimulator
 from tpacc_gym.core.scenario import Scenario
@@ -80,6 +82,26 @@ def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 
                           for b in rates}},
         "machine": machine_info(), "commit": git_commit(),
     }
+
+
+def bench_sweep(flows: int = 10, runs: int = 100, duration: int = 1800,
+                workers: int | None = None) -> dict:
+    """Wall time (s) of one full P(B) curve on the local backend, into a fresh folder."""
+    import tempfile
+
+    from tpacc_gym.experiments import Curve, SweepSpec, run_sweep
+
+    q_on = tuple(float(q) for q in np.linspace(250.0, 400.0, flows))
+    spec = SweepSpec(curves=(Curve("bench", Scenario(q_in=2000.0), "q_on", q_on),), runs=runs,
+                     duration=duration)
+    workers = workers or os.cpu_count() or 1
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run_sweep(spec, tmp, workers=workers, progress=False)
+        wall = time.perf_counter() - t0
+    return {"benchmark": "sweep", "flows": flows, "runs": runs, "duration_s": duration,
+            "workers": workers, "curve_wall_s": round(wall, 2), "machine": machine_info(),
+            "commit": git_commit()}
 
 
 def machine_info() -> str:

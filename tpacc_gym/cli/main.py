@@ -88,6 +88,60 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _sweep_spec(args):
+    from tpacc_gym.core.params import ACCParams, TPACCParams
+    from tpacc_gym.experiments import Curve, SweepSpec, spec_from_json
+
+    if args.spec:
+        return spec_from_json(open(args.spec).read())
+    if not args.flows:
+        raise ValueError("sweep: --flows is empty; give the flows (veh/h) of the varied axis, "
+                         "or --spec FILE")
+    acc = ACCParams(k2=args.k2, tau_d=args.tau_d)
+    tpacc = TPACCParams(k2=args.k2, k_dv=args.k_dv)
+    base = Scenario(q_in=args.q_in, q_on=args.q_on, av_share=args.av_share,
+                    av_model=args.av_model, acc=acc, tpacc=tpacc)
+    curve = Curve(label=args.label, base=base, axis=args.axis, flows=tuple(args.flows))
+    return SweepSpec(curves=(curve,), runs=args.runs, duration=args.duration, seed=args.seed,
+                     chunk=args.chunk)
+
+
+def cmd_sweep(args) -> int:
+    from tpacc_gym.experiments import run_sweep
+
+    spec = _sweep_spec(args)
+    result = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
+                       address=args.address, progress=None if not args.json else False)
+    if args.json:
+        print(json.dumps({"out": str(result.out), "ran": result.ran, "fits": result.fits,
+                          "summary": result.summary}, default=str))
+        return 0
+    print(f"sweep in {result.out}: {result.ran} realisations run now, "
+          f"{len(result.runs)} in all")
+    for s in result.summary:
+        print(f"  {s['curve']:>12} q_sum={s['q_sum']:7.1f}  P(B) = {s['p']:.2f} "
+              f"[{s['low']:.2f}, {s['high']:.2f}]  ({s['breakdowns']}/{s['runs']})")
+    for f in result.fits:
+        print(f"  {f['curve']:>12} fit: q_P = {f['q_p']:.1f} veh/h, beta = {f['beta']:.4f} h/veh"
+              f"{'' if f['converged'] else ' (not converged)'}")
+    print(f"tables: {result.out}/runs.csv, summary.csv, fits.csv")
+    return 0
+
+
+def cmd_bench_sweep(args) -> int:
+    from tpacc_gym.bench import bench_sweep
+
+    result = bench_sweep(flows=args.flows, runs=args.runs, duration=args.duration,
+                         workers=args.workers)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"sweep benchmark: one curve of {result['flows']} flows x {result['runs']} runs x "
+              f"{result['duration_s']} s, {result['workers']} workers: {result['curve_wall_s']:.1f}"
+              f" s wall; commit {result['commit']}; {result['machine']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tpacc-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -102,6 +156,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=100, help="realisations (default 100)")
     p.set_defaults(func=cmd_probability)
 
+    p = sub.add_parser("sweep", help="P(B) against q_sum: resumable, local processes or Ray")
+    p.add_argument("--label", default="curve", help="name of the curve (default 'curve')")
+    p.add_argument("--axis", choices=["q_on", "q_in"], default="q_on",
+                   help="the flow that is varied (default q_on)")
+    p.add_argument("--flows", type=float, nargs="*", default=[],
+                   help="values of the varied flow, veh/h")
+    p.add_argument("--q-in", type=float, default=2000.0, help="main inflow when not varied")
+    p.add_argument("--q-on", type=float, default=320.0, help="on-ramp inflow when not varied")
+    p.add_argument("--av-share", type=float, default=0.0, help="automated share [0, 1]")
+    p.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc")
+    p.add_argument("--k2", type=float, default=0.6, help="ACC/TPACC K2, 1/s")
+    p.add_argument("--k-dv", type=float, default=0.6, help="TPACC K_dv, 1/s")
+    p.add_argument("--tau-d", type=float, default=1.3, help="ACC desired time headway, s")
+    p.add_argument("--runs", type=int, default=100, help="realisations per flow (default 100)")
+    p.add_argument("--duration", type=int, default=1800, help="T_ob, s (default 1800)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--chunk", type=int, default=25, help="realisations per task")
+    p.add_argument("--spec", help="a sweep spec JSON file (SweepSpec.to_json) instead")
+    p.add_argument("--out", required=True, help="output folder (resumed if it exists)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_sweep)
+
     p = sub.add_parser("bench", help="benchmarks (print figures; record them in "
                                      "results/benchmarks.md)")
     bsub = p.add_subparsers(dest="target", required=True)
@@ -114,6 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench)
+    b = bsub.add_parser("sweep", help="wall time of one full P(B) curve, local backend")
+    b.add_argument("--flows", type=int, default=10)
+    b.add_argument("--runs", type=int, default=100)
+    b.add_argument("--duration", type=int, default=1800)
+    b.add_argument("--workers", type=int, default=None, help="default: all cores")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(func=cmd_bench_sweep)
     return parser
 
 
@@ -121,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, ConnectionError, OSError) as exc:
         print(f"tpacc-gym: error: {exc}", file=sys.stderr)
         return 2
 

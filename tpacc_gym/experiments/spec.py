@@ -1,0 +1,123 @@
+"""What a P(B) sweep is: curves of scenarios along one flow axis, runs, T_ob, seed, criterion.
+
+A `SweepSpec` is plain data: it is written next to the results (`spec.json`) so that a sweep is
+resumed only with the very spec that started it, and every realisation's seed is derived from
+the scenario and its index (`scenario_seed`), never from the order of execution.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+
+from tpacc_gym.core.params import (
+    ACCParams,
+    ExternalParams,
+    KKParams,
+    RoadParams,
+    TPACCParams,
+    check_group,
+    check_number,
+    strict_fields,
+)
+from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion
+
+AXES = ("q_on", "q_in")
+GROUPS = {"kk": KKParams, "road": RoadParams, "acc": ACCParams, "tpacc": TPACCParams,
+          "external": ExternalParams}
+
+
+@strict_fields
+@dataclasses.dataclass(frozen=True)
+class Curve:
+    """One P(B)(q_sum) curve: `base` with `axis` ("q_on" or "q_in") set to each of `flows`."""
+
+    label: str
+    base: Scenario
+    axis: str
+    flows: tuple[float, ...]
+
+    def __post_init__(self):
+        if not isinstance(self.label, str) or not self.label:
+            raise ValueError(f"Curve.label = {self.label!r} must be a non-empty string")
+        check_group("Curve", "base", self.base, Scenario)
+        if self.axis not in AXES:
+            raise ValueError(f"Curve.axis = {self.axis!r} is not one of {list(AXES)}")
+        flows = tuple(self.flows)
+        if not flows:
+            raise ValueError(f"Curve {self.label!r}: flows is empty; give at least one flow "
+                             f"in [0, 3600] veh/h")
+        for i, q in enumerate(flows):
+            check_number(f"Curve {self.label!r}", f"flows[{i}]", q, 0.0, 3600.0)
+        object.__setattr__(self, "flows", tuple(float(q) for q in flows))
+        if self.base.av_model == "external" and max(self.base.share_in, self.base.share_on):
+            raise ValueError(f"Curve {self.label!r}: av_model = 'external' needs a policy to "
+                             f"drive the vehicles; sweeps run 'acc' and 'tpacc' vehicles")
+
+    def scenarios(self) -> list[Scenario]:
+        """The curve's scenarios, in the order of `flows`."""
+        return [dataclasses.replace(self.base, **{self.axis: q}) for q in self.flows]
+
+
+@strict_fields
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """Curves, realisations per flow, T_ob (s), base seed, breakdown criterion, task size."""
+
+    curves: tuple[Curve, ...]
+    runs: int = 100
+    duration: int = 1800
+    seed: int = 0
+    criterion: BreakdownCriterion = DEFAULT_CRITERION
+    chunk: int = 25
+
+    def __post_init__(self):
+        curves = tuple(self.curves)
+        if not curves:
+            raise ValueError("SweepSpec.curves is empty: give at least one Curve")
+        for i, c in enumerate(curves):
+            check_group("SweepSpec", f"curves[{i}]", c, Curve)
+        labels = [c.label for c in curves]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"SweepSpec.curves: labels must be unique, got {labels}")
+        object.__setattr__(self, "curves", curves)
+        check_number("SweepSpec", "runs", self.runs, 1, 100_000, integer=True)
+        # T_ob must hold at least one detector interval (1 min) for P(B) to mean anything
+        check_number("SweepSpec", "duration", self.duration, 60, 7 * 24 * 3600, integer=True)
+        check_number("SweepSpec", "seed", self.seed, 0, 2**63 - 1, integer=True)
+        check_group("SweepSpec", "criterion", self.criterion, BreakdownCriterion)
+        check_number("SweepSpec", "chunk", self.chunk, 1, 10_000, integer=True)
+
+    def to_json(self) -> str:
+        """Canonical JSON (the identity of a sweep on disk)."""
+        return json.dumps(_plain(self), sort_keys=True, indent=1)
+
+
+def _plain(obj):
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple | list):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def scenario_from_dict(data: dict) -> Scenario:
+    """Inverse of the JSON form of a Scenario (nested groups as dicts)."""
+    kwargs = {k: (GROUPS[k](**v) if k in GROUPS else v) for k, v in data.items()}
+    return Scenario(**kwargs)
+
+
+def spec_from_json(text: str) -> SweepSpec:
+    """A SweepSpec from `SweepSpec.to_json()` output."""
+    d = json.loads(text)
+    curves = tuple(Curve(label=c["label"], base=scenario_from_dict(c["base"]), axis=c["axis"],
+                         flows=tuple(c["flows"])) for c in d.pop("curves"))
+    return SweepSpec(curves=curves, criterion=BreakdownCriterion(**d.pop("criterion")), **d)
+
+
+def scenario_seed(base_seed: int, scenario: Scenario) -> int:
+    """Seed entropy of a scenario's realisations: a digest of the base seed and every field."""
+    text = f"{int(base_seed)}|{json.dumps(_plain(scenario), sort_keys=True)}"
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little")

@@ -1,0 +1,125 @@
+"""A sweep on disk: spec.json, an append-only journal of finished realisations, final tables.
+
+journal.csv gets the rows of each finished task at once (flushed and fsynced), so a sweep killed
+at any point loses at most the tasks in flight; a line cut short by the kill is dropped on
+resume. The final tables are rewritten from the journal, sorted, so they do not depend on the
+order in which tasks finished: runs.csv (one row per realisation), summary.csv (P(B) and its
+Wilson interval per flow), fits.csv (logistic fit per curve).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from pathlib import Path
+
+from tpacc_gym.experiments.spec import SweepSpec, spec_from_json
+from tpacc_gym.experiments.tasks import ROW_FIELDS
+
+SPEC_FILE = "spec.json"
+JOURNAL_FILE = "journal.csv"
+INT_FIELDS = ("flow_index", "run", "seed_key")
+FLOAT_FIELDS = ("q_in", "q_on", "q_sum", "av_share_in", "av_share_on")
+
+
+def prepare(out: Path, spec: SweepSpec) -> None:
+    """Create `out` for `spec`, or check that it already holds this very sweep."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / SPEC_FILE
+    text = spec.to_json()
+    if path.exists():
+        try:
+            old = spec_from_json(path.read_text())
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ValueError(f"{path} is not a readable sweep spec ({exc}); remove it or use "
+                             f"another output folder") from exc
+        if old.to_json() != text:
+            raise ValueError(f"{out} holds a different sweep (see {path}); resume it with the "
+                             f"same arguments or use another output folder")
+        return
+    write_atomic(path, text + "\n")
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write a file so that readers see the old or the new content, never a part."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _parse(row: dict) -> dict:
+    out = dict(row)
+    for k in INT_FIELDS:
+        out[k] = int(row[k])
+    for k in FLOAT_FIELDS:
+        out[k] = float(row[k])
+    if row["breakdown"] not in ("True", "False"):
+        raise ValueError(f"breakdown = {row['breakdown']!r}")
+    out["breakdown"] = row["breakdown"] == "True"
+    out["breakdown_time_s"] = float(row["breakdown_time_s"]) if row["breakdown_time_s"] else None
+    return out
+
+
+def read_journal(out: Path) -> list[dict]:
+    """Rows of the journal; a trailing line cut short by a kill is dropped (and the file
+    truncated to the last whole line). A corrupt line elsewhere is an error."""
+    path = out / JOURNAL_FILE
+    if not path.exists():
+        return []
+    raw = path.read_bytes()
+    if raw and not raw.endswith(b"\n"):
+        raw = raw[: raw.rfind(b"\n") + 1]
+        with open(path, "r+b") as f:
+            f.truncate(len(raw))
+    lines = raw.decode().splitlines()
+    if not lines:
+        return []
+    if lines[0].split(",") != list(ROW_FIELDS):
+        raise ValueError(f"{path}: unexpected header {lines[0]!r}; expected "
+                         f"{','.join(ROW_FIELDS)}")
+    rows = []
+    for n, rec in enumerate(csv.DictReader(io.StringIO("\n".join(lines) + "\n")), start=2):
+        if None in rec or any(v is None for v in rec.values()):
+            raise ValueError(f"{path}:{n}: wrong number of fields")
+        try:
+            rows.append(_parse(rec))
+        except ValueError as exc:
+            raise ValueError(f"{path}:{n}: corrupt row ({exc})") from exc
+    return rows
+
+
+class Journal:
+    """Appends finished rows durably."""
+
+    def __init__(self, out: Path):
+        self.path = out / JOURNAL_FILE
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        self.file = open(self.path, "a", newline="")
+        self.writer = csv.DictWriter(self.file, fieldnames=list(ROW_FIELDS))
+        if new:
+            self.writer.writeheader()
+            self._sync()
+
+    def append(self, rows: list[dict]) -> None:
+        self.writer.writerows(rows)
+        self._sync()
+
+    def _sync(self) -> None:
+        self.file.flush()
+        os.fsync(self.file.fileno())
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def write_table(path: Path, rows: list[dict], fields) -> None:
+    """A CSV table, atomically."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(fields), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomic(path, buf.getvalue())

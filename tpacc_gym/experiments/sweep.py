@@ -1,0 +1,225 @@
+"""Run a P(B) sweep: plan the missing realisations, execute them on a backend, keep every finished
+task in the journal, and write the sorted tables (see storage.py).
+
+Backends: "local" (processes on this machine, all cores by default) and "ray" (a local Ray
+instance, or an existing cluster with `address`). Both run the same `run_task` on the same
+tasks, so they give the same tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import socket
+import sys
+from collections import defaultdict
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from tpacc_gym.experiments import storage
+from tpacc_gym.experiments.spec import SweepSpec, scenario_seed
+from tpacc_gym.experiments.tasks import ROW_FIELDS, Task, run_task
+from tpacc_gym.metrics.probability import fit_logistic, wilson_interval
+
+BACKENDS = ("local", "ray")
+SUMMARY_FIELDS = ("curve", "flow_index", "q_in", "q_on", "q_sum", "av_share_in", "av_share_on",
+                  "av_model", "runs", "breakdowns", "p", "low", "high",
+                  "mean_breakdown_time_s")
+FIT_FIELDS = ("curve", "axis", "q_p", "beta", "converged", "n_points")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """The sorted tables of a finished sweep (lists of dicts) and where they were written."""
+
+    runs: list[dict]
+    summary: list[dict]
+    fits: list[dict]
+    out: Path
+    ran: int            # realisations run by this call (0 if everything was already done)
+
+
+def plan(spec: SweepSpec, done: set[tuple[str, int, int]]) -> list[Task]:
+    """Tasks for every realisation not in `done` ((curve, flow_index, run) keys), in chunks."""
+    tasks = []
+    for curve in spec.curves:
+        for k, sc in enumerate(curve.scenarios()):
+            missing = [r for r in range(spec.runs) if (curve.label, k, r) not in done]
+            key = scenario_seed(spec.seed, sc)
+            for lo in range(0, len(missing), spec.chunk):
+                tasks.append(Task(curve=curve.label, flow_index=k, scenario=sc, seed_key=key,
+                                  runs=tuple(missing[lo: lo + spec.chunk]),
+                                  duration=spec.duration, criterion=spec.criterion))
+    return tasks
+
+
+def _local(tasks: list[Task], workers: int) -> Iterator[list[dict]]:
+    if workers == 1:
+        for task in tasks:
+            yield run_task(task)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        for fut in as_completed([pool.submit(run_task, t) for t in tasks]):
+            try:
+                yield fut.result()
+            except BrokenProcessPool as exc:
+                raise RuntimeError(
+                    "a sweep worker process died (finished tasks are kept: run the sweep "
+                    "again to resume). If run_sweep is called from a script, guard the call "
+                    "with `if __name__ == '__main__':` (workers are spawned and import the "
+                    "script)") from exc
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast with a clear error if nothing listens at a Ray address host:port."""
+    host, _, port = address.rpartition(":")
+    if address.startswith("ray://"):
+        host, _, port = address[len("ray://"):].rpartition(":")
+    try:
+        port_n = int(port)
+    except ValueError:
+        raise ValueError(f"Ray address {address!r} must be host:port (or ray://host:port)"
+                         ) from None
+    try:
+        socket.create_connection((host or "127.0.0.1", port_n), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(f"no Ray cluster reachable at {address!r} ({exc}); start one "
+                              f"with `ray start --head` or drop --address to run locally"
+                              ) from exc
+
+
+def _ray(tasks: list[Task], workers: int, address: str | None) -> Iterator[list[dict]]:
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError("the ray backend needs Ray: pip install -e '.[ray]'") from exc
+    if address:
+        check_reachable(address)
+    started = not ray.is_initialized()
+    if started:
+        kwargs = {"address": address} if address else {"num_cpus": workers}
+        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+    try:
+        remote = ray.remote(max_retries=3)(run_task)
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _progress(total: int, progress):
+    if progress is None:
+        progress = sys.stderr.isatty()
+    if not progress or total == 0:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="sweep", unit="run", smoothing=0.1)
+
+
+def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | None = None,
+              address: str | None = None, progress: bool | None = None) -> SweepResult:
+    """Run (or resume) `spec` into folder `out`; returns the sorted tables.
+
+    Finished realisations in out/journal.csv are not run again; the tables equal those of an
+    uninterrupted run on any backend with any number of workers. workers: processes or Ray CPUs
+    (default: all cores). address: an existing Ray cluster (backend "ray").
+    """
+    if not isinstance(spec, SweepSpec):
+        raise TypeError(f"run_sweep: spec = {spec!r} must be a SweepSpec")
+    if backend not in BACKENDS:
+        raise ValueError(f"run_sweep: backend = {backend!r} is not one of {list(BACKENDS)}")
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"run_sweep: workers = {workers!r} must be an integer >= 1")
+    if address is not None and backend != "ray":
+        raise ValueError("run_sweep: address is only used with backend = 'ray'")
+    out = Path(out)
+    storage.prepare(out, spec)
+    done_rows = storage.read_journal(out)
+    done = {(r["curve"], r["flow_index"], r["run"]) for r in done_rows}
+    tasks = plan(spec, done)
+    todo = sum(len(t.runs) for t in tasks)
+    bar = _progress(todo, progress)
+    journal = storage.Journal(out)
+    try:
+        results = _local(tasks, workers) if backend == "local" else _ray(tasks, workers,
+                                                                           address)
+        for rows in results:
+            journal.append(rows)
+            if bar is not None:
+                bar.update(len(rows))
+    finally:
+        journal.close()
+        if bar is not None:
+            bar.close()
+    return finish(spec, out, ran=todo)
+
+
+def finish(spec: SweepSpec, out: Path, ran: int = 0) -> SweepResult:
+    """Sorted runs, summary and fits from the journal, written as runs/summary/fits.csv."""
+    rows = storage.read_journal(out)
+    order = {c.label: i for i, c in enumerate(spec.curves)}
+    rows = sorted({(r["curve"], r["flow_index"], r["run"]): r for r in rows}.values(),
+                  key=lambda r: (order[r["curve"]], r["flow_index"], r["run"]))
+    expected = spec.runs * sum(len(c.flows) for c in spec.curves)
+    if len(rows) != expected:
+        raise RuntimeError(f"sweep in {out} has {len(rows)} of {expected} realisations; run "
+                           f"it again to finish")
+    summary = summarise(rows)
+    fits = fit_curves(spec, summary)
+    storage.write_table(out / "runs.csv", rows, ROW_FIELDS)
+    storage.write_table(out / "summary.csv", summary, SUMMARY_FIELDS)
+    storage.write_table(out / "fits.csv", fits, FIT_FIELDS)
+    return SweepResult(runs=rows, summary=summary, fits=fits, out=out, ran=ran)
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """P(B) with its 95 % Wilson interval per (curve, flow), in the order of the rows."""
+    groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["curve"], r["flow_index"])].append(r)
+    out = []
+    for (curve, k), rs in groups.items():
+        n_b = sum(r["breakdown"] for r in rs)
+        low, high = wilson_interval(n_b, len(rs))
+        times = [r["breakdown_time_s"] for r in rs if r["breakdown"]]
+        first = rs[0]
+        out.append({
+            "curve": curve, "flow_index": k,
+            **{f: first[f] for f in ("q_in", "q_on", "q_sum", "av_share_in", "av_share_on",
+                                     "av_model")},
+            "runs": len(rs), "breakdowns": n_b, "p": n_b / len(rs), "low": low, "high": high,
+            "mean_breakdown_time_s": float(np.mean(times)) if times else None,
+        })
+    return out
+
+
+def fit_curves(spec: SweepSpec, summary: list[dict]) -> list[dict]:
+    """Logistic fit P(B)(q_sum) per curve (q_P in veh/h, β in h/veh); NaN with < 2 flows."""
+    fits = []
+    for curve in spec.curves:
+        pts = [s for s in summary if s["curve"] == curve.label]
+        if len({s["q_sum"] for s in pts}) < 2:
+            fits.append({"curve": curve.label, "axis": curve.axis, "q_p": math.nan,
+                         "beta": math.nan, "converged": False, "n_points": len(pts)})
+            continue
+        fit = fit_logistic([s["q_sum"] for s in pts], [s["breakdowns"] for s in pts],
+                           [s["runs"] for s in pts])
+        fits.append({"curve": curve.label, "axis": curve.axis, "q_p": fit.q_p,
+                     "beta": fit.beta, "converged": fit.converged, "n_points": fit.n_points})
+    return fits

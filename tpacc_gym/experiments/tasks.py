@@ -1,0 +1,56 @@
+"""The unit of work of a sweep: some realisations of one scenario, run as one batch.
+
+`run_task` is a plain function of plain data, importable by spawned processes and Ray workers;
+its rows depend only on (scenario, seed key, run indices), not on where or with what it ran.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.runner import BatchSimulator, default_detectors
+from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.metrics.breakdown import BreakdownCriterion, detect_breakdowns
+from tpacc_gym.metrics.detectors import detector_series
+
+# Columns of one realisation's row, in order.
+ROW_FIELDS = ("curve", "flow_index", "run", "q_in", "q_on", "q_sum", "av_share_in",
+              "av_share_on", "av_model", "seed_key", "breakdown", "breakdown_time_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """Runs `runs` (realisation indices) of `scenario`, flow `flow_index` of curve `curve`."""
+
+    curve: str
+    flow_index: int
+    scenario: Scenario
+    seed_key: int
+    runs: tuple[int, ...]
+    duration: int
+    criterion: BreakdownCriterion
+
+
+def run_task(task: Task) -> list[dict]:
+    """One batch: rows (ROW_FIELDS) of every realisation of the task, in run order."""
+    sc = task.scenario
+    crit_x = task.criterion.detector_position(sc.road.x_on)
+    detectors = sorted(set(default_detectors(sc)) | {crit_x})
+    sim = BatchSimulator(sc, [realisation_rng(task.seed_key, i) for i in task.runs],
+                         duration=task.duration, detectors_m=detectors)
+    sim.run()
+    _, speed = detector_series(sim.recorders.det_count, sim.recorders.det_vsum)
+    flags, times = detect_breakdowns(speed[:, :, detectors.index(crit_x)], task.criterion)
+    rows = []
+    for k, run in enumerate(task.runs):
+        rows.append({
+            "curve": task.curve, "flow_index": task.flow_index, "run": int(run),
+            "q_in": sc.q_in, "q_on": sc.q_on, "q_sum": sc.q_sum,
+            "av_share_in": sc.share_in, "av_share_on": sc.share_on, "av_model": sc.av_model,
+            "seed_key": task.seed_key, "breakdown": bool(flags[k]),
+            "breakdown_time_s": None if np.isnan(times[k]) else float(times[k]),
+        })
+    return rows
