@@ -238,3 +238,39 @@ def test_external_model_needs_a_controller():
     sc = tg.Scenario(av_share=0.1, av_model="external")
     with pytest.raises(ValueError, match="controller"):
         tg.simulate(sc, duration=60, progress=False)
+
+
+def test_recorders_agree_with_an_independent_count_from_trajectories(short_result):
+    """Detector counts and the speed map, recomputed from the recorded trajectories."""
+    r, tr = short_result, short_result.trajectories
+    main = tr["lane"] == 0
+    order = np.lexsort((tr["t"], tr["vid"]))
+    t, vid, x, v = (tr[k][order] for k in ("t", "vid", "x", "v"))
+    lane = tr["lane"][order]
+    same = (vid[1:] == vid[:-1]) & (t[1:] == t[:-1] + 1)
+    for k, pos in enumerate(r.detector_positions):
+        crossed = same & (x[:-1] < pos) & (x[1:] >= pos) & (lane[1:] == 0)
+        minute = ((t[1:][crossed] - 1) // 60).astype(int)
+        counts = np.bincount(minute, minlength=10)[:10]
+        # minute 0 also holds crossings in the first step, before the first recorded row
+        assert np.array_equal(counts[1:], (r.detector_flow[1:, k] / 60).astype(int))
+    cell_t = ((tr["t"][main] - 1) // 10).astype(int)
+    cell_x = np.minimum((tr["x"][main] // 50).astype(int), r.speed_map.shape[1] - 1)
+    n = np.zeros(r.speed_map.shape)
+    s = np.zeros(r.speed_map.shape)
+    np.add.at(n, (cell_t, cell_x), 1)
+    np.add.at(s, (cell_t, cell_x), tr["v"][main])
+    with np.errstate(invalid="ignore"):
+        assert np.allclose(s / n, r.speed_map, equal_nan=True)
+
+
+def test_a_partial_last_minute_is_dropped_and_light_traffic_never_breaks_down():
+    road = SHORT_ROAD
+    r = tg.simulate(tg.Scenario(q_in=2000, q_on=0, road=road, warmup=60), duration=601,
+                    seed=0, progress=False)
+    assert r.detector_speed.shape[0] == 10 and not r.breakdown
+    light = tg.breakdown_probability(tg.Scenario(q_in=20, q_on=0, road=road, warmup=60),
+                                     runs=5, duration=1200, seed=0, progress=False)
+    assert light.breakdowns == 0
+    with pytest.raises(ValueError, match="confidence"):
+        tg.breakdown_probability(tg.Scenario(), runs=2, duration=60, confidence=1.0)

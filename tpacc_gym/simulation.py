@@ -257,7 +257,8 @@ def breakdown_probability(scenario: Scenario, runs: int = 100, duration: int = 1
     """
     _check_run_args(scenario, duration, seed, criterion, controller)
     check_number("breakdown_probability", "runs", runs, 1, MAX_RUNS, integer=True)
-    check_number("breakdown_probability", "confidence", confidence, 0.0, 1.0, low_open=True)
+    check_number("breakdown_probability", "confidence", confidence, 0.0, 0.999999,
+                 low_open=True)
     positions = _detectors_with_criterion(scenario, None, criterion)
     rngs = [realisation_rng(int(seed), i) for i in range(int(runs))]
     sim = BatchSimulator(scenario, rngs, duration=int(duration), detectors_m=positions)

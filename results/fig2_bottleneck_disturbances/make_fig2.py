@@ -63,7 +63,7 @@ def simulate(duration: int, out: Path) -> None:
             "largest_drop_merged_mps": round(float(md.drop[md.merged].max()), 3),
             "largest_drop_main_mps": round(float(md.drop[~md.merged].max()), 3),
             "mean_drop_main_mps": round(float(md.drop[~md.merged].mean()), 4),
-            "min_speed_main_mps": round(float(md.v_min.min()), 3),
+            "min_speed_main_mps": round(float(md.v_min.min()), 3),   # either lane
             "min_map_speed_upstream_mps": round(minimum_speed(
                 r.speed_map, r.map_positions, ROAD.x_on - 5000.0, ROAD.x_on), 3),
         }
@@ -79,13 +79,14 @@ def table(out: Path) -> str:
          f"{a['vehicles']} ({a['merged']})", f"{t['vehicles']} ({t['merged']})"),
         ("largest speed drop while passing the merge (m/s)",
          f"{a['largest_drop_mps']:.2f}", f"{t['largest_drop_mps']:.2f}"),
-        ("  of vehicles that came from the on-ramp", f"{a['largest_drop_merged_mps']:.2f}",
+        ("  of vehicles that came from the on-ramp (their on-ramp part included)",
+         f"{a['largest_drop_merged_mps']:.2f}",
          f"{t['largest_drop_merged_mps']:.2f}"),
         ("  of vehicles that were on the main road", f"{a['largest_drop_main_mps']:.2f}",
          f"{t['largest_drop_main_mps']:.2f}"),
         ("mean drop of main-road vehicles (m/s)", f"{a['mean_drop_main_mps']:.3f}",
          f"{t['mean_drop_main_mps']:.3f}"),
-        ("lowest speed on the main road in the stretch (m/s)",
+        ("lowest speed in the stretch, either lane (m/s)",
          f"{a['min_speed_main_mps']:.2f}", f"{t['min_speed_main_mps']:.2f}"),
         ("lowest map speed upstream, x_on − 5 km .. x_on (m/s)",
          f"{a['min_map_speed_upstream_mps']:.2f}", f"{t['min_map_speed_upstream_mps']:.2f}"),
@@ -93,10 +94,12 @@ def table(out: Path) -> str:
     ratio = a["largest_drop_mps"] / max(t["largest_drop_mps"], 1e-9)
     lines = [f"| | {MODELS['acc'][0]} | {MODELS['tpacc'][0]} |", "|---|---|---|"]
     lines += [f"| {n} | {x} | {y} |" for n, x, y in rows]
-    lines.append(f"\nLargest drop ACC / TPACC = {ratio:.1f}. The stretch scored is "
+    main_ratio = a["largest_drop_main_mps"] / max(t["largest_drop_main_mps"], 1e-9)
+    lines.append(f"\nLargest drop ACC / TPACC = {ratio:.1f} (all vehicles), {main_ratio:.1f} "
+                 f"(vehicles that were on the main road). The stretch scored is "
                  f"{WINDOW[0] / 1000:g}–{WINDOW[1] / 1000:g} km (the merging region ± 500 m); a "
-                 "drop is a vehicle's speed on entering it (on the main road) minus its lowest "
-                 "speed in it.")
+                 "drop is a vehicle's speed on entering the stretch minus its lowest speed in "
+                 "it, on the main road and, for a merging vehicle, on the on-ramp before.")
     return "\n".join(lines) + "\n"
 
 

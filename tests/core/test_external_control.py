@@ -7,7 +7,7 @@ import tpacc_gym as tg
 from tpacc_gym.core.control import N_OBS, OBS_FIELDS, OBS_INDEX
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams
-from tpacc_gym.core.runner import BatchSimulator, snapshot
+from tpacc_gym.core.runner import PLACED_ID_BASE, BatchSimulator, snapshot
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL
 
 G, V, VL = OBS_INDEX["gap"], OBS_INDEX["v"], OBS_INDEX["v_leader"]
@@ -80,7 +80,7 @@ def test_observation_rows_name_every_column_and_match_the_state():
             assert row[VL] == st.v[b, lane, slot - 1] / 100.0
             assert row[OBS_INDEX["v_leader_lag1"]] == st.v_hist[
                 b, lane, (st.t[b] - 1) % st.v_hist.shape[2], slot - 1] / 100.0
-        assert row[OBS_INDEX["v_safe"]] >= 0
+        assert 0 <= row[OBS_INDEX["v_safe"]] <= 1e10
 
 
 def test_requests_are_floored_clipped_and_capped_by_the_safe_speed():
@@ -115,7 +115,7 @@ def test_requests_are_floored_clipped_and_capped_by_the_safe_speed():
     sim2.advance(1)
     assert snapshot(sim2, 0)["main"][1, 1] == round(v_safe * 100)
     assert sim2.state.capped[0] == 1
-    assert ego >= 0
+    assert ego >= PLACED_ID_BASE
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])

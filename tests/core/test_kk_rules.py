@@ -113,7 +113,10 @@ def test_kk_speed_adaptation_in_the_synchronization_gap():   # (A4, A5)
 
 
 def test_kk_safe_speed_caps_the_new_speed():   # (A1), (A3): v_s binds regardless of the noise
-    assert kk_new_speed(2000, 500, 0, 300, 0, 3000, 0.0, 0.0, KP)[0] <= 300
+    # v_s = 300 caps ṽ; r = 0 then gives S = -1 and ξ_b = -a^(b): 300 - 50 = 250
+    assert kk_new_speed(2000, 500, 0, 300, 0, 3000, 0.0, 0.0, KP) == (250, -1)
+    # without the random deceleration (r = 0.5 > p_b) the new speed is v_s itself
+    assert kk_new_speed(2000, 500, 0, 300, 0, 3000, 0.0, 0.5, KP) == (300, -1)
 
 
 def test_noise_free_steady_states_fill_the_2d_band():   # MODEL_SPEC 2.5: vτ <= g <= 3vτ

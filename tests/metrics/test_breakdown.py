@@ -57,10 +57,15 @@ def test_short_dip_then_tail_run_reports_the_tail():
     assert detect_breakdown(s) == (True, 28 * 60.0)
 
 
-def test_nan_minutes_count_as_slow():
+def test_empty_minutes_take_the_state_of_the_last_measured_minute():
+    # inside congestion an empty minute is standing traffic ...
     s = series((FREE, 10), (SLOW, 2), (math.nan, 3), (FREE, 15))
     assert detect_breakdown(s) == (True, 600.0)
-    assert detect_breakdown(series((FREE, 10), (math.nan, 4), (FREE, 16))) == (False, None)
+    # ... in free flow (or before anything was measured) it is just an empty minute
+    assert detect_breakdown(series((FREE, 10), (math.nan, 6), (FREE, 14))) == (False, None)
+    assert detect_breakdown(series((math.nan, 8), (FREE, 22))) == (False, None)
+    # light traffic at the end of the period: no breakdown (a tail of empty minutes)
+    assert detect_breakdown(series((FREE, 28), (math.nan, 2))) == (False, None)
 
 
 def test_speed_equal_to_threshold_is_not_slow():
@@ -85,17 +90,21 @@ def test_batch_flags_and_times():
     batch = np.stack([
         series((FREE, 10), (SLOW, 5), (FREE, 15)),
         series((FREE, 30)),
-        series((FREE, 29), (math.nan, 1)),
+        series((FREE, 28), (SLOW, 1), (math.nan, 1)),
     ])
     flags, times = detect_breakdowns(batch)
     assert flags.dtype == bool and flags.tolist() == [True, False, True]
-    assert times[0] == 600.0 and math.isnan(times[1]) and times[2] == 29 * 60.0
+    assert times[0] == 600.0 and math.isnan(times[1]) and times[2] == 28 * 60.0
 
 
 def reference(speed, threshold, m):
     """Direct reading of the rule: first i slow for min(m, n - i) minutes from i on."""
     n = len(speed)
-    slow = [not (v >= threshold) for v in speed]
+    slow, last = [], False
+    for v in speed:                  # an empty minute is what the last measured one was
+        if not math.isnan(v):
+            last = v < threshold
+        slow.append(last)
     for i in range(n):
         if all(slow[i:min(n, i + m)]):
             return i

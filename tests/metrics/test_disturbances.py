@@ -47,7 +47,7 @@ def test_merge_speed_drops_per_vehicle():
     md = merge_speed_drops(tr, 100.0, 300.0)
     assert md.vid.tolist() == [1, 2]
     assert md.merged.tolist() == [False, True]
-    assert md.drop.tolist() == [6.0, 2.0]
+    assert md.drop.tolist() == [6.0, 4.0]          # vehicle 2: 22 on the ramp -> 18
     assert md.largest_drop == 6.0
 
 

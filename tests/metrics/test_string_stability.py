@@ -31,6 +31,9 @@ def test_acc_k2_06_and_tpacc_are_string_stable(reports):
     for name in ("acc06", "tp03", "tp06"):
         assert reports[name].stable, (name, reports[name].gain)
         assert reports[name].gain <= 1.0 + TOL
+    # TPACC K_dv = 0.3's small excess over 1 (grid floor, band edge: docs/string_stability.md)
+    # stays well below ACC K2 = 0.3's
+    assert reports["tp03"].gain < reports["acc03"].gain - 0.015
     for name in ("tp03", "tp06"):                               # TPACC damps the pulse
         assert np.all(reports[name].pulse_min_speed[1:] >= reports[name].pulse_min_speed[0])
 
@@ -85,6 +88,9 @@ def test_a_batched_callable_is_probed_like_the_built_in_law():
     ({"n_vehicles": 0}, ["n_vehicles", "0"]),
     ({"omegas": (0.0, 0.1)}, ["omegas", "(0, 3.2]"]),
     ({"amplitude": -1.0}, ["amplitude", "-1.0"]),
+    ({"v_star": 45.0}, ["v_star + amplitude", "46", "30"]),
+    ({"pulse_decel": 0.0}, ["pulse_decel", "(0, 3]"]),
+    ({"omegas": (0.005,)}, ["100 km"]),
 ])
 def test_bad_arguments(kwargs, words):
     with pytest.raises((ValueError, TypeError)) as info:

@@ -30,5 +30,6 @@ def test_fig2_acc_dips_at_the_merge_are_several_times_tpaccs():
     acc = merge_speed_drops(run("acc", 0.6, True).trajectories, *window)
     tpacc = merge_speed_drops(run("tpacc", 0.6, True).trajectories, *window)
     assert acc.largest_drop > 3.0 * tpacc.largest_drop
-    assert tpacc.largest_drop < 3.0
+    main_acc, main_tpacc = acc.drop[~acc.merged].max(), tpacc.drop[~tpacc.merged].max()
+    assert main_acc > 5.0 * main_tpacc and main_tpacc < 3.0
     assert acc.vid.size == tpacc.vid.size > 1000

@@ -1,9 +1,9 @@
 """Automated-vehicle laws (MODEL_SPEC.md section 4): classical ACC, TPACC, external requests.
 
-The acceleration laws take SI floats (g in m, speeds in m/s) and return m/s²: they are the very
-functions that `agents/` baselines call on observations, so a baseline driving an externally
-controlled vehicle reproduces the simulated ACC/TPACC vehicle exactly. (C2)–(C3) then work on the
-integer grid (cm/s, cm/s²). Float expressions and the grid floor: docs/model.md.
+The acceleration laws take SI floats (g in m, speeds in m/s) and return m/s²: a baseline policy
+that evaluates them (or the same float expressions) on the observations of an externally
+controlled vehicle reproduces the simulated ACC/TPACC vehicle exactly (tests/core). (C2)–(C3)
+then work on the integer grid (cm/s, cm/s²). Float expressions and the grid floor: docs/model.md.
 """
 
 from __future__ import annotations
@@ -35,7 +35,12 @@ def tpacc_acceleration(g, v, v_l, k1, k2, k_dv, tau_p, tau_g):
 def grid_acceleration(a, a_max, b_max):
     """(C2) ⌊a⌋ on the 0.01 m/s² grid, clipped to [−b_max, a_max]; a in m/s², result and
     limits in cm/s² (integers)."""
-    a_grid = int(math.floor(a * 100.0 + GRID_FLOOR_TOL))
+    a_cm = a * 100.0
+    if a_cm >= a_max:                    # clip in float first: a huge request cannot overflow
+        return a_max
+    if a_cm <= -b_max - 1:
+        return -b_max
+    a_grid = int(math.floor(a_cm + GRID_FLOOR_TOL))
     return max(-b_max, min(a_grid, a_max))
 
 

@@ -19,7 +19,8 @@ OBS_FIELDS = (
     "v",             # m/s, own speed
     "gap",           # m, the gap the laws (A4, C1, C4) use: leader in the lane, (B1)'s g⁺ in the
                      #    merging region, NO_LEADER_GAP_M with no leader
-    "v_leader",      # m/s, the speed they adapt to (leader, (B1)'s v̂⁺; v_free with no leader)
+    "v_leader",      # m/s, the speed they adapt to (leader, (B1)'s v̂⁺; v_free with no leader);
+                     #    v_leader_lagK below: the same quantity K s ago
     "v_safe",        # m/s, the safe speed v_s (A7) that caps the next speed
     "x_rel_merge",   # m, x − x_on (negative upstream of the merging region)
     "lane",          # 0 main road, 1 on-ramp lane
@@ -81,8 +82,13 @@ def write_observation(st, b, lane, i, kp, row):
     row[9] = 1.0 if found else 0.0
     hist = st.v_hist.shape[2]
     t = st.t[b]
+    b1 = lane == RAMP and row[6] == 1.0
     for k in range(1, hist):
-        if i > 0:
+        if b1 and found:               # (B1): v̂⁺ of the "+" vehicle k s ago
+            plus = main_ahead_count(st, b, x) - 1 + st.head[b, MAIN]
+            v_hat = st.v_hist[b, MAIN, (t - k) % hist, plus] + kp.dv_r2
+            row[9 + k] = max(0, min(kp.v_free_on, v_hat)) / 100.0
+        elif i > 0 and not b1:
             row[9 + k] = st.v_hist[b, lane, (t - k) % hist, j - 1] / 100.0
         else:
             row[9 + k] = row[2]        # no leader (or the standing obstacle): v_leader

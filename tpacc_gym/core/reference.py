@@ -247,11 +247,18 @@ class ReferenceSimulation:
                 if veh.vtype != VTYPE_EXTERNAL:
                     continue
                 v_leader = inp.v_l / 100.0
-                if inp.leader is None:
+                other = self._nearest_other(veh.x, is_ramp)
+                if is_ramp and self._in_merging_region(veh.x):
+                    # (B1): the speed adapted to is v̂⁺ of the "+" vehicle; its lags likewise
+                    if other is None:
+                        lags = [v_leader] * (HISTORY_STEPS - 1)
+                    else:
+                        lags = [max(0, min(p.v_free_on, other.hist[k] + p.dv_r2)) / 100.0
+                                for k in range(1, HISTORY_STEPS)]
+                elif inp.leader is None:
                     lags = [v_leader] * (HISTORY_STEPS - 1)      # no leader / the obstacle
                 else:
                     lags = [inp.leader.hist[k] / 100.0 for k in range(1, HISTORY_STEPS)]
-                other = self._nearest_other(veh.x, is_ramp)
                 if other is None:
                     other_cols = [0.0, 0.0, 0.0]
                 else:

@@ -40,7 +40,7 @@ def make_recorders(batch: int, scenario: Scenario, duration: int, detectors_m: S
                    map_dt: int, map_dx_m: float, trajectories: bool) -> Recorders:
     """Zeroed recorders for `duration` s of observation (map_dt = 0 switches the map off)."""
     det = np.array(sorted(int(round(p * 100)) for p in detectors_m), np.int64)
-    minutes = math.ceil(duration / 60)
+    minutes = duration // 60              # whole minutes only (docs/model.md, "Observables")
     if map_dt > 0:
         shape = (batch, math.ceil(duration / map_dt),
                  math.ceil(scenario.road.length / map_dx_m))

@@ -15,6 +15,7 @@ from tpacc_gym.metrics.probability import (
     LogisticFit,
     fit_logistic,
     proportion_interval,
+    q_p_interval,
     wilson_interval,
 )
 from tpacc_gym.metrics.string_stability import (
@@ -30,6 +31,7 @@ __all__ = [
     "Interval",
     "LogisticFit",
     "proportion_interval",
+    "q_p_interval",
     "detect_breakdown",
     "detect_breakdowns",
     "detector_series",

@@ -2,9 +2,9 @@
 
 A breakdown is the first minute at which the 1-min speed at the detector upstream of the on-ramp
 (x_on − 500 m by default) is below 20 m/s and stays below it for at least 5 consecutive minutes, or
-until the observation period ends. Minutes without any passing vehicle have speed NaN and count as
-below the threshold (docs/model.md, "Observables": an empty minute on a busy road is standing
-traffic).
+until the observation period ends. Minutes without any passing vehicle have speed NaN and count
+as the last measured minute before them did (docs/model.md, "Observables": an empty minute inside
+congestion is standing traffic, one in light free flow is just empty).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def _first_breakdown_minute(speed: np.ndarray, criterion: BreakdownCriterion) ->
     the start of its run, because the minute before a qualifying slow minute would qualify too.
     """
     n_rows, n_min = speed.shape
-    slow = ~(speed >= criterion.speed_threshold)  # NaN compares False, so NaN minutes are slow
+    slow = _slow_minutes(speed, criterion.speed_threshold)
     run = np.zeros((n_rows, n_min + 1), dtype=np.int64)
     for i in range(n_min - 1, -1, -1):
         run[:, i] = np.where(slow[:, i], run[:, i + 1] + 1, 0)
@@ -88,12 +88,24 @@ def _first_breakdown_minute(speed: np.ndarray, criterion: BreakdownCriterion) ->
     return np.where(any_q, first, -1)
 
 
+def _slow_minutes(speed: np.ndarray, threshold: float) -> np.ndarray:
+    """(B, M) bool: measured minutes below the threshold; a minute with no passing vehicle
+    (NaN) takes the state of the last measured minute before it (not slow at the start): an
+    empty minute inside congestion is standing traffic, one in light free flow is just empty."""
+    measured = ~np.isnan(speed)
+    slow = measured & (speed < threshold)
+    idx = np.where(measured, np.arange(speed.shape[1])[None, :], -1)
+    last = np.maximum.accumulate(idx, axis=1)
+    carried = np.take_along_axis(slow, np.maximum(last, 0), axis=1) & (last >= 0)
+    return np.where(measured, slow, carried)
+
+
 def detect_breakdown(speed_mps, criterion: BreakdownCriterion = DEFAULT_CRITERION,
                      minute_s: float = 60.0) -> tuple[bool, float | None]:
     """Detect a breakdown in one run.
 
     speed_mps: shape (minutes,), 1-min detector speeds in m/s over the observation period; NaN
-        (no vehicle passed) counts as below the threshold.
+        (no vehicle passed) counts as the last measured minute before it did (free at the start).
     criterion: the thresholds (`BreakdownCriterion`).
     minute_s: s, length of one aggregation interval (> 0), used to convert the minute index.
 
@@ -113,7 +125,7 @@ def detect_breakdowns(speed_mps_2d, criterion: BreakdownCriterion = DEFAULT_CRIT
                       minute_s: float = 60.0) -> tuple[np.ndarray, np.ndarray]:
     """Detect breakdowns in a batch of runs; same rule as `detect_breakdown`.
 
-    speed_mps_2d: shape (B, minutes), 1-min detector speeds in m/s (NaN = no vehicle = slow).
+    speed_mps_2d: shape (B, minutes), 1-min detector speeds in m/s (NaN: as detect_breakdown).
 
     Returns (flags, times): flags bool (B,); times float (B,) in s, NaN where no breakdown.
     """

@@ -37,9 +37,9 @@ def moving_jams(speed_map_mps: np.ndarray, map_positions_m: np.ndarray, x_m: flo
 
 @dataclasses.dataclass(frozen=True)
 class MergeDrops:
-    """Per vehicle that drove the main road through [x_from, x_to] m: id, whether it came from
-    the on-ramp, its speed when it entered that stretch on the main road, its lowest speed there
-    (m/s) and the drop = entry speed − lowest speed."""
+    """Per vehicle that left the stretch [x_from, x_to] m on the main road: id, whether it came
+    from the on-ramp, its speed when it entered the stretch (in either lane), its lowest speed
+    in it (m/s, either lane) and the drop = entry speed − lowest speed."""
 
     vid: np.ndarray
     merged: np.ndarray
@@ -53,26 +53,27 @@ class MergeDrops:
 
 
 def merge_speed_drops(trajectories: dict, x_from_m: float, x_to_m: float) -> MergeDrops:
-    """Speed drops of main-road vehicles around the merge from `SimResult.trajectories`.
+    """Speed drops of the vehicles passing the merge, from `SimResult.trajectories`.
 
-    Merged vehicles enter the stretch when they appear on the main road (their entry speed is
-    the merging speed v̂); vehicles already inside at the start of the record are skipped.
+    A vehicle counts if it is on the main road inside the stretch at some step; its record in
+    the stretch includes its on-ramp part (so a merging vehicle's braking before it merges is
+    in its drop). Vehicles already inside when the record starts are skipped.
     """
     t, vid, lane = trajectories["t"], trajectories["vid"], trajectories["lane"]
     x, v = trajectories["x"], trajectories["v"]
     order = np.lexsort((t, vid))
     t, vid, lane, x, v = t[order], vid[order], lane[order], x[order], v[order]
-    inside = (lane == 0) & (x >= x_from_m) & (x <= x_to_m)
+    inside = (x >= x_from_m) & (x <= x_to_m)
     rows = []
     bounds = np.flatnonzero(np.diff(vid)) + 1
     for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, vid.size], strict=True):
         sel = inside[lo:hi]
-        if not sel.any():
+        if not (sel & (lane[lo:hi] == 0)).any():
             continue
         first = lo + int(np.argmax(sel))
-        came_from_ramp = bool((lane[lo:first] == 1).any())
-        if first == lo and not came_from_ramp and x[first] > x_from_m + 40.0:
+        if first == lo and x[first] > x_from_m + 40.0:
             continue                              # already inside when recording started
+        came_from_ramp = bool((lane[lo:hi] == 1).any())
         v_in = v[lo:hi][sel]
         rows.append((vid[lo], came_from_ramp, v[first], v_in.min()))
     if not rows:

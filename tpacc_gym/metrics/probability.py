@@ -231,3 +231,25 @@ def fit_logistic(q_sum, breakdowns, runs, *, max_iter: int = 100) -> LogisticFit
     q_p = mean - a * scale / b
     note = "" if converged else f"Newton did not converge within max_iter = {max_iter}"
     return LogisticFit(q_p=q_p, beta=beta, converged=converged, n_points=n_points, note=note)
+
+
+def q_p_interval(q_sum, breakdowns, runs, *, confidence: float = 0.95, n_boot: int = 400,
+                 seed: int = 0) -> tuple[float, float]:
+    """Parametric-bootstrap interval of the fitted q_P (veh/h): the counts at each flow are
+    redrawn from Binomial(runs, observed P), refitted, and the central `confidence` share of the
+    converged q_P values is returned ((nan, nan) if fewer than half converge)."""
+    q = np.asarray(q_sum, float)
+    k = np.asarray(breakdowns, int)
+    n = np.asarray(runs, int)
+    rng = np.random.default_rng(seed)
+    p = np.where(n > 0, k / np.maximum(n, 1), 0.0)
+    values = []
+    for _ in range(int(n_boot)):
+        fit = fit_logistic(q, rng.binomial(n, p), n)
+        if fit.converged:
+            values.append(fit.q_p)
+    if len(values) < n_boot / 2:
+        return math.nan, math.nan
+    tail = (1.0 - confidence) / 2.0 * 100.0
+    low, high = np.percentile(values, [tail, 100.0 - tail])
+    return float(low), float(high)

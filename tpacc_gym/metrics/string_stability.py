@@ -28,8 +28,8 @@ from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
 
-DEFAULT_OMEGAS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 0.7, 1.0)   # rad/s
-ROAD_M = 100_000.0            # empty road long enough for the slowest probe, m
+DEFAULT_OMEGAS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)   # rad/s
+ROAD_MARGIN_M = 2000.0        # road beyond the farthest point the leader can reach, m
 SETTLE_S = 60                 # constant-speed run before any probe starts, s
 # Amplitudes below 0.05 m/s (5 grid steps) are attenuated into the grid: a request K·Δv is then
 # below a few 0.01 m/s² steps and the floor of (C2) dominates, so no ratio is formed there.
@@ -43,9 +43,10 @@ TAU_SAFE_S = 1.0
 class StringStabilityReport:
     """Figures of one controller. Speeds in m/s, ω in rad/s; vehicle 0 is the scripted leader.
 
-    amplitudes (n_ω, N+1); ratios (n_ω, N) = |V_i|/|V_{i−1}| (NaN where |V_{i−1}| is below one
-    grid step, 0.01 m/s: nothing left to amplify); gain_per_omega (n_ω,) = the largest ratio
-    along the platoon; gain = the largest over ω; stable = gain <= 1 + tolerance.
+    amplitudes (n_ω, N+1); ratios (n_ω, N) = |V_i|/|V_{i−1}| (NaN where |V_{i−1}| is below
+    AMPLITUDE_FLOOR = 0.05 m/s: attenuated into the grid); gain_per_omega (n_ω,) = the largest
+    ratio along the platoon (NaN if none was formed); gain = the largest over ω;
+    stable = gain <= 1 + tolerance.
     pulse_min_speed (N+1,) L∞; pulse_l2 (N+1,) = ||v_i − v_p||_2 (m/s·√s);
     pulse_l2_ratios (N,) consecutive; pulse_head_to_tail = ||e_N|| / ||e_0||.
     interventions: safe-speed caps of externally driven followers (always 0 for "acc"/"tpacc",
@@ -85,7 +86,8 @@ def linear_gain(controller: str, params, omegas) -> np.ndarray:
 
     ACC (C1)-(C3): v_{n+1} = v_n + K1 (g_n − τ_d v_n) + K2 (u_n − v_n), g_{n+1} = g_n + u_{n+1} −
     v_{n+1} give H(z) = (K1 z + K2 (z − 1)) / ((z − c)(z − 1) + K1 z), c = 1 − K1 τ_d − K2.
-    TPACC inside its band: H(z) = K_Δv / (z − 1 + K_Δv) (MODEL_SPEC.md 4.4), never above 1.
+    TPACC inside its band: H(z) = K_Δv / (z − 1 + K_Δv) (MODEL_SPEC.md 4.4), never above 1 for
+    0 < K_Δv τ ≤ 1 (a larger gain overshoots in one step).
     """
     z = np.exp(1j * np.asarray(omegas, float))
     if controller == "acc":
@@ -145,12 +147,18 @@ class _Platoons:
     """B platoons (one per probe) of N + 1 vehicles on an empty road, leader first."""
 
     def __init__(self, n_probes: int, n_vehicles: int, v0: float, time_gap: float,
-                 follower_type: int, scenario_kwargs: dict, duration: int):
-        road = RoadParams(length=ROAD_M, x_on=ROAD_M - 400.0, merge_length=300.0,
+                 follower_type: int, scenario_kwargs: dict, duration: int, v_max: float):
+        length = min(100_000.0, (n_vehicles + 1) * (7.5 + v0 * time_gap) + duration * v_max
+                     + ROAD_MARGIN_M)
+        if length >= 100_000.0:
+            raise ValueError(f"string_stability: a probe of {duration} s at up to {v_max} m/s "
+                             f"needs more than 100 km of road; use higher omegas or fewer "
+                             f"periods")
+        road = RoadParams(length=length, x_on=length - 400.0, merge_length=300.0,
                           ramp_length=0.0)
         scenario = Scenario(q_in=0.0, q_on=0.0, road=road, warmup=0.0, **scenario_kwargs)
         self.sim = BatchSimulator(scenario, [realisation_rng(0, i) for i in range(n_probes)],
-                                  duration=duration, detectors_m=[ROAD_M - 1.0])
+                                  duration=duration, detectors_m=[length - 1.0])
         d = scenario.kk.d
         x0 = (n_vehicles + 1) * (d + v0 * time_gap) + 10.0
         for b in range(n_probes):
@@ -194,6 +202,8 @@ class _Platoons:
             self.sim.advance(1)
             out[k + 1] = self.speeds()
             self.headways[k + 1] = self.time_gaps()
+        if not (self.sim.state.count[:, MAIN] == self.n).all():
+            raise RuntimeError("string_stability: a platoon vehicle left the road")
         return out
 
 
@@ -222,6 +232,13 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     check_number("string_stability", "amplitude", amplitude, 0.0, v_star, low_open=True)
     check_number("string_stability", "periods", periods, 1, 100, integer=True)
     check_number("string_stability", "tolerance", tolerance, 0.0, 1.0)
+    v_free = Scenario().kk.v_free
+    check_number("string_stability", "v_star + amplitude", v_star + amplitude, 0.0, v_free)
+    check_number("string_stability", "pulse_speed", pulse_speed, 1.0, v_free)
+    check_number("string_stability", "pulse_low", pulse_low, 0.0, pulse_speed, low_open=True)
+    for field, value in (("pulse_decel", pulse_decel), ("pulse_accel", pulse_accel)):
+        check_number("string_stability", field, value, 0.0, 3.0, low_open=True)
+    check_number("string_stability", "pulse_hold", pulse_hold, 0.0, 3600.0)
     omegas = np.asarray(omegas, float)
     if omegas.ndim != 1 or omegas.size == 0 or not ((omegas > 0) & (omegas <= 3.2)).all():
         raise ValueError(f"string_stability: omegas = {omegas.tolist()} must be a non-empty "
@@ -235,7 +252,8 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     t = np.arange(steps + 1, dtype=float)
     tau = np.clip(t - SETTLE_S, 0.0, None)
     script = v_star + amplitude * np.sin(omegas[None, :] * tau[:, None])
-    platoons = _Platoons(omegas.size, n_vehicles, v_star, time_gap, follower_type, kwargs, steps)
+    platoons = _Platoons(omegas.size, n_vehicles, v_star, time_gap, follower_type, kwargs, steps,
+                         v_star + amplitude)
     v = platoons.run(script, follower)
     amplitudes = np.empty((omegas.size, n_vehicles + 1))
     for k, w in enumerate(omegas):
@@ -247,8 +265,12 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     with np.errstate(divide="ignore", invalid="ignore"):
         ratios = np.where(amplitudes[:, :-1] >= AMPLITUDE_FLOOR,
                           amplitudes[:, 1:] / amplitudes[:, :-1], np.nan)
-    gain_per_omega = np.array([np.nanmax(r) if np.isfinite(r).any() else 0.0 for r in ratios])
-    gain = float(gain_per_omega.max())
+    gain_per_omega = np.array([np.nanmax(r) if np.isfinite(r).any() else np.nan
+                               for r in ratios])
+    if not np.isfinite(gain_per_omega).any():
+        raise RuntimeError("string_stability: no amplitude ratio could be formed (every "
+                           "follower's amplitude is below 0.05 m/s); use a larger amplitude")
+    gain = float(np.nanmax(gain_per_omega))
     capped = int(platoons.sim.state.capped.sum())
     headway = platoons.headways[SETTLE_S:]
     settings["time_gap_range_s"] = [round(float(np.nanmin(headway)), 3),
@@ -265,7 +287,8 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     prof = np.where(tp < 0, pulse_speed, np.maximum(pulse_low, pulse_speed - pulse_decel * tp))
     rise = tp - down - pulse_hold
     prof = np.where(rise > 0, np.minimum(pulse_speed, pulse_low + pulse_accel * rise), prof)
-    pulse = _Platoons(1, n_vehicles, pulse_speed, time_gap, follower_type, kwargs, steps_p)
+    pulse = _Platoons(1, n_vehicles, pulse_speed, time_gap, follower_type, kwargs, steps_p,
+                      pulse_speed)
     vp = pulse.run(prof[:, None], follower)[:, 0, :]
     err = vp - pulse_speed
     l2 = np.sqrt((err ** 2).sum(axis=0))
