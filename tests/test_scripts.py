@@ -42,3 +42,31 @@ def test_fig1_and_fig2_scripts(tmp_path):
         for f in files:
             assert (out / f).stat().st_size > 0, (name, f)
         assert "|---|" in (out / "table.md").read_text()
+
+
+def test_fig3_and_fig4_scripts(tmp_path):
+    for name, script, args, files in (
+        ("fig3", "fig3_breakdown_2pct/make_fig3.py", ["--seeds", "3"],
+         ("table.md", "fig3_pb_curves.png", "fig3_single_vehicle_maps.png",
+          "fig3_single_vehicle_fragments.png", "single_vehicle.json", "meta.json",
+          "sweep/summary.csv")),
+        ("fig4", "fig4_breakdown_20pct/make_fig4.py", [],
+         ("table.md", "fig4_pb_curves.png", "meta.json", "sweep/fits.csv")),
+    ):
+        out = tmp_path / name
+        run = subprocess.run([sys.executable, str(ROOT / "results" / script), "--runs", "2",
+                              "--duration", "300", "--workers", "1", "--out", str(out), *args],
+                             capture_output=True, text=True, timeout=900)
+        assert run.returncode == 0, run.stderr
+        for f in files:
+            assert (out / f).stat().st_size > 0, (name, f)
+        assert "| curve | q_P" in (out / "table.md").read_text()
+
+
+def test_bench_sweep_json():
+    out = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "bench", "sweep",
+                          "--flows", "2", "--runs", "2", "--duration", "120", "--workers", "1",
+                          "--json"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["curve_wall_s"] > 0 and result["flows"] == 2

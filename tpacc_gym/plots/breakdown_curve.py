@@ -45,15 +45,16 @@ def plot_breakdown_curve(q_sum, p, low, high, fit: LogisticFit | None = None, *,
         fig = Figure(figsize=(6.0, 4.0))
         ax = fig.add_subplot()
     yerr = np.vstack((np.clip(pr[ok] - lo[ok], 0, None), np.clip(hi[ok] - pr[ok], 0, None)))
-    ax.errorbar(q[ok], pr[ok], yerr=yerr, fmt="o", capsize=3, label=label)
+    points = ax.errorbar(q[ok], pr[ok], yerr=yerr, fmt="o", capsize=3, label=label)
+    color = points[0].get_color()
     if fit is not None and np.isfinite(fit.q_p) and np.isfinite(fit.beta):
         span = [*q[ok], fit.q_p] if q[ok].size else [fit.q_p - 1.0, fit.q_p + 1.0]
         grid = np.linspace(min(span), max(span), 400)
         grid = np.sort(np.append(grid, fit.q_p))
         state = "" if fit.converged else " (not converged)"
-        ax.plot(grid, fit.probability(grid), "-",
+        ax.plot(grid, fit.probability(grid), "-", color=color,
                 label=f"fit{state}: $q_P$ = {fit.q_p:.0f} veh/h, β = {fit.beta:.3g} h/veh")
-        ax.axvline(fit.q_p, color="gray", linestyle=":", linewidth=1.0)
+        ax.axvline(fit.q_p, color=color, linestyle=":", linewidth=1.0)
     ax.set_xlabel("$q_{sum}$ (veh/h)")
     ax.set_ylabel("$P^{(B)}$")
     ax.set_ylim(-0.03, 1.03)
