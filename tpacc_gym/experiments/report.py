@@ -58,4 +58,5 @@ def plot_curves(out: Path, labels: dict[str, str], title: str, path: Path) -> No
         plot_breakdown_curve(pts["q_sum"], pts["p"], pts["low"], pts["high"], fit=fit, ax=ax,
                              label=name)
     ax.set_title(title)
+    ax.legend(loc="center right", fontsize="small")
     save_figure(fig, path)
