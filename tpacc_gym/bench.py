@@ -119,13 +119,17 @@ def machine_info() -> str:
 
 
 def git_commit() -> str:
-    """Short commit of the working tree (with '+dirty' if modified), or 'unknown'."""
+    """Short commit of the working tree, '+dirty' if code (anything outside results/, whose
+    files the result scripts themselves rewrite) is modified, or 'unknown'."""
     here = os.path.dirname(os.path.abspath(__file__))
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here,
                              capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=here, capture_output=True, text=True).stdout.strip()
+        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=here,
+                             capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ".", ":(exclude)results"], cwd=top, capture_output=True,
+                               text=True).stdout.strip()
         return rev + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
