@@ -29,3 +29,11 @@ def test_core_modules_import_nothing_above_the_core():
         for upper in ("tpacc_gym.metrics", "tpacc_gym.envs", "tpacc_gym.plots",
                       "tpacc_gym.simulation", "tpacc_gym.cli"):
             assert upper not in text, f"{path.name} imports {upper}"
+
+
+def test_env_is_registered_whichever_is_imported_first():
+    for code in ("import tpacc_gym, gymnasium as gym; assert 'TPACC-OnRamp-v0' in gym.registry",
+                 "import gymnasium as gym, tpacc_gym; assert 'TPACC-OnRamp-v0' in gym.registry",
+                 "import tpacc_gym.core, sys; assert 'gymnasium' not in sys.modules; "
+                 "import gymnasium as gym; assert 'TPACC-OnRamp-v0' in gym.registry"):
+        subprocess.run([sys.executable, "-c", code], check=True, timeout=300)

@@ -30,3 +30,7 @@ __all__ = [
     "simulate",
     "__version__",
 ]
+
+from tpacc_gym._gym_hook import install as _install_env_registration  # noqa: E402
+
+_install_env_registration()

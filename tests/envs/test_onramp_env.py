@@ -1,0 +1,153 @@
+"""TPACC-OnRamp-v0: checkers, configuration, determinism, bad input, baselines drive the ego."""
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tpacc_gym  # noqa: F401  (registers the env)
+from tpacc_gym.core.acc_tpacc import acc_acceleration
+from tpacc_gym.core.control import OBS_INDEX
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.runner import BatchSimulator
+from tpacc_gym.core.state import MAIN, VTYPE_ACC
+from tpacc_gym.envs import ENV_ID, accel_to_action, default_config
+
+FAST = {"road": {"length": 6000.0, "x_on": 4000.0}, "max_steps": 200}
+
+
+def run_episode(env, seed, action=0.2, steps=60):
+    obs, info = env.reset(seed=seed)
+    out = [obs]
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(np.array([action], np.float32))
+        out.append(np.append(obs, r))
+        if term or trunc:
+            break
+    return np.array(out[1:]), info
+
+
+def test_gymnasium_and_sb3_checkers_pass_without_warnings():
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    check_env(gym.make(ENV_ID, config=FAST).unwrapped)
+    with _no_warnings():
+        sb3_check_env(gym.make(ENV_ID, config=FAST))
+
+
+class _no_warnings:
+    def __enter__(self):
+        import warnings
+
+        self._cm = warnings.catch_warnings(record=True)
+        self.caught = self._cm.__enter__()
+        warnings.simplefilter("always")
+        return self
+
+    def __exit__(self, *exc):
+        self._cm.__exit__(*exc)
+        assert not self.caught, [str(w.message) for w in self.caught]
+
+
+def test_registration_is_idempotent_and_works_in_a_spawned_process():
+    tpacc_gym.envs.register()
+    assert ENV_ID in gym.registry
+    code = ("import gymnasium as gym; e = gym.make('tpacc_gym:TPACC-OnRamp-v0', "
+            "config={'max_steps': 5}); o, _ = e.reset(seed=0); print(o.shape)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(17,)"
+
+
+def test_same_seed_same_episode_different_seed_differs():
+    env = gym.make(ENV_ID, config=FAST)
+    a, info_a = run_episode(env, 3)
+    b, info_b = run_episode(env, 3)
+    c, _ = run_episode(env, 4)
+    assert np.array_equal(a, b) and info_a["rewards"] == info_b["rewards"]
+    assert not np.array_equal(a, c[: len(a)])
+
+
+def test_episode_terminates_when_the_ego_leaves_the_road():
+    env = gym.make(ENV_ID, config={"road": {"length": 6000.0, "x_on": 4000.0},
+                                   "max_steps": 1000})
+    steps, info = run_episode(env, 1, action=1.0, steps=1000)
+    assert len(steps) < 300 and info["ego"]["x_rel_merge"] > 1900.0
+    assert set(info["rewards"]) == set(default_config()["reward_weights"])
+
+
+def test_observations_are_float32_in_bounds_with_named_layout():
+    env = gym.make(ENV_ID, config={**FAST, "follower": True, "frames": 3})
+    obs, _ = env.reset(seed=0)
+    names = env.unwrapped.observation_names
+    assert obs.dtype == np.float32 and obs.shape == (len(names),) == (3 * 20,)
+    assert env.observation_space.contains(obs)
+    assert names[0] == "v@t-2" and names[-1] == "has_follower@t-0"
+
+
+def test_bad_config_and_options_name_the_key():
+    with pytest.raises(ValueError, match="unknown config key.*'speed'.*allowed keys"):
+        gym.make(ENV_ID, config={"speed": 3})
+    with pytest.raises(ValueError, match="q_in = -5"):
+        gym.make(ENV_ID, config={"q_in": -5})
+    with pytest.raises(ValueError, match="ego_lane"):
+        gym.make(ENV_ID, config={"ego_lane": "left"})
+    with pytest.raises(ValueError, match="reward_weights.*'speedy'"):
+        gym.make(ENV_ID, config={"reward_weights": {"speedy": 1.0}})
+    env = gym.make(ENV_ID, config=FAST)
+    with pytest.raises(ValueError, match="unknown key"):
+        env.reset(options={"cfg": {}})
+    with pytest.raises(ValueError, match="frames"):
+        env.reset(options={"config": {"frames": 0}})
+
+
+def test_step_before_reset_and_non_finite_actions_fail_clearly():
+    env = gym.make(ENV_ID, config=FAST).unwrapped
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.array([0.0], np.float32))
+    env.reset(seed=0)
+    before = env.sim.state.x.copy()
+    for bad in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="finite"):
+            env.step(np.array([bad], np.float32))
+    assert np.array_equal(env.sim.state.x, before)
+    env.step(np.array([7.0], np.float32))            # outside the box: clipped to a_max
+
+
+def test_reset_options_change_the_config():
+    env = gym.make(ENV_ID, config=FAST)
+    env.reset(seed=0, options={"config": {"action": "discrete"}})
+    assert isinstance(env.unwrapped.action_space, gym.spaces.Discrete)
+    obs, r, *_ = env.unwrapped.step(3)
+    with pytest.raises(ValueError, match="not in Discrete"):
+        env.unwrapped.step(99)
+
+
+def test_acc_baseline_driving_the_ego_equals_a_simulated_acc_vehicle():
+    cfg = {**FAST, "max_steps": 150}
+    env = gym.make(ENV_ID, config=cfg).unwrapped
+    obs, info = env.reset(seed=11)
+    acc = env.scenario.acc
+    sim = BatchSimulator(env.scenario, [realisation_rng(env.stream, 0)], duration=200)
+    sim.advance(env.scenario.warmup_steps)
+    sim.set_vehicle_type(0, env.ego, VTYPE_ACC)
+    g, v, vl = OBS_INDEX["gap"], OBS_INDEX["v"], OBS_INDEX["v_leader"]
+    for _ in range(150):
+        row = info["ego_observation"]
+        a = acc_acceleration(row[g], row[v], row[vl], acc.k1, acc.k2, acc.tau_d)
+        action = np.clip(accel_to_action(a, env.config["a_max"], env.config["b_max"]), -1, 1)
+        obs, r, term, trunc, info = env.step(np.array([action], np.float32))
+        sim.advance(1)
+        st = sim.state
+        lo, n = int(st.head[0, MAIN]), int(st.count[0, MAIN])
+        hit = np.flatnonzero(st.vid[0, MAIN, lo: lo + n] == env.ego)
+        if term:
+            assert hit.size == 0
+            break
+        k = lo + int(hit[0])
+        assert st.v[0, MAIN, k] / 100.0 == info["ego"]["v"]
+        assert (st.x[0, MAIN, k] - env.sim.kp.x_on) / 100.0 == info["ego"]["x_rel_merge"]

@@ -1,0 +1,124 @@
+"""Configuration of TPACC-OnRamp-v0, highway-env style: `default_config()`, validated merges.
+
+Unknown keys and bad values are errors naming the key and what is allowed. The traffic part
+becomes a `Scenario` (validated there); the rest is checked here.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+from tpacc_gym.core.params import (
+    ACCParams,
+    ExternalParams,
+    KKParams,
+    RoadParams,
+    TPACCParams,
+    check_number,
+)
+from tpacc_gym.core.scenario import Scenario
+
+REWARD_TERMS = ("efficiency", "comfort", "speed_dip", "disturbance", "headway", "safety")
+GROUPS = {"acc": ACCParams, "tpacc": TPACCParams, "kk": KKParams, "road": RoadParams}
+
+
+def default_config() -> dict:
+    """A fresh copy of the default configuration (the seed paper's traffic, 2 % TPACC)."""
+    return {
+        # traffic (Scenario fields)
+        "q_in": 2000.0, "q_on": 320.0, "av_share": 0.0, "av_model": "tpacc",
+        "acc": {}, "tpacc": {}, "kk": {}, "road": {}, "warmup": None,
+        # the ego: one externally controlled vehicle
+        "ego_lane": "main",              # "main": on the main road; "ramp": on the on-ramp
+        "ego_start": 1000.0,             # m upstream of x_on (main) / of the ramp end (ramp)
+        "a_max": 3.0, "b_max": 3.0,      # m/s², action range [-b_max, a_max]
+        # episode
+        "max_steps": 600,                # s of simulated time before truncation
+        # observation
+        "follower": False,               # add the follower's gap and speed
+        "frames": 1,                     # frames stacked, oldest first
+        # action
+        "action": "continuous",          # or "discrete"
+        "discrete_actions": [-3.0, -1.5, -0.5, 0.0, 0.5, 1.5, 3.0],   # m/s²
+        # reward: weighted sum of named terms (see the env docstring for why each is there)
+        "reward_weights": {"efficiency": 1.0, "comfort": 0.1, "speed_dip": 0.5,
+                           "disturbance": 0.5, "headway": 0.5, "safety": 1.0},
+        "headway_max": 2.5,              # s, time headway beyond which hanging back costs
+        "disturbance_followers": 3,      # followers whose speed drops count
+    }
+
+
+def merge_config(base: dict, update: dict | None) -> dict:
+    """`base` with `update` applied (unknown keys are an error), validated."""
+    config = copy.deepcopy(base)
+    if update:
+        if not isinstance(update, dict):
+            raise TypeError(f"config must be a dict, not {type(update).__name__}")
+        unknown = sorted(set(update) - set(config))
+        if unknown:
+            raise ValueError(f"unknown config key(s) {unknown}; allowed keys: {sorted(config)}")
+        for key, value in update.items():
+            if key == "reward_weights":
+                if not isinstance(value, dict):
+                    raise TypeError("config['reward_weights'] must be a dict")
+                bad = sorted(set(value) - set(REWARD_TERMS))
+                if bad:
+                    raise ValueError(f"config['reward_weights']: unknown term(s) {bad}; "
+                                     f"allowed terms: {list(REWARD_TERMS)}")
+                config[key] = {**config[key], **value}
+            else:
+                config[key] = copy.deepcopy(value)
+    validate(config)
+    return config
+
+
+def validate(config: dict) -> None:
+    """Raise ValueError/TypeError naming the key and the allowed values."""
+    scenario(config)
+    if config["ego_lane"] not in ("main", "ramp"):
+        raise ValueError(f"config['ego_lane'] = {config['ego_lane']!r} is not one of "
+                         f"['main', 'ramp']")
+    check_number("config", "ego_start", config["ego_start"], 0.0, 100000.0)
+    for key in ("a_max", "b_max"):
+        check_number("config", key, config[key], 0.0, 10.0, low_open=True)
+    check_number("config", "max_steps", config["max_steps"], 1, 10**7, integer=True)
+    if not isinstance(config["follower"], bool):
+        raise TypeError(f"config['follower'] = {config['follower']!r} must be True or False")
+    check_number("config", "frames", config["frames"], 1, 64, integer=True)
+    if config["action"] not in ("continuous", "discrete"):
+        raise ValueError(f"config['action'] = {config['action']!r} is not one of "
+                         f"['continuous', 'discrete']")
+    actions = config["discrete_actions"]
+    if not isinstance(actions, (list, tuple)) or not actions:
+        raise ValueError("config['discrete_actions'] must be a non-empty list of m/s²")
+    for i, a in enumerate(actions):
+        check_number("config", f"discrete_actions[{i}]", a, -config["b_max"], config["a_max"])
+    for term, w in config["reward_weights"].items():
+        check_number("config", f"reward_weights['{term}']", w, -1e6, 1e6)
+    check_number("config", "headway_max", config["headway_max"], 0.0, 100.0, low_open=True)
+    check_number("config", "disturbance_followers", config["disturbance_followers"], 0, 50,
+                 integer=True)
+    if config["ego_lane"] == "main":
+        road = scenario(config).road
+        check_number("config", "ego_start", config["ego_start"], 0.0, road.x_on - 1.0)
+
+
+def scenario(config: dict) -> Scenario:
+    """The traffic `Scenario` of a config (its own validation names the field)."""
+    if config["av_model"] not in ("acc", "tpacc"):
+        raise ValueError(f"config['av_model'] = {config['av_model']!r} is not one of "
+                         f"['acc', 'tpacc'] (the ego is the one externally controlled vehicle)")
+    groups = {}
+    for key, cls in GROUPS.items():
+        value = config[key]
+        if dataclasses.is_dataclass(value):
+            groups[key] = value
+        elif isinstance(value, dict):
+            groups[key] = cls(**value)
+        else:
+            raise TypeError(f"config['{key}'] must be a dict of {cls.__name__} fields")
+    return Scenario(q_in=config["q_in"], q_on=config["q_on"], av_share=config["av_share"],
+                    av_model=config["av_model"], warmup=config["warmup"],
+                    external=ExternalParams(a_max=config["a_max"], b_max=config["b_max"]),
+                    **groups)
