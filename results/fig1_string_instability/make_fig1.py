@@ -11,15 +11,13 @@ fig1_speed_maps.png, fig1_gain.png, meta.json.
 
 from __future__ import annotations
 
-import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
 import tpacc_gym as tg
-from tpacc_gym.bench import git_commit, machine_info
+from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.metrics import linear_gain, string_stability
 from tpacc_gym.metrics.disturbances import minimum_speed, moving_jams
 from tpacc_gym.plots import plot_speed_map, save_figure
@@ -116,27 +114,17 @@ def plot(out: Path) -> None:
     save_figure(fig, out / "fig1_gain.png")
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--duration", type=int, default=1800, help="T_ob, s")
-    parser.add_argument("--out", type=Path, default=HERE)
-    parser.add_argument("--plot-only", action="store_true")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    if not args.plot_only:
-        simulate(args.duration, args.out)
-        meta = {"command": "python results/fig1_string_instability/make_fig1.py"
-                + ("" if args.duration == 1800 else f" --duration {args.duration}"),
-                "runtime_s": round(time.perf_counter() - t0, 1), "commit": git_commit(),
-                "machine": machine_info()}
-        (args.out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+def report(args) -> str:
     text = table(args.out)
     (args.out / "table.md").write_text(text)
     plot(args.out)
-    print(text)
-    return 0
+    return text
+
+
+def main(argv=None) -> int:
+    parser = result_parser(__doc__, HERE, duration=(int, 1800, "T_ob, s"))
+    return run_script(parser, argv, "results/fig1_string_instability/make_fig1.py",
+                      lambda a: simulate(a.duration, a.out), report)
 
 
 if __name__ == "__main__":

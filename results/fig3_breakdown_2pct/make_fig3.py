@@ -14,7 +14,6 @@ vehicle does at the merge.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import time
@@ -23,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 import tpacc_gym as tg
-from tpacc_gym.bench import git_commit, machine_info
 from tpacc_gym.core.state import MAIN
 from tpacc_gym.experiments import Curve, SweepSpec, run_sweep, scenario_seed
+from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.experiments.report import plot_curves, q_p_table
 from tpacc_gym.experiments.single_vehicle import single_vehicle_run, single_vehicle_runs
 from tpacc_gym.metrics.detectors import speed_map
@@ -127,31 +126,16 @@ def plot_single(out: Path) -> None:
     save_figure(fig, out / "fig3_single_vehicle_fragments.png")
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", type=int, default=100)
-    parser.add_argument("--duration", type=int, default=1800)
-    parser.add_argument("--seeds", type=int, default=1000, help="seeds of the single-vehicle part")
-    parser.add_argument("--workers", type=int, default=None)
-    parser.add_argument("--out", type=Path, default=HERE)
-    parser.add_argument("--plot-only", action="store_true")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    sweep_dir = args.out / "sweep"
+def make(args) -> dict:
     t0 = time.perf_counter()
-    if not args.plot_only:
-        run_sweep(spec(args.runs, args.duration), sweep_dir, workers=args.workers)
-        t_sweep = time.perf_counter() - t0
-        single(args.seeds, args.out)
-        extra = "".join(f" --{k} {v}" for k, v, d in (("runs", args.runs, 100),
-                        ("duration", args.duration, 1800), ("seeds", args.seeds, 1000))
-                        if v != d)
-        meta = {"command": "python results/fig3_breakdown_2pct/make_fig3.py" + extra,
-                "runtime_s": round(time.perf_counter() - t0, 1),
-                "sweep_runtime_s": round(t_sweep, 1), "commit": git_commit(),
-                "machine": machine_info()}
-        (args.out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    run_sweep(spec(args.runs, args.duration), args.out / "sweep", workers=args.workers)
+    t_sweep = time.perf_counter() - t0
+    single(args.seeds, args.out)
+    return {"sweep_runtime_s": round(t_sweep, 1)}
+
+
+def report(args) -> str:
+    sweep_dir = args.out / "sweep"
     labels = {k: v[0] for k, v in CURVES.items()}
     table = q_p_table(sweep_dir, labels)
     stats = json.loads((args.out / "single_vehicle.json").read_text())
@@ -162,13 +146,20 @@ def main(argv=None) -> int:
         s = stats[m]
         table += (f"| one {m.upper()} | {s['seeds']} | {s['breakdown_with_vehicle']} | "
                   f"{s['breakdown_without_vehicle']} | {s['triggered_by_vehicle']} "
-                  f"({s['fraction_triggered']:.0%}) |\n")
+                  f"({s['fraction_triggered']:.1%}) |\n")
     (args.out / "table.md").write_text(table)
     plot_curves(sweep_dir, labels, "2 % automated, q_in = 2000 veh/h, T_ob = 30 min",
                 args.out / "fig3_pb_curves.png")
     plot_single(args.out)
-    print(table)
-    return 0
+    return table
+
+
+def main(argv=None) -> int:
+    parser = result_parser(__doc__, HERE, runs=(int, 100, "realisations per flow"),
+                           duration=(int, 1800, "T_ob, s"),
+                           seeds=(int, 1000, "seeds of the single-vehicle part"),
+                           workers=(int, None, "worker processes (None: all cores)"))
+    return run_script(parser, argv, "results/fig3_breakdown_2pct/make_fig3.py", make, report)
 
 
 if __name__ == "__main__":

@@ -8,14 +8,11 @@ q_in varied: human only, 20 % TPACC, 20 % ACC (K1 = 0.3, K2 = K_Δv = 0.6, τ_d 
 
 from __future__ import annotations
 
-import argparse
-import json
-import time
 from pathlib import Path
 
 import tpacc_gym as tg
-from tpacc_gym.bench import git_commit, machine_info
 from tpacc_gym.experiments import Curve, SweepSpec, run_sweep
+from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.experiments.report import plot_curves, q_p_table
 
 HERE = Path(__file__).resolve().parent
@@ -36,33 +33,24 @@ def spec(runs: int, duration: int) -> SweepSpec:
                      runs=runs, duration=duration)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", type=int, default=100)
-    parser.add_argument("--duration", type=int, default=1800)
-    parser.add_argument("--workers", type=int, default=None)
-    parser.add_argument("--out", type=Path, default=HERE)
-    parser.add_argument("--plot-only", action="store_true")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    sweep_dir = args.out / "sweep"
-    t0 = time.perf_counter()
-    if not args.plot_only:
-        run_sweep(spec(args.runs, args.duration), sweep_dir, workers=args.workers)
-        extra = "".join(f" --{k} {v}" for k, v, d in (("runs", args.runs, 100),
-                        ("duration", args.duration, 1800)) if v != d)
-        meta = {"command": "python results/fig4_breakdown_20pct/make_fig4.py" + extra,
-                "runtime_s": round(time.perf_counter() - t0, 1), "commit": git_commit(),
-                "machine": machine_info()}
-        (args.out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+def make(args) -> None:
+    run_sweep(spec(args.runs, args.duration), args.out / "sweep", workers=args.workers)
+
+
+def report(args) -> str:
     labels = {k: v[0] for k, v in CURVES.items()}
-    table = q_p_table(sweep_dir, labels)
+    table = q_p_table(args.out / "sweep", labels)
     (args.out / "table.md").write_text(table)
-    plot_curves(sweep_dir, labels, "20 % automated, q_on = 320 veh/h, T_ob = 30 min",
+    plot_curves(args.out / "sweep", labels, "20 % automated, q_on = 320 veh/h, T_ob = 30 min",
                 args.out / "fig4_pb_curves.png")
-    print(table)
-    return 0
+    return table
+
+
+def main(argv=None) -> int:
+    parser = result_parser(__doc__, HERE, runs=(int, 100, "realisations per flow"),
+                           duration=(int, 1800, "T_ob, s"),
+                           workers=(int, None, "worker processes (None: all cores)"))
+    return run_script(parser, argv, "results/fig4_breakdown_20pct/make_fig4.py", make, report)
 
 
 if __name__ == "__main__":

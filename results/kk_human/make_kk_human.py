@@ -10,17 +10,15 @@ map_breakdown.npz, pb_curve.png, map_free.png, map_breakdown.png, meta.json (run
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
 import tpacc_gym as tg
-from tpacc_gym.bench import git_commit, machine_info
+from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.metrics import fit_logistic
 from tpacc_gym.plots import plot_breakdown_curve, plot_speed_map, save_figure
 
@@ -100,29 +98,20 @@ def plot(out: Path) -> None:
         save_figure(ax.figure, out / f"map_{name}.png")
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", type=int, default=100, help="realisations per flow")
-    parser.add_argument("--duration", type=int, default=1800, help="T_ob, s")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=HERE)
-    parser.add_argument("--plot-only", action="store_true", help="redraw from existing data")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    if not args.plot_only:
-        sweep(args.runs, args.duration, args.seed, args.out)
-        maps(args.duration, args.out)
-        meta = {"command": "python results/kk_human/make_kk_human.py"
-                           + ("" if args.runs == 100 else f" --runs {args.runs}")
-                           + ("" if args.duration == 1800 else f" --duration {args.duration}"),
-                "runtime_s": round(time.perf_counter() - t0, 1), "commit": git_commit(),
-                "machine": machine_info()}
-        (args.out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+def make(args) -> None:
+    sweep(args.runs, args.duration, args.seed, args.out)
+    maps(args.duration, args.out)
+
+
+def report(args) -> str:
     plot(args.out)
-    print(f"wrote {args.out} in {time.perf_counter() - t0:.1f} s")
-    return 0
+    return f"wrote {args.out}"
+
+
+def main(argv=None) -> int:
+    parser = result_parser(__doc__, HERE, runs=(int, 100, "realisations per flow"),
+                           duration=(int, 1800, "T_ob, s"), seed=(int, 0, "base seed"))
+    return run_script(parser, argv, "results/kk_human/make_kk_human.py", make, report)
 
 
 if __name__ == "__main__":
