@@ -137,3 +137,23 @@ def test_parity_with_automated_vehicles(model):
     assert last["merges"] > 100
     if model == "external":
         assert last["capped"] > 0
+
+
+def test_a_realisation_reset_mid_batch_runs_like_a_fresh_one():
+    """Per-realisation reset (vector envs): realisation 1 restarted with a new generator
+    equals realisation 0 of a fresh simulator with that generator; the others go on untouched."""
+    sc = Scenario(q_in=2000, q_on=600, av_share=0.3, av_model="acc", warmup=100)
+    batch = BatchSimulator(sc, [realisation_rng(1, i) for i in range(3)], duration=600)
+    batch.advance(250)
+    other = BatchSimulator(sc, [realisation_rng(1, i) for i in range(3)], duration=600)
+    other.advance(250)
+    batch.reset_realisation(1, realisation_rng(42, 0))
+    only_1 = np.array([False, True, False])
+    batch.advance(120, only_1)
+    fresh = BatchSimulator(sc, [realisation_rng(42, 0)], duration=600)
+    fresh.advance(120)
+    for key, value in snapshot(fresh, 0).items():
+        assert np.array_equal(value, snapshot(batch, 1)[key]), key
+    for b in (0, 2):                                   # not advanced: unchanged
+        for key, value in snapshot(other, b).items():
+            assert np.array_equal(value, snapshot(batch, b)[key]), (b, key)

@@ -58,3 +58,9 @@ class NoiseStreams:
             buf.cursor[b] = 0
             buf.filled[b] = width
         return buf
+
+    def replace(self, b: int, rng: np.random.Generator) -> None:
+        """Give realisation b a new generator and drop its unused numbers."""
+        self.rngs[b] = rng
+        self.buffers.cursor[b] = 0
+        self.buffers.filled[b] = 0

@@ -77,6 +77,7 @@ class BatchSimulator:
         self._where = np.zeros((max(4, batch), 4), np.int64)
         self._n_ext = 0
         self._placed = 0
+        self._all = np.ones(batch, np.bool_)
 
     @property
     def total_steps(self) -> int:
@@ -97,11 +98,27 @@ class BatchSimulator:
             traj[: rec.traj_n[0]] = rec.traj[: rec.traj_n[0]]
             self.recorders = rec._replace(traj=traj)
 
-    def advance(self, n_steps: int) -> None:
-        """Run n_steps steps of every realisation."""
-        buffers = self.noise.ensure(draws_bound(self.vehicles(), n_steps))
+    def advance(self, n_steps: int, active: np.ndarray | None = None) -> None:
+        """Run n_steps steps of every realisation, or only of those with active[b] True."""
+        if active is None:
+            active = self._all
+        buffers = self.noise.ensure(draws_bound(self.vehicles(), n_steps) * active)
         self._grow_trajectories(n_steps)
-        advance(self.state, self.kp, buffers, self.recorders, n_steps)
+        advance(self.state, self.kp, buffers, self.recorders, n_steps, active)
+
+    def reset_realisation(self, b: int, rng: np.random.Generator) -> None:
+        """Empty realisation b's road and records and give it the generator `rng`: it then runs
+        exactly as realisation 0 of a fresh simulator with that generator would."""
+        st, rec = self.state, self.recorders
+        for arr in (st.head, st.count, st.entered):
+            arr[b] = 0
+        for arr in (st.t, st.exited, st.merges, st.capped):
+            arr[b] = 0
+        for arr in (rec.det_count, rec.det_vsum, rec.map_vsum, rec.map_count):
+            arr[b] = 0
+        if b == 0:
+            rec.traj_n[0] = 0
+        self.noise.replace(b, rng)
 
     def run(self, progress: Callable[[int], None] | None = None,
             controller: Controller | None = None) -> None:

@@ -252,13 +252,15 @@ def step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new):
 
 
 @kernel
-def advance(st, kp, noise, rec, n_steps):
-    """Run `n_steps` steps of every realisation in the batch (in place)."""
+def advance(st, kp, noise, rec, n_steps, active):
+    """Run `n_steps` steps of every realisation b with active[b] (in place)."""
     cap = st.x.shape[2]
     gap = np.empty((2, cap), np.int64)
     v_safe = np.empty((2, cap), np.int64)
     v_new = np.empty((2, cap), np.int64)
     s_new = np.empty((2, cap), np.int64)
     for b in range(st.x.shape[0]):
+        if not active[b]:
+            continue
         for _ in range(n_steps):
             step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new)
