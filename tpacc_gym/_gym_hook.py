@@ -13,7 +13,7 @@ import sys
 
 
 def _register() -> None:
-    from tpacc_gym.envs import register
+    from tpacc_gym.envs.registration import register
 
     register()
 

@@ -58,26 +58,50 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from tpacc_gym.core.control import NO_LEADER_GAP_M, OBS_INDEX
-from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import BatchSimulator, default_detectors
-from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL
 from tpacc_gym.envs import observation as obs_layout
-from tpacc_gym.envs.config import REWARD_TERMS, default_config, merge_config, scenario
-from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, detect_breakdowns
-from tpacc_gym.metrics.detectors import detector_series
+from tpacc_gym.envs.config import default_config, merge_config, scenario
+from tpacc_gym.envs.episode import EgoEpisode, accel_to_action, action_to_accel, ego_rows
 
-MERGE_ZONE_M = 500.0
-
-
-def action_to_accel(action: float, a_max: float, b_max: float) -> float:
-    """Linear map of an action in [-1, 1] to an acceleration in [-b_max, a_max] m/s²."""
-    return -b_max + (float(action) + 1.0) * 0.5 * (a_max + b_max)
+__all__ = ["TPACCOnRampEnv", "accel_to_action", "action_to_accel", "make_simulator",
+           "parse_action"]
 
 
-def accel_to_action(accel: float, a_max: float, b_max: float) -> float:
-    """Inverse of `action_to_accel` (not clipped)."""
-    return 2.0 * (float(accel) + b_max) / (a_max + b_max) - 1.0
+def make_simulator(config: dict, batch: int) -> BatchSimulator:
+    """The shared simulator of `batch` ego episodes (streams are set when each one starts)."""
+    from tpacc_gym.core.noise import realisation_rng
+
+    sc = scenario(config)
+    return BatchSimulator(sc, [realisation_rng(0, i) for i in range(batch)],
+                          duration=config["max_steps"] + 60, detectors_m=default_detectors(sc))
+
+
+def parse_action(action, config: dict, action_space) -> float:
+    """The requested acceleration (m/s²) of one action; ValueError for NaN/inf or an invalid
+    discrete action. Continuous actions outside [-1, 1] are clipped."""
+    if config["action"] == "discrete":
+        a = np.asarray(action)
+        if a.size != 1 or not np.issubdtype(a.dtype, np.integer) or not (
+                0 <= int(a.reshape(-1)[0]) < action_space.n):
+            raise ValueError(f"action = {action!r} is not in {action_space}")
+        return float(config["discrete_actions"][int(a.reshape(-1)[0])])
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.size != 1:
+        raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
+    if not np.isfinite(a[0]):
+        raise ValueError(f"action = {a[0]!r} must be finite; the state is unchanged")
+    return action_to_accel(np.clip(a[0], -1.0, 1.0), config["a_max"], config["b_max"])
+
+
+def spaces(config: dict):
+    """(observation space, action space, observation names) of a config."""
+    low, high = obs_layout.bounds(config["follower"], config["frames"])
+    obs_space = gym.spaces.Box(low, high, dtype=np.float32)
+    if config["action"] == "continuous":
+        act_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+    else:
+        act_space = gym.spaces.Discrete(len(config["discrete_actions"]))
+    return obs_space, act_space, obs_layout.feature_names(config["follower"], config["frames"])
 
 
 class TPACCOnRampEnv(gym.Env):
@@ -91,24 +115,13 @@ class TPACCOnRampEnv(gym.Env):
                              f"None")
         self.render_mode = render_mode
         self.config = merge_config(default_config(), config)
-        self._spaces()
+        self.observation_space, self.action_space, self.observation_names = spaces(self.config)
         self.sim: BatchSimulator | None = None
+        self.episode: EgoEpisode | None = None
 
     @staticmethod
     def default_config() -> dict:
         return default_config()
-
-    def _spaces(self) -> None:
-        c = self.config
-        low, high = obs_layout.bounds(c["follower"], c["frames"])
-        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
-        if c["action"] == "continuous":
-            self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-        else:
-            self.action_space = gym.spaces.Discrete(len(c["discrete_actions"]))
-        self.observation_names = obs_layout.feature_names(c["follower"], c["frames"])
-
-    # ------------------------------------------------------------------ reset ---------------
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -118,189 +131,40 @@ class TPACCOnRampEnv(gym.Env):
                 raise ValueError(f"reset options: unknown key(s) {unknown}; allowed: ['config']")
             if "config" in options:
                 self.config = merge_config(self.config, options["config"])
-                self._spaces()
-        c = self.config
-        self.scenario = scenario(c)
+                self.observation_space, self.action_space, self.observation_names = spaces(
+                    self.config)
+                self.sim = None
+        if self.sim is None:
+            self.sim = make_simulator(self.config, 1)
+            self.episode = EgoEpisode(self.sim, 0, self.config)
         # the traffic's noise stream: drawn from the env's seeded generator (reset(seed=...))
         self.stream = int(self.np_random.integers(0, 2**63 - 1))
-        self.sim = BatchSimulator(self.scenario, [realisation_rng(self.stream, 0)],
-                                  duration=c["max_steps"] + 60,
-                                  detectors_m=default_detectors(self.scenario))
-        self.sim.advance(self.scenario.warmup_steps)
-        self.ego = self._pick_ego()
-        self.sim.set_vehicle_type(0, self.ego, VTYPE_EXTERNAL)
-        self.steps = 0
-        self.interventions = 0
-        self.min_merge_speed = np.inf
-        self.v_ref = None
-        self._follower_speeds: dict[int, float] = {}
-        row, where = self._ego_row()
-        self._row, self._where = row, where
-        self._frames = [self._frame(row)] * c["frames"]
-        self._remember_followers()
-        return self._observation(), self._info(row, {t: 0.0 for t in REWARD_TERMS}, 0)
+        self.episode.start(self.stream)
+        info = self.episode.observe(ego_rows(self.sim))
+        self._done = False
+        return self.episode.observation(), info
 
-    def _pick_ego(self) -> int:
-        st, road = self.sim.state, self.scenario.road
-        lane = MAIN if self.config["ego_lane"] == "main" else RAMP
-        end = road.x_on if lane == MAIN else road.x_on + road.merge_length
-        target = round((end - self.config["ego_start"]) * 100)
-        lo, n = int(st.head[0, lane]), int(st.count[0, lane])
-        if n == 0:
-            raise RuntimeError(f"no vehicle on the {self.config['ego_lane']} lane to become the "
-                               f"ego after the warm-up; raise q_in/q_on or the warm-up")
-        k = lo + int(np.argmin(np.abs(st.x[0, lane, lo: lo + n] - target)))
-        return int(st.vid[0, lane, k])
+    @property
+    def scenario(self):
+        return self.sim.scenario
 
-    # ------------------------------------------------------------------ step ----------------
+    @property
+    def ego(self) -> int:
+        return self.episode.ego
 
     def step(self, action):
-        if self.sim is None:
+        if self.episode is None:
             raise RuntimeError("call reset() before step()")
-        if self._row is None:
+        if self._done:
             raise RuntimeError("the episode has ended: call reset()")
-        accel = self._accel(action)
-        rows, where = self._rows_cache
-        requests = np.zeros(rows.shape[0])
-        requests[self._ego_index] = accel
+        accel = parse_action(action, self.config, self.action_space)
+        ep = self.episode
+        requests = np.zeros(self.sim._n_ext)
+        requests[ep.index] = accel
         self.sim.set_external_accelerations(requests)
-        capped_before = int(self.sim.state.capped[0])
-        v_before = self._row[OBS_INDEX["v"]]
+        ep.request(accel)
         self.sim.advance(1)
-        self.steps += 1
-        capped = int(self.sim.state.capped[0]) - capped_before
-        self.interventions += capped
-        row, where = self._ego_row()
-        terminated = row is None
-        truncated = not terminated and self.steps >= self.config["max_steps"]
-        if terminated:
-            rewards = {t: 0.0 for t in REWARD_TERMS}
-            rewards["safety"] = -float(capped)
-            obs = self._observation()
-        else:
-            rewards = self._rewards(row, v_before, capped)
-            self._frames = self._frames[1:] + [self._frame(row)]
-            obs = self._observation()
-        reward = float(sum(self.config["reward_weights"][t] * v for t, v in rewards.items()))
-        info = self._info(row if row is not None else self._row, rewards, capped)
-        self._row, self._where = row, where
-        if row is not None:
-            self._remember_followers()
-        return obs, reward, terminated, truncated, info
-
-    def _accel(self, action) -> float:
-        c = self.config
-        if c["action"] == "discrete":
-            a = np.asarray(action)
-            if a.size != 1 or not np.issubdtype(a.dtype, np.integer) or not (
-                    0 <= int(a.reshape(-1)[0]) < self.action_space.n):
-                raise ValueError(f"action = {action!r} is not in {self.action_space}")
-            return float(c["discrete_actions"][int(a.reshape(-1)[0])])
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.size != 1:
-            raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
-        if not np.isfinite(a[0]):
-            raise ValueError(f"action = {a[0]!r} must be finite; the state is unchanged")
-        return action_to_accel(np.clip(a[0], -1.0, 1.0), c["a_max"], c["b_max"])
-
-    def _ego_row(self):
-        rows, where = self.sim.external_observations()
-        hit = np.flatnonzero(where[:, 3] == self.ego)
-        self._rows_cache = (rows, where)
-        if hit.size == 0:
-            return None, None
-        self._ego_index = int(hit[0])
-        return rows[hit[0]].copy(), where[hit[0]].copy()
-
-    def _followers(self, k: int) -> list[tuple[int, int]]:
-        """(slot, vid) of up to k vehicles behind the ego in its lane."""
-        st = self.sim.state
-        b, lane, slot = int(self._where[0]), int(self._where[1]), int(self._where[2])
-        end = int(st.head[b, lane] + st.count[b, lane])
-        return [(s, int(st.vid[b, lane, s])) for s in range(slot + 1, min(slot + 1 + k, end))]
-
-    def _remember_followers(self) -> None:
-        st = self.sim.state
-        lane = int(self._where[1])
-        self._follower_speeds = {vid: st.v[0, lane, s] / 100.0 for s, vid in
-                                 self._followers(self.config["disturbance_followers"])}
-
-    def _follower_state(self):
-        if not self.config["follower"]:
-            return None
-        st = self.sim.state
-        f = self._followers(1)
-        if not f:
-            return (0.0, 0.0, False)
-        s, _ = f[0]
-        lane, slot = int(self._where[1]), int(self._where[2])
-        gap = (st.x[0, lane, slot] - st.x[0, lane, s] - self.sim.kp.d) / 100.0
-        return (gap, st.v[0, lane, s] / 100.0, True)
-
-    def _frame(self, row) -> np.ndarray:
-        return obs_layout.frame(row, self._follower_state(), self.config["follower"])
-
-    def _observation(self) -> np.ndarray:
-        return np.concatenate(self._frames).astype(np.float32)
-
-    def _rewards(self, row, v_before: float, capped: int) -> dict:
-        c, road = self.config, self.scenario.road
-        v_free = self.scenario.kk.v_free
-        v = row[OBS_INDEX["v"]]
-        x = road.x_on + row[OBS_INDEX["x_rel_merge"]]
-        in_zone = road.x_on - MERGE_ZONE_M <= x <= road.x_on + road.merge_length + MERGE_ZONE_M
-        if in_zone and self.v_ref is None:
-            self.v_ref = v_before
-        dip = max(0.0, self.v_ref - v) / v_free if in_zone and self.v_ref is not None else 0.0
-        if in_zone:
-            self.min_merge_speed = min(self.min_merge_speed, v)
-        st = self.sim.state
-        drops = 0.0
-        for vid, v_old in self._follower_speeds.items():
-            slot = self._slot_of(vid)
-            if slot is not None:
-                drops += max(0.0, v_old - st.v[0, slot[0], slot[1]] / 100.0)
-        gap = row[OBS_INDEX["gap"]]
-        headway = gap / v if v > 1.0 and gap < NO_LEADER_GAP_M / 2 else 0.0   # no leader: free
-        return {
-            "efficiency": v / v_free,
-            "comfort": -((v - v_before) / c["a_max"]) ** 2,
-            "speed_dip": -dip,
-            "disturbance": -drops / v_free,
-            "headway": -max(0.0, headway - c["headway_max"]) / c["headway_max"],
-            "safety": -float(capped),
-        }
-
-    def _slot_of(self, vid: int):
-        st = self.sim.state
-        for lane in (MAIN, RAMP):
-            lo, n = int(st.head[0, lane]), int(st.count[0, lane])
-            hit = np.flatnonzero(st.vid[0, lane, lo: lo + n] == vid)
-            if hit.size:
-                return lane, lo + int(hit[0])
-        return None
-
-    def _info(self, row, rewards: dict, capped: int) -> dict:
-        rec = self.sim.recorders
-        minutes = max(0, int(self.sim.state.t[0]) - self.scenario.warmup_steps) // 60
-        _, speed = detector_series(rec.det_count[:, :minutes], rec.det_vsum[:, :minutes])
-        if minutes:
-            flags, times = detect_breakdowns(speed[:, :, 0], DEFAULT_CRITERION)
-            breakdown, t_b = bool(flags[0]), (None if np.isnan(times[0]) else float(times[0]))
-            last = [None if np.isnan(s) else float(s) for s in speed[0, -1]]
-        else:
-            breakdown, t_b, last = False, None, [None] * rec.det_pos.size
-        v, gap = row[OBS_INDEX["v"]], row[OBS_INDEX["gap"]]
-        headway = gap / v if v > 0.1 and gap < NO_LEADER_GAP_M / 2 else None
-        return {
-            "rewards": dict(rewards), "safety_interventions": capped,
-            "safety_interventions_total": self.interventions,
-            "ego": {"vid": self.ego, "v": v, "x_rel_merge": row[OBS_INDEX["x_rel_merge"]],
-                    "lane": int(row[OBS_INDEX["lane"]]),
-                    "time_headway": headway,
-                    "min_speed_merge": (None if np.isinf(self.min_merge_speed)
-                                        else float(self.min_merge_speed))},
-            "ego_observation": row.copy(),
-            "detectors": {"positions_m": (rec.det_pos / 100.0).tolist(), "speed_mps": last},
-            "breakdown": breakdown, "breakdown_time": t_b, "t": int(self.steps),
-        }
+        terminated, truncated, rewards, capped = ep.finish_step(ego_rows(self.sim))
+        self._done = terminated or truncated
+        return (ep.observation(), ep.reward(rewards), terminated, truncated,
+                ep.info(rewards, capped))

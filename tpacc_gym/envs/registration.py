@@ -1,0 +1,14 @@
+"""Registration of TPACC-OnRamp-v0 with gymnasium (idempotent; imports only gymnasium)."""
+
+from __future__ import annotations
+
+ENV_ID = "TPACC-OnRamp-v0"
+
+
+def register() -> None:
+    """Register TPACC-OnRamp-v0 (single and vector entry points); no-op if already there."""
+    import gymnasium as gym
+
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="tpacc_gym.envs.onramp_env:TPACCOnRampEnv",
+                     vector_entry_point="tpacc_gym.envs.vector_env:TPACCOnRampVectorEnv")

@@ -1,0 +1,70 @@
+"""Bridge from the native vector env to stable-baselines3's `VecEnv` (imports SB3).
+
+SB3 resets finished sub-envs itself and expects the last observation of an ended episode in
+`infos[i]["terminal_observation"]` and `infos[i]["TimeLimit.truncated"]` for truncations; the
+native vector env's SAME_STEP autoreset gives exactly that information.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
+
+
+class TPACCOnRampSB3VecEnv(VecEnv):
+    """`TPACCOnRampVectorEnv` as an SB3 VecEnv (one kernel call per step for all sub-envs)."""
+
+    def __init__(self, num_envs: int = 1, config: dict | None = None, seed: int | None = None):
+        self.venv = TPACCOnRampVectorEnv(num_envs=num_envs, config=config)
+        super().__init__(num_envs, self.venv.single_observation_space,
+                         self.venv.single_action_space)
+        self._seed = seed
+        self._actions = None
+
+    def reset(self) -> np.ndarray:
+        obs, _ = self.venv.reset(seed=self._seed)
+        self._seed = None
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+        if self._actions.ndim == 1 and self.venv.config["action"] == "continuous":
+            self._actions = self._actions.reshape(-1, 1)
+
+    def step_wait(self):
+        obs, rewards, terms, truncs, _ = self.venv.step(self._actions)
+        dones = terms | truncs
+        out = []
+        for i, info in enumerate(self.venv.step_infos):
+            info = dict(info)
+            if dones[i]:
+                info["terminal_observation"] = self.venv.final_obs[i]
+                info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i])
+            out.append(info)
+        return obs, rewards.astype(np.float32), dones, out
+
+    def seed(self, seed: int | None = None):
+        self._seed = seed
+        return [None if seed is None else seed + i for i in range(self.num_envs)]
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self.venv, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        raise NotImplementedError("TPACCOnRampSB3VecEnv has no per-sub-env objects")
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._indices(indices)]
+
+    def _indices(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else indices
