@@ -58,3 +58,13 @@ def test_bench_core_json():
     assert set(result["veh_updates_per_s"]) == {"1", "2"}
     assert all(v > 0 for v in result["veh_updates_per_s"].values())
     assert result["machine"] and result["commit"]
+
+
+def test_bench_env_json():
+    out = run_cli("bench", "env", "--steps", "40", "--vector-envs", "4", "--repeats", "1",
+                  "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["env_steps_per_s"] > 0 and result["vector_env_steps_per_s"] > 0
+    assert result["vehicles_on_road"] > 250
+    assert result["highway_merge_steps_per_s"] is None or result["highway_merge_steps_per_s"] > 0

@@ -104,6 +104,71 @@ def bench_sweep(flows: int = 10, runs: int = 100, duration: int = 1800,
             "commit": git_commit()}
 
 
+def _env_rate(step, reset, n_steps: int, repeats: int, per_step: int = 1) -> float:
+    """Median env-steps per second of `n_steps` calls of step (reset on episode end)."""
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            if step():
+                reset()
+        rates.append(n_steps * per_step / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def bench_env(steps: int = 2000, vector_envs: int = 32, repeats: int = 3,
+              highway_steps: int = 200) -> dict:
+    """Env steps per second of gym.make("TPACC-OnRamp-v0") (wrappers included, paper's road:
+    about 300 vehicles), of the native vector env, and of highway-env's merge-v0, one run."""
+    import gymnasium as gym
+
+    from tpacc_gym.envs import TPACCOnRampVectorEnv
+
+    config = {"max_steps": 100000}
+    env = gym.make("TPACC-OnRamp-v0", config=config)
+    env.reset(seed=0)
+    action = np.zeros(1, np.float32)
+
+    def single_step() -> bool:
+        _, _, term, trunc, _ = env.step(action)
+        return term or trunc
+
+    single = _env_rate(single_step, lambda: env.reset(), steps, repeats)
+    venv = TPACCOnRampVectorEnv(num_envs=vector_envs, config=config)
+    venv.reset(seed=0)
+    actions = np.zeros((vector_envs, 1), np.float32)
+    def vector_step() -> bool:
+        venv.step(actions)                      # sub-envs reset themselves (SAME_STEP)
+        return False
+
+    vector = _env_rate(vector_step, lambda: None, max(1, steps // vector_envs), repeats,
+                       per_step=vector_envs)
+    highway = None
+    try:
+        import highway_env
+
+        gym.register_envs(highway_env)
+        henv = gym.make("merge-v0")
+        henv.reset(seed=0)
+
+        def highway_step() -> bool:
+            _, _, term, trunc, _ = henv.step(henv.action_space.sample())
+            return term or trunc
+
+        highway = _env_rate(highway_step, lambda: henv.reset(), highway_steps, repeats)
+    except ImportError:
+        pass
+    return {
+        "benchmark": "env", "env_steps_per_s": round(single, 1),
+        "vector_env_steps_per_s": round(vector, 1), "vector_num_envs": vector_envs,
+        "vehicles_on_road": int(env.unwrapped.sim.vehicles()[0]),
+        "highway_merge_steps_per_s": None if highway is None else round(highway, 1),
+        "ratio_to_highway_merge": None if highway is None else {
+            "env": round(single / highway, 1), "vector_env": round(vector / highway, 1)},
+        "machine": machine_info(), "commit": git_commit(),
+    }
+
+
 def machine_info() -> str:
     """One line: CPU model, cores, Python."""
     cpu = platform.processor() or platform.machine()

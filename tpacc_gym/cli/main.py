@@ -142,6 +142,24 @@ def cmd_bench_sweep(args) -> int:
     return 0
 
 
+def cmd_bench_env(args) -> int:
+    from tpacc_gym.bench import bench_env
+
+    result = bench_env(steps=args.steps, vector_envs=args.vector_envs, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"env benchmark ({result['vehicles_on_road']} vehicles on the road); commit "
+              f"{result['commit']}; {result['machine']}")
+        print(f"  TPACC-OnRamp-v0 (gym.make): {result['env_steps_per_s']:10.1f} steps/s")
+        print(f"  native vector env ({result['vector_num_envs']} envs): "
+              f"{result['vector_env_steps_per_s']:10.1f} env-steps/s")
+        if result["highway_merge_steps_per_s"] is not None:
+            print(f"  highway-env merge-v0:        {result['highway_merge_steps_per_s']:10.1f} "
+                  f"steps/s (ratios {result['ratio_to_highway_merge']})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tpacc-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -193,6 +211,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench)
+    b = bsub.add_parser("env", help="env steps per second, single and vector env, beside "
+                                    "highway-env merge-v0")
+    b.add_argument("--steps", type=int, default=2000)
+    b.add_argument("--vector-envs", type=int, default=32)
+    b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(func=cmd_bench_env)
     b = bsub.add_parser("sweep", help="wall time of one full P(B) curve, local backend")
     b.add_argument("--flows", type=int, default=10)
     b.add_argument("--runs", type=int, default=100)

@@ -1,0 +1,27 @@
+"""The README's Python examples run as written."""
+
+import re
+from pathlib import Path
+
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+
+
+def blocks(section: str) -> list[str]:
+    part = README.split(section, 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```python\n(.*?)```", part, flags=re.S)
+
+
+def test_quick_start_runs():
+    (code,) = blocks("## Quick start")
+    namespace: dict = {}
+    exec(compile(code, "README quick start", "exec"), namespace)
+    assert namespace["done"] and namespace["ret"] > 0
+
+
+def test_using_it_examples_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code = "\n".join(blocks("## Using it"))
+    code = code.replace("duration=1800", "duration=120").replace("runs=100", "runs=2")
+    namespace: dict = {"__name__": "readme"}            # the sweep example stays guarded
+    exec(compile(code, "README using it", "exec"), namespace)
+    assert namespace["est"].runs == 2
