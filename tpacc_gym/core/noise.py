@@ -43,7 +43,11 @@ class NoiseStreams:
         """Make at least needed[b] unused numbers available to realisation b; returns buffers."""
         buf = self.buffers
         remaining = buf.filled - buf.cursor
-        width = max(buf.values.shape[1], int(needed.max()))
+        if (remaining >= needed).all():                    # the common case: nothing to do
+            return buf
+        # room for several calls' worth, so that step-by-step callers refill rarely
+        width = max(buf.values.shape[1], min(8 * int(needed.max()), 1 << 16),
+                    int(needed.max()))
         if width > buf.values.shape[1]:
             values = np.zeros((len(self.rngs), width))
             for b in range(len(self.rngs)):

@@ -60,6 +60,7 @@ class EgoEpisode:
         self.min_merge_speed = np.inf
         self.v_ref = None
         self.accel = 0.0
+        self._traffic_minutes = None
 
     def _pick_ego(self) -> int:
         st, road, b = self.sim.state, self.scenario.road, self.b
@@ -191,9 +192,13 @@ class EgoEpisode:
             "safety": -float(capped),
         }
 
-    def info(self, rewards: dict, capped: int) -> dict:
-        rec, b, row = self.sim.recorders, self.b, self.row
+    def _traffic(self) -> tuple:
+        """(breakdown, T_B, last 1-min detector speeds) from the whole minutes so far; only
+        recomputed when a minute completes."""
+        rec, b = self.sim.recorders, self.b
         minutes = max(0, int(self.sim.state.t[b]) - self.scenario.warmup_steps) // 60
+        if getattr(self, "_traffic_minutes", None) == minutes:
+            return self._traffic_cache
         _, speed = detector_series(rec.det_count[b: b + 1, :minutes],
                                    rec.det_vsum[b: b + 1, :minutes])
         if minutes:
@@ -202,6 +207,12 @@ class EgoEpisode:
             last = [None if np.isnan(s) else float(s) for s in speed[0, -1]]
         else:
             breakdown, t_b, last = False, None, [None] * rec.det_pos.size
+        self._traffic_minutes, self._traffic_cache = minutes, (breakdown, t_b, last)
+        return self._traffic_cache
+
+    def info(self, rewards: dict, capped: int) -> dict:
+        rec, row = self.sim.recorders, self.row
+        breakdown, t_b, last = self._traffic()
         v, gap = row[OBS_INDEX["v"]], row[OBS_INDEX["gap"]]
         headway = gap / v if v > 0.1 and gap < NO_LEADER_GAP_M / 2 else None
         return {
@@ -212,6 +223,6 @@ class EgoEpisode:
                     "min_speed_merge": (None if np.isinf(self.min_merge_speed)
                                         else float(self.min_merge_speed))},
             "ego_observation": row.copy(),
-            "detectors": {"positions_m": (rec.det_pos / 100.0).tolist(), "speed_mps": last},
+            "detectors": {"positions_m": (rec.det_pos / 100.0).tolist(), "speed_mps": list(last)},
             "breakdown": breakdown, "breakdown_time": t_b, "t": int(self.steps),
         }

@@ -59,18 +59,27 @@ def bounds(follower: bool, frames: int) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
+def _plan(follower: bool):
+    """Source columns of the control row (or -1: dv, -2.. follower terms), scales, bounds."""
+    feats = layout(follower)
+    extra = {"dv": -1, "follower_gap": -2, "follower_v": -3, "has_follower": -4}
+    src = np.array([OBS_INDEX.get(f[1], extra.get(f[1], 0)) for f in feats])
+    return (src, np.array([f[2] for f in feats]), np.array([f[3] for f in feats]),
+            np.array([f[4] for f in feats]))
+
+
+_PLANS = {False: _plan(False), True: _plan(True)}
+
+
 def frame(row: np.ndarray, follower_state: tuple[float, float, bool] | None,
           follower: bool) -> np.ndarray:
     """One frame (float32) from the ego's control row and (gap m, speed m/s, exists)."""
-    values = {name: row[i] for name, i in OBS_INDEX.items()}
-    values["gap"] = min(values["gap"], 1e6)
-    values["dv"] = values["v_leader"] - values["v"]
+    src, scale, low, high = _PLANS[follower]
+    values = row[np.maximum(src, 0)].astype(np.float64)
+    values[src == -1] = row[OBS_INDEX["v_leader"]] - row[OBS_INDEX["v"]]
     if follower:
         gap, v, exists = follower_state if follower_state is not None else (0.0, 0.0, False)
-        values.update(follower_gap=gap if exists else 0.0, follower_v=v if exists else 0.0,
-                      has_follower=1.0 if exists else 0.0)
-    feats = layout(follower)
-    out = np.array([values[src] / scale for _, src, scale, _, _ in feats])
-    low = np.array([f[3] for f in feats])
-    high = np.array([f[4] for f in feats])
-    return np.clip(out, low, high).astype(np.float32)
+        values[src == -2] = gap if exists else 0.0
+        values[src == -3] = v if exists else 0.0
+        values[src == -4] = 1.0 if exists else 0.0
+    return np.clip(values / scale, low, high).astype(np.float32)
