@@ -151,3 +151,28 @@ def test_acc_baseline_driving_the_ego_equals_a_simulated_acc_vehicle():
         k = lo + int(hit[0])
         assert st.v[0, MAIN, k] / 100.0 == info["ego"]["v"]
         assert (st.x[0, MAIN, k] - env.sim.kp.x_on) / 100.0 == info["ego"]["x_rel_merge"]
+
+
+def test_rgb_array_rendering_and_record_video(tmp_path):
+    pytest.importorskip("highway_env")
+    env = gym.make(ENV_ID, render_mode="rgb_array", config={**FAST, "av_share": 0.5})
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (150, 900, 3) and frame.dtype == np.uint8
+    colours = {tuple(c) for c in frame.reshape(-1, 3)[::7]}
+    assert (50, 200, 0) in colours                       # the ego is drawn, centred
+    pytest.importorskip("moviepy")
+    from gymnasium.wrappers import RecordVideo
+
+    video = RecordVideo(gym.make(ENV_ID, render_mode="rgb_array", config=FAST),
+                        str(tmp_path / "videos"), episode_trigger=lambda e: True,
+                        disable_logger=True)
+    video.reset(seed=1)
+    for _ in range(10):
+        video.step(np.array([0.0], np.float32))
+    video.close()
+    assert list((tmp_path / "videos").glob("*.mp4")), "no video written"
+    from tpacc_gym.envs import TPACCOnRampEnv
+
+    with pytest.raises(ValueError, match="render_mode"):
+        TPACCOnRampEnv(render_mode="ascii")

@@ -42,6 +42,11 @@ Weighted sum (weights `reward_weights`) of named terms, each in `info["rewards"]
 ## Starting State
 Warm-up with q_in only (L/v_free + 5 min), then q_on on and the ego chosen as above.
 
+## Rendering
+`render_mode="rgb_array"`: the ego's neighbourhood with highway-env's road and vehicle graphics,
+headless (`envs.render`; human blue, ACC red, TPACC yellow, ego green); works with
+Gymnasium's `RecordVideo` (needs moviepy, in the `highway` extra).
+
 ## Episode End
 Terminated when the ego leaves the road downstream; truncated after `max_steps` steps.
 
@@ -107,13 +112,13 @@ def spaces(config: dict):
 class TPACCOnRampEnv(gym.Env):
     """See the module docstring."""
 
-    metadata = {"render_modes": [], "render_fps": 1}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
     def __init__(self, config: dict | None = None, render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode = {render_mode!r} is not supported yet; allowed: "
-                             f"None")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode = {render_mode!r} is not one of [None, 'rgb_array']")
         self.render_mode = render_mode
+        self._renderer = None
         self.config = merge_config(default_config(), config)
         self.observation_space, self.action_space, self.observation_names = spaces(self.config)
         self.sim: BatchSimulator | None = None
@@ -134,6 +139,7 @@ class TPACCOnRampEnv(gym.Env):
                 self.observation_space, self.action_space, self.observation_names = spaces(
                     self.config)
                 self.sim = None
+                self._renderer = None
         if self.sim is None:
             self.sim = make_simulator(self.config, 1)
             self.episode = EgoEpisode(self.sim, 0, self.config)
@@ -143,6 +149,18 @@ class TPACCOnRampEnv(gym.Env):
         info = self.episode.observe(ego_rows(self.sim))
         self._done = False
         return self.episode.observation(), info
+
+    def render(self):
+        """An rgb_array of the ego's neighbourhood (highway-env graphics; `envs.render`)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self.episode is None:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from tpacc_gym.envs.render import Renderer
+
+            self._renderer = Renderer(self.scenario)
+        return self._renderer.frame(self.sim, 0, self.episode.ego)
 
     @property
     def scenario(self):
