@@ -176,3 +176,18 @@ def test_rgb_array_rendering_and_record_video(tmp_path):
 
     with pytest.raises(ValueError, match="render_mode"):
         TPACCOnRampEnv(render_mode="ascii")
+
+
+def test_episode_time_space_diagram(tmp_path):
+    env = gym.make(ENV_ID, config={**FAST, "record_episode": True})
+    env.reset(seed=0)
+    for _ in range(40):
+        env.step(np.array([0.0], np.float32))
+    ax = env.unwrapped.plot_episode(tmp_path / "episode.png")
+    assert (tmp_path / "episode.png").stat().st_size > 5000
+    assert ax.get_legend().get_texts()[0].get_text() == "ego"
+    assert len(env.unwrapped.episode.track) == 41
+    with pytest.raises(RuntimeError, match="record_episode"):
+        plain = gym.make(ENV_ID, config=FAST)
+        plain.reset(seed=0)
+        plain.unwrapped.plot_episode()

@@ -35,6 +35,8 @@ def default_config() -> dict:
         "a_max": 3.0, "b_max": 3.0,      # m/s², action range [-b_max, a_max]
         # episode
         "max_steps": 600,                # s of simulated time before truncation
+        # records
+        "record_episode": False,         # keep a speed map for `plot_episode` (10 s x 50 m)
         # observation
         "follower": False,               # add the follower's gap and speed
         "frames": 1,                     # frames stacked, oldest first
@@ -83,6 +85,9 @@ def validate(config: dict) -> None:
     for key in ("a_max", "b_max"):
         check_number("config", key, config[key], 0.0, 10.0, low_open=True)
     check_number("config", "max_steps", config["max_steps"], 1, 10**7, integer=True)
+    if not isinstance(config["record_episode"], bool):
+        raise TypeError(f"config['record_episode'] = {config['record_episode']!r} must be True "
+                        f"or False")
     if not isinstance(config["follower"], bool):
         raise TypeError(f"config['follower'] = {config['follower']!r} must be True or False")
     check_number("config", "frames", config["frames"], 1, 64, integer=True)

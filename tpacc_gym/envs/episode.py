@@ -61,6 +61,7 @@ class EgoEpisode:
         self.v_ref = None
         self.accel = 0.0
         self._traffic_minutes = None
+        self.track: list[tuple[int, float]] = []
 
     def _pick_ego(self) -> int:
         st, road, b = self.sim.state, self.scenario.road, self.b
@@ -92,6 +93,10 @@ class EgoEpisode:
             return False
         rows, where = self.sim._obs, self.sim._where
         self.index, self.row, self.where = k, rows[k].copy(), where[k].copy()
+        t_ob = int(self.sim.state.t[self.b]) - self.scenario.warmup_steps
+        x = self.scenario.road.x_on + self.row[OBS_INDEX["x_rel_merge"]]
+        if not self.track or self.track[-1][0] != t_ob:
+            self.track.append((t_ob, x))                   # s of observation, m
         return True
 
     # ------------------------------------------------------------------ step -----------------

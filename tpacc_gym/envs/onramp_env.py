@@ -78,7 +78,8 @@ def make_simulator(config: dict, batch: int) -> BatchSimulator:
 
     sc = scenario(config)
     return BatchSimulator(sc, [realisation_rng(0, i) for i in range(batch)],
-                          duration=config["max_steps"] + 60, detectors_m=default_detectors(sc))
+                          duration=config["max_steps"] + 60, detectors_m=default_detectors(sc),
+                          map_dt=10 if config["record_episode"] else 0, map_dx_m=50.0)
 
 
 def parse_action(action, config: dict, action_space) -> float:
@@ -161,6 +162,29 @@ class TPACCOnRampEnv(gym.Env):
 
             self._renderer = Renderer(self.scenario)
         return self._renderer.frame(self.sim, 0, self.episode.ego)
+
+    def plot_episode(self, path=None):
+        """Speed time-space diagram of the episode so far with the ego's trajectory (white);
+        needs config record_episode=True. Saved to `path` if given; returns the Axes."""
+        if not self.config["record_episode"]:
+            raise RuntimeError("plot_episode needs config {'record_episode': True}")
+        from tpacc_gym.metrics.detectors import speed_map
+        from tpacc_gym.plots import plot_speed_map, save_figure
+
+        rec, road = self.sim.recorders, self.scenario.road
+        t_now = int(self.sim.state.t[0]) - self.scenario.warmup_steps
+        bins = max(1, t_now // rec.map_dt)                 # whole bins only
+        m = speed_map(rec.map_vsum[0, :bins], rec.map_count[0, :bins])
+        ax = plot_speed_map(m, rec.map_dt * np.arange(bins), 50.0 * np.arange(m.shape[1]),
+                            title=f"episode, ego {self.ego}", x_on_m=road.x_on,
+                            merge_end_m=road.x_on + road.merge_length, time_bin_s=rec.map_dt,
+                            space_bin_m=50.0)
+        track = np.array(self.episode.track)
+        ax.plot(track[:, 0] / 60.0, track[:, 1] / 1000.0, "w-", lw=2, label="ego")
+        ax.legend(loc="upper left")
+        if path is not None:
+            save_figure(ax.figure, path)
+        return ax
 
     @property
     def scenario(self):
