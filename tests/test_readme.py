@@ -11,11 +11,14 @@ def blocks(section: str) -> list[str]:
     return re.findall(r"```python\n(.*?)```", part, flags=re.S)
 
 
-def test_quick_start_runs():
+def test_quick_start_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     (code,) = blocks("## Quick start")
     namespace: dict = {}
     exec(compile(code, "README quick start", "exec"), namespace)
     assert namespace["done"] and namespace["ret"] > 0
+    assert (tmp_path / "episode.png").stat().st_size > 5000
+    assert list((tmp_path / "videos").glob("*.mp4"))
 
 
 def test_using_it_examples_run(tmp_path, monkeypatch):
