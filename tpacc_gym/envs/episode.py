@@ -163,6 +163,11 @@ class EgoEpisode:
 
     def _speed_of(self, vid: int) -> float | None:
         st, b = self.sim.state, self.b
+        lane, slot = int(self.where[1]), int(self.where[2])
+        end = int(st.head[b, lane] + st.count[b, lane])
+        for s in range(slot + 1, min(slot + 1 + len(self._follower_speeds), end)):
+            if st.vid[b, lane, s] == vid:                # usually still right behind the ego
+                return st.v[b, lane, s] / 100.0
         for lane in (MAIN, RAMP):
             lo, n = int(st.head[b, lane]), int(st.count[b, lane])
             hit = np.flatnonzero(st.vid[b, lane, lo: lo + n] == vid)
