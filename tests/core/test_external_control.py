@@ -140,3 +140,26 @@ def test_observation_buffer_grows_with_many_external_vehicles():
     sim.run(controller=lambda obs: np.full(obs.shape[0], 0.5))
     obs, where = sim.external_observations()
     assert obs.shape[0] == int(sim.state.count.sum()) > 500
+
+
+def test_fused_step_with_requests_equals_set_advance_gather():
+    sc = tg.Scenario(q_in=2000, q_on=500, av_share=0.3, av_model="external", warmup=100)
+    a = BatchSimulator(sc, [realisation_rng(8, i) for i in range(2)], duration=400)
+    b = BatchSimulator(sc, [realisation_rng(8, i) for i in range(2)], duration=400)
+    a.advance(100)
+    b.advance(100)
+    rng = np.random.default_rng(0)
+    rows_b, where_b = b.external_observations()
+    a.external_observations()
+    for _ in range(150):
+        accel = rng.uniform(-4, 4, rows_b.shape[0])
+        a.set_external_accelerations(accel)
+        a.advance(1)
+        rows_a, where_a = a.external_observations()
+        rows_b, where_b = b.step_with_requests(accel)
+        assert np.array_equal(rows_a, rows_b) and np.array_equal(where_a, where_b)
+    for k in range(2):
+        for key, value in snapshot(a, k).items():
+            assert np.array_equal(value, snapshot(b, k)[key]), key
+    with pytest.raises(ValueError, match="finite"):
+        b.step_with_requests(np.full(rows_b.shape[0], np.nan))

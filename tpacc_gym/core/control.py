@@ -12,7 +12,7 @@ from __future__ import annotations
 from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.kk import INF
 from tpacc_gym.core.state import HISTORY_STEPS, MAIN, RAMP, VTYPE_EXTERNAL
-from tpacc_gym.core.step import gap_and_safe_speed, main_ahead_count, speed_inputs
+from tpacc_gym.core.step import advance, gap_and_safe_speed, main_ahead_count, speed_inputs
 
 # One observation row of an externally controlled vehicle: names, in column order, with units.
 OBS_FIELDS = (
@@ -121,3 +121,12 @@ def apply_external(st, where, accel, n):
     """Set the requested accelerations (m/s²) of the first n rows of `where` (no checks)."""
     for k in range(n):
         st.a_ext[where[k, 0], where[k, 1], where[k, 2]] = accel[k]
+
+
+@kernel
+def control_advance(st, kp, noise, rec, active, where, accel, n, obs, where_out):
+    """apply_external + one step of `advance` + gather_external in one kernel call (one numba
+    dispatch instead of three: the per-step cost of envs). Returns what gather_external does."""
+    apply_external(st, where, accel, n)
+    advance(st, kp, noise, rec, 1, active)
+    return gather_external(st, kp, obs, where_out)

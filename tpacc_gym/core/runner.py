@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from tpacc_gym.core.control import N_OBS, apply_external, gather_external
+from tpacc_gym.core.control import N_OBS, apply_external, control_advance, gather_external
 from tpacc_gym.core.noise import NoiseStreams, draws_bound
 from tpacc_gym.core.params import to_grid
 from tpacc_gym.core.road import open_slot, vehicles_due
@@ -153,18 +153,36 @@ class BatchSimulator:
         self._n_ext = n
         return self._obs[:n], self._where[:n]
 
-    def set_external_accelerations(self, accel) -> None:
-        """Requested accelerations (m/s²) for the rows of the last `external_observations()`;
-        used by the next step. NaN or inf raises ValueError and changes nothing."""
+    def _checked_requests(self, accel) -> np.ndarray:
         a = np.asarray(accel, dtype=np.float64).reshape(-1)
         if a.shape[0] != self._n_ext:
             raise ValueError(f"accelerations: got {a.shape[0]} values for {self._n_ext} "
                              f"externally controlled vehicles")
-        bad = np.flatnonzero(~np.isfinite(a))
-        if bad.size:
+        if not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a))
             raise ValueError(f"accelerations must be finite m/s²; got {a[bad[:5]].tolist()} at "
                              f"rows {bad[:5].tolist()}")
+        return a
+
+    def set_external_accelerations(self, accel) -> None:
+        """Requested accelerations (m/s²) for the rows of the last `external_observations()`;
+        used by the next step. NaN or inf raises ValueError and changes nothing."""
+        a = self._checked_requests(accel)
         apply_external(self.state, self._where, a, a.shape[0])
+
+    def step_with_requests(self, accel) -> tuple[np.ndarray, np.ndarray]:
+        """Set the requests (m/s²) of the last `external_observations()` rows, advance one step
+        and gather again, in one kernel call; returns the new (rows, where) like
+        `external_observations()`. NaN or inf raises ValueError and changes nothing."""
+        a = self._checked_requests(accel)
+        buffers = self.noise.ensure(draws_bound(self.vehicles(), 1))
+        self._grow_trajectories(1)
+        n = control_advance(self.state, self.kp, buffers, self.recorders, self._all,
+                            self._where, a, a.shape[0], self._obs, self._where)
+        if n < 0:
+            return self.external_observations()
+        self._n_ext = n
+        return self._obs[:n], self._where[:n]
 
     def control_step(self, controller: Controller) -> None:
         """One step with the external vehicles driven by `controller` (batched)."""

@@ -29,11 +29,15 @@ def accel_to_action(accel: float, a_max: float, b_max: float) -> float:
     return 2.0 * (float(accel) + b_max) / (a_max + b_max) - 1.0
 
 
-def ego_rows(sim: BatchSimulator) -> dict[tuple[int, int], int]:
-    """Gather the external vehicles' rows; map (realisation, vid) -> row index."""
-    _, where = sim.external_observations()
+def row_index(where: np.ndarray) -> dict[tuple[int, int], int]:
+    """Map (realisation, vid) -> row of gathered external-vehicle rows."""
     return {(int(b), int(v)): k for k, (b, v) in enumerate(zip(where[:, 0], where[:, 3],
                                                                  strict=True))}
+
+
+def ego_rows(sim: BatchSimulator) -> dict[tuple[int, int], int]:
+    """Gather the external vehicles' rows; map (realisation, vid) -> row index."""
+    return row_index(sim.external_observations()[1])
 
 
 class EgoEpisode:

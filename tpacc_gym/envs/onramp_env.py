@@ -66,7 +66,13 @@ import numpy as np
 from tpacc_gym.core.runner import BatchSimulator, default_detectors
 from tpacc_gym.envs import observation as obs_layout
 from tpacc_gym.envs.config import default_config, merge_config, scenario
-from tpacc_gym.envs.episode import EgoEpisode, accel_to_action, action_to_accel, ego_rows
+from tpacc_gym.envs.episode import (
+    EgoEpisode,
+    accel_to_action,
+    action_to_accel,
+    ego_rows,
+    row_index,
+)
 
 __all__ = ["TPACCOnRampEnv", "accel_to_action", "action_to_accel", "make_simulator",
            "parse_action"]
@@ -203,10 +209,9 @@ class TPACCOnRampEnv(gym.Env):
         ep = self.episode
         requests = np.zeros(self.sim._n_ext)
         requests[ep.index] = accel
-        self.sim.set_external_accelerations(requests)
         ep.request(accel)
-        self.sim.advance(1)
-        terminated, truncated, rewards, capped = ep.finish_step(ego_rows(self.sim))
+        _, where = self.sim.step_with_requests(requests)        # one kernel call
+        terminated, truncated, rewards, capped = ep.finish_step(row_index(where))
         self._done = terminated or truncated
         return (ep.observation(), ep.reward(rewards), terminated, truncated,
                 ep.info(rewards, capped))

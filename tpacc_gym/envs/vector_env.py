@@ -17,7 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from tpacc_gym.envs.config import default_config, merge_config
-from tpacc_gym.envs.episode import EgoEpisode, ego_rows
+from tpacc_gym.envs.episode import EgoEpisode, ego_rows, row_index
 from tpacc_gym.envs.onramp_env import make_simulator, parse_action, spaces
 
 
@@ -84,9 +84,8 @@ class TPACCOnRampVectorEnv(VectorEnv):
         for ep, accel in zip(self.episodes, accels, strict=True):
             requests[ep.index] = accel
             ep.request(accel)
-        self.sim.set_external_accelerations(requests)
-        self.sim.advance(1)                                       # one kernel call for all
-        index = ego_rows(self.sim)
+        _, where = self.sim.step_with_requests(requests)        # one kernel call for all
+        index = row_index(where)
         rewards = np.zeros(self.num_envs)
         terms = np.zeros(self.num_envs, np.bool_)
         truncs = np.zeros(self.num_envs, np.bool_)
