@@ -1,6 +1,7 @@
 """One ego episode in realisation b of a shared `BatchSimulator`: the part of TPACC-OnRamp-v0
 that the single env and the vector env have in common (ego choice, observation frames, reward
-terms, info). The env classes own the simulator and call `start`, `request` and `finish_step`.
+terms, info). The env classes own the simulator and call `start`, `begin_step` and
+`finish_step`.
 """
 
 from __future__ import annotations
@@ -63,7 +64,6 @@ class EgoEpisode:
         self.interventions = 0
         self.min_merge_speed = np.inf
         self.v_ref = None
-        self.accel = 0.0
         self._traffic_minutes = None
         self.track: list[tuple[int, float]] = []
 
@@ -105,9 +105,8 @@ class EgoEpisode:
 
     # ------------------------------------------------------------------ step -----------------
 
-    def request(self, accel: float) -> None:
-        """The acceleration (m/s²) the ego asks for in the next step."""
-        self.accel = float(accel)
+    def begin_step(self) -> None:
+        """Before `sim` steps: keep what this step's rewards compare with."""
         self._v_before = self.row[OBS_INDEX["v"]]
         self._capped_before = int(self.sim.state.capped[self.b])
 

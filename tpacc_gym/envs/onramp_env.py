@@ -209,7 +209,7 @@ class TPACCOnRampEnv(gym.Env):
         ep = self.episode
         requests = np.zeros(self.sim._n_ext)
         requests[ep.index] = accel
-        ep.request(accel)
+        ep.begin_step()
         _, where = self.sim.step_with_requests(requests)        # one kernel call
         terminated, truncated, rewards, capped = ep.finish_step(row_index(where))
         self._done = terminated or truncated

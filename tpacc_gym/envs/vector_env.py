@@ -83,7 +83,7 @@ class TPACCOnRampVectorEnv(VectorEnv):
         requests = np.zeros(self.sim._n_ext)
         for ep, accel in zip(self.episodes, accels, strict=True):
             requests[ep.index] = accel
-            ep.request(accel)
+            ep.begin_step()
         _, where = self.sim.step_with_requests(requests)        # one kernel call for all
         index = row_index(where)
         rewards = np.zeros(self.num_envs)

@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from tpacc_gym.core.params import check_number
+from tpacc_gym.core.params import check_group, check_number
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,9 +62,7 @@ def _as_speeds(name: str, speed_mps, ndim: int) -> np.ndarray:
 
 
 def _check_criterion_and_minute(owner: str, criterion, minute_s) -> None:
-    if not isinstance(criterion, BreakdownCriterion):
-        raise TypeError(f"{owner}: criterion = {criterion!r} must be a BreakdownCriterion, "
-                        f"not {type(criterion).__name__}")
+    check_group(owner, "criterion", criterion, BreakdownCriterion)
     check_number(owner, "minute_s", minute_s, 0.0, 1e9, low_open=True)
 
 

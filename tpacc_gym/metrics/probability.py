@@ -12,19 +12,16 @@ import statistics
 
 import numpy as np
 
+from tpacc_gym.core.params import check_number
+
 # Slope returned for separated data: P rises from 1 % to 99 % over the smallest flow spacing h,
 # i.e. β = _SEPARATED_SLOPE / h (see `fit_logistic`).
 _SEPARATED_SLOPE = 2.0 * math.log(99.0)
 
 
 def _check_count(owner: str, name: str, value) -> int:
-    """`value` as a non-negative int; TypeError/ValueError naming `owner` `name` otherwise."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(
-        value, (int, float, np.integer, np.floating)
-    ) or not math.isfinite(value) or not float(value).is_integer():
-        raise TypeError(f"{owner}: {name} = {value!r} ({type(value).__name__}) must be an integer")
-    if value < 0:
-        raise ValueError(f"{owner}: {name} = {value!r} is outside the allowed range [0, inf)")
+    """`value` as a non-negative int (core validation: names owner, field, value, range)."""
+    check_number(owner, name, value, 0, 1e15, integer=True)
     return int(value)
 
 
