@@ -104,45 +104,58 @@ def bench_sweep(flows: int = 10, runs: int = 100, duration: int = 1800,
             "commit": git_commit()}
 
 
-def _env_rate(step, reset, n_steps: int, repeats: int, per_step: int = 1) -> float:
-    """Median env-steps per second of `n_steps` calls of step (reset on episode end)."""
-    rates = []
+def _env_rate(step, n_steps: int, repeats: int, per_step: int = 1) -> tuple[float, float]:
+    """(median env-steps per second, mean vehicles on the road) of `repeats` runs of `n_steps`
+    calls of step(); step() resets what has ended and returns the vehicles on the road."""
+    rates, vehicles = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
         for _ in range(n_steps):
-            if step():
-                reset()
+            vehicles.append(step())
         rates.append(n_steps * per_step / (time.perf_counter() - t0))
-    return statistics.median(rates)
+    return statistics.median(rates), float(np.mean(vehicles))
 
 
-def bench_env(steps: int = 2000, vector_envs: int = 32, repeats: int = 3,
-              highway_steps: int = 200) -> dict:
-    """Env steps per second of gym.make("TPACC-OnRamp-v0") (wrappers included, paper's road:
-    about 300 vehicles), of the native vector env, and of highway-env's merge-v0, one run."""
+# A free-flow road with 300 vehicles or more (the issue's condition): `--config` of the second row
+# recorded in results/benchmarks.md; the default row is the env's default config (on-ramp on,
+# breakdowns happen, about 400 vehicles on average).
+FREE_FLOW_300 = {"q_in": 2200.0, "q_on": 0.0}
+
+
+def bench_env(steps: int = 20000, vector_envs: int = 32, vector_steps: int = 4000,
+              repeats: int = 3, highway_steps: int = 200, config: dict | None = None) -> dict:
+    """Env steps per second, everything an agent's loop costs included (episode resets, fresh
+    warm-ups after the traffic horizon): gym.make("TPACC-OnRamp-v0") with its wrappers for
+    `steps` steps, the native vector env for `vector_steps` steps of `vector_envs` sub-envs,
+    and highway-env's merge-v0, in one run; medians of `repeats`. `config`: the env config
+    (default: the env's defaults)."""
     import gymnasium as gym
 
     from tpacc_gym.envs import TPACCOnRampVectorEnv
 
-    config = {"max_steps": 100000}
+    config = dict(config or {})
     env = gym.make("TPACC-OnRamp-v0", config=config)
     env.reset(seed=0)
     action = np.zeros(1, np.float32)
+    count = env.unwrapped.sim.state.count
 
-    def single_step() -> bool:
+    def single_step() -> int:
         _, _, term, trunc, _ = env.step(action)
-        return term or trunc
+        if term or trunc:
+            env.reset()
+        return int(count.sum())
 
-    single = _env_rate(single_step, lambda: env.reset(), steps, repeats)
+    single, single_veh = _env_rate(single_step, steps, repeats)
     venv = TPACCOnRampVectorEnv(num_envs=vector_envs, config=config)
     venv.reset(seed=0)
     actions = np.zeros((vector_envs, 1), np.float32)
-    def vector_step() -> bool:
-        venv.step(actions)                      # sub-envs reset themselves (SAME_STEP)
-        return False
+    vcount = venv.sim.state.count
 
-    vector = _env_rate(vector_step, lambda: None, max(1, steps // vector_envs), repeats,
-                       per_step=vector_envs)
+    def vector_step() -> int:
+        venv.step(actions)                      # sub-envs reset themselves (SAME_STEP)
+        return int(vcount.sum()) // vector_envs
+
+    vector, vector_veh = _env_rate(vector_step, vector_steps, repeats, per_step=vector_envs)
     highway = None
     try:
         import highway_env
@@ -151,17 +164,20 @@ def bench_env(steps: int = 2000, vector_envs: int = 32, repeats: int = 3,
         henv = gym.make("merge-v0")
         henv.reset(seed=0)
 
-        def highway_step() -> bool:
+        def highway_step() -> int:
             _, _, term, trunc, _ = henv.step(henv.action_space.sample())
-            return term or trunc
+            if term or trunc:
+                henv.reset()
+            return 0
 
-        highway = _env_rate(highway_step, lambda: henv.reset(), highway_steps, repeats)
+        highway, _ = _env_rate(highway_step, highway_steps, repeats)
     except ImportError:
         pass
     return {
-        "benchmark": "env", "env_steps_per_s": round(single, 1),
-        "vector_env_steps_per_s": round(vector, 1), "vector_num_envs": vector_envs,
-        "vehicles_on_road": int(env.unwrapped.sim.vehicles()[0]),
+        "benchmark": "env", "config": config,
+        "env_steps_per_s": round(single, 1), "vector_env_steps_per_s": round(vector, 1),
+        "vector_num_envs": vector_envs, "vehicles_on_road": round(single_veh, 1),
+        "vector_vehicles_on_road": round(vector_veh, 1),
         "highway_merge_steps_per_s": None if highway is None else round(highway, 1),
         "ratio_to_highway_merge": None if highway is None else {
             "env": round(single / highway, 1), "vector_env": round(vector / highway, 1)},

@@ -186,7 +186,7 @@ def test_episode_time_space_diagram(tmp_path):
     ax = env.unwrapped.plot_episode(tmp_path / "episode.png")
     assert (tmp_path / "episode.png").stat().st_size > 5000
     assert ax.get_legend().get_texts()[0].get_text() == "ego"
-    assert len(env.unwrapped.episode.track) == 41
+    assert len(env.unwrapped.track) == 41
     with pytest.raises(RuntimeError, match="record_episode"):
         plain = gym.make(ENV_ID, config=FAST)
         plain.reset(seed=0)

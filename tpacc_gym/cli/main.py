@@ -142,15 +142,29 @@ def cmd_bench_sweep(args) -> int:
     return 0
 
 
+def _json_object(option: str, text: str) -> dict:
+    """A JSON object given on the command line; SystemExit naming the option otherwise."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SystemExit(f"tpacc-gym: {option} is not valid JSON ({exc}): {text!r}") from exc
+    if not isinstance(value, dict):
+        raise SystemExit(f"tpacc-gym: {option} must be a JSON object, got {text!r}")
+    return value
+
+
 def cmd_bench_env(args) -> int:
     from tpacc_gym.bench import bench_env
 
-    result = bench_env(steps=args.steps, vector_envs=args.vector_envs, repeats=args.repeats)
+    result = bench_env(steps=args.steps, vector_envs=args.vector_envs,
+                       vector_steps=args.vector_steps, repeats=args.repeats,
+                       config=_json_object("--config", args.config))
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"env benchmark ({result['vehicles_on_road']} vehicles on the road); commit "
-              f"{result['commit']}; {result['machine']}")
+        print(f"env benchmark, resets included (config {result['config']}; mean vehicles on "
+              f"the road {result['vehicles_on_road']} single, {result['vector_vehicles_on_road']}"
+              f" per sub-env); commit {result['commit']}; {result['machine']}")
         print(f"  TPACC-OnRamp-v0 (gym.make): {result['env_steps_per_s']:10.1f} steps/s")
         print(f"  native vector env ({result['vector_num_envs']} envs): "
               f"{result['vector_env_steps_per_s']:10.1f} env-steps/s")
@@ -213,8 +227,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench)
     b = bsub.add_parser("env", help="env steps per second, single and vector env, beside "
                                     "highway-env merge-v0")
-    b.add_argument("--steps", type=int, default=2000)
+    b.add_argument("--steps", type=int, default=20000, help="single-env steps per repeat")
     b.add_argument("--vector-envs", type=int, default=32)
+    b.add_argument("--vector-steps", type=int, default=4000,
+                   help="vector-env steps per repeat (each steps every sub-env)")
+    b.add_argument("--config", default="{}",
+                   help='env config as JSON (default "{}": the defaults), e.g. '
+                        '\'{"q_in": 2200, "q_on": 0}\' for a free road of 300 vehicles')
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench_env)

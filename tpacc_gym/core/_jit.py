@@ -33,3 +33,16 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
     config.CACHE_DIR = _cache_dir()
 
 kernel = njit(cache=True)
+
+
+def compiled_entry(dispatcher, args: tuple):
+    """The compiled overload of a kernel for the numba types of `args`, callable directly.
+
+    Calling it skips numba's per-call type resolution (about 9 µs per call for the NamedTuple
+    arguments of the env kernels, a fifth of an env step). Only valid for later calls whose
+    arguments have exactly these numba types (same dtypes, ndim and layout): callers pass their
+    own preallocated buffers. Under NUMBA_DISABLE_JIT the plain function is returned.
+    """
+    if config.DISABLE_JIT or not hasattr(dispatcher, "compile"):
+        return dispatcher
+    return dispatcher.compile(tuple(dispatcher.typeof_pyval(a) for a in args))

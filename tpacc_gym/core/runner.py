@@ -27,6 +27,8 @@ PLACED_ID_BASE = 1 << 40
 
 # Steps per kernel call: long enough to hide Python overhead, short enough for small noise buffers.
 CHUNK_STEPS = 30
+# Step-by-step callers (envs) top the noise up for this many steps at a time.
+NOISE_AHEAD_STEPS = 32
 
 
 def default_detectors(scenario: Scenario) -> tuple[float, ...]:
@@ -78,6 +80,7 @@ class BatchSimulator:
         self._n_ext = 0
         self._placed = 0
         self._all = np.ones(batch, np.bool_)
+        self._noise_ahead = 0          # steps the noise buffers are guaranteed to cover
 
     @property
     def total_steps(self) -> int:
@@ -103,6 +106,7 @@ class BatchSimulator:
         if active is None:
             active = self._all
         buffers = self.noise.ensure(draws_bound(self.vehicles(), n_steps) * active)
+        self._noise_ahead = 0
         self._grow_trajectories(n_steps)
         advance(self.state, self.kp, buffers, self.recorders, n_steps, active)
 
@@ -119,6 +123,16 @@ class BatchSimulator:
         if b == 0:
             rec.traj_n[0] = 0
         self.noise.replace(b, rng)
+        self._noise_ahead = 0
+
+    def noise_for_one_step(self):
+        """Noise buffers with enough numbers for one more step of every realisation; tops them
+        up for NOISE_AHEAD_STEPS steps at a time (the stream is the same either way)."""
+        if self._noise_ahead <= 0:
+            self.noise.ensure(draws_bound(self.vehicles(), NOISE_AHEAD_STEPS))
+            self._noise_ahead = NOISE_AHEAD_STEPS
+        self._noise_ahead -= 1
+        return self.noise.buffers
 
     def run(self, progress: Callable[[int], None] | None = None,
             controller: Controller | None = None) -> None:
@@ -175,7 +189,7 @@ class BatchSimulator:
         and gather again, in one kernel call; returns the new (rows, where) like
         `external_observations()`. NaN or inf raises ValueError and changes nothing."""
         a = self._checked_requests(accel)
-        buffers = self.noise.ensure(draws_bound(self.vehicles(), 1))
+        buffers = self.noise_for_one_step()
         self._grow_trajectories(1)
         n = control_advance(self.state, self.kp, buffers, self.recorders, self._all,
                             self._where, a, a.shape[0], self._obs, self._where)
@@ -204,6 +218,7 @@ class BatchSimulator:
             raise ValueError(f"place_vehicle: x = {x_m} m overlaps the last vehicle of lane {lane}")
         vid = PLACED_ID_BASE + self._placed
         self._placed += 1
+        self._noise_ahead = 0          # more vehicles than draws_bound allowed for
         slot = open_slot(st, b, lane, c)
         st.x[b, lane, slot] = st.x_prev[b, lane, slot] = x
         st.v[b, lane, slot] = v

@@ -17,9 +17,10 @@ from tpacc_gym.core.params import (
     TPACCParams,
     check_number,
 )
+from tpacc_gym.core.ego import MAX_FOLLOWERS, REWARD_TERMS
 from tpacc_gym.core.scenario import Scenario
 
-REWARD_TERMS = ("efficiency", "comfort", "speed_dip", "disturbance", "headway", "safety")
+__all__ = ["REWARD_TERMS", "default_config", "merge_config", "scenario", "validate"]
 GROUPS = {"acc": ACCParams, "tpacc": TPACCParams, "kk": KKParams, "road": RoadParams}
 
 
@@ -35,6 +36,8 @@ def default_config() -> dict:
         "a_max": 3.0, "b_max": 3.0,      # m/s², action range [-b_max, a_max]
         # episode
         "max_steps": 600,                # s of simulated time before truncation
+        "traffic_horizon": 1800.0,       # s of traffic (after the warm-up) that successive
+                                         # episodes share; later resets warm a new road up
         # records
         "record_episode": False,         # keep a speed map for `plot_episode` (10 s x 50 m)
         # observation
@@ -85,6 +88,7 @@ def validate(config: dict) -> None:
     for key in ("a_max", "b_max"):
         check_number("config", key, config[key], 0.0, 10.0, low_open=True)
     check_number("config", "max_steps", config["max_steps"], 1, 10**7, integer=True)
+    check_number("config", "traffic_horizon", config["traffic_horizon"], 0.0, 86400.0)
     if not isinstance(config["record_episode"], bool):
         raise TypeError(f"config['record_episode'] = {config['record_episode']!r} must be True "
                         f"or False")
@@ -102,8 +106,8 @@ def validate(config: dict) -> None:
     for term, w in config["reward_weights"].items():
         check_number("config", f"reward_weights['{term}']", w, -1e6, 1e6)
     check_number("config", "headway_max", config["headway_max"], 0.0, 100.0, low_open=True)
-    check_number("config", "disturbance_followers", config["disturbance_followers"], 0, 50,
-                 integer=True)
+    check_number("config", "disturbance_followers", config["disturbance_followers"], 0,
+                 MAX_FOLLOWERS, integer=True)
     if config["ego_lane"] == "main":
         road = scenario(config).road
         check_number("config", "ego_start", config["ego_start"], 0.0, road.x_on - 1.0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from tpacc_gym.core.control import OBS_INDEX
+from tpacc_gym.core.ego import SRC_DV, SRC_FOLLOWER_GAP, SRC_FOLLOWER_V, SRC_HAS_FOLLOWER
 from tpacc_gym.core.state import HISTORY_STEPS
 
 SPEED_SCALE = 32.0      # m/s per unit
@@ -59,27 +60,14 @@ def bounds(follower: bool, frames: int) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
-def _plan(follower: bool):
-    """Source columns of the control row (or -1: dv, -2.. follower terms), scales, bounds."""
+def plan(follower: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(source, scale, low, high) of each feature of one frame, for the core's ego kernels:
+    the source is a column of the control row or one of `core.ego.SRC_*`."""
     feats = layout(follower)
-    extra = {"dv": -1, "follower_gap": -2, "follower_v": -3, "has_follower": -4}
-    src = np.array([OBS_INDEX.get(f[1], extra.get(f[1], 0)) for f in feats])
-    return (src, np.array([f[2] for f in feats]), np.array([f[3] for f in feats]),
-            np.array([f[4] for f in feats]))
-
-
-_PLANS = {False: _plan(False), True: _plan(True)}
-
-
-def frame(row: np.ndarray, follower_state: tuple[float, float, bool] | None,
-          follower: bool) -> np.ndarray:
-    """One frame (float32) from the ego's control row and (gap m, speed m/s, exists)."""
-    src, scale, low, high = _PLANS[follower]
-    values = row[np.maximum(src, 0)].astype(np.float64)
-    values[src == -1] = row[OBS_INDEX["v_leader"]] - row[OBS_INDEX["v"]]
-    if follower:
-        gap, v, exists = follower_state if follower_state is not None else (0.0, 0.0, False)
-        values[src == -2] = gap if exists else 0.0
-        values[src == -3] = v if exists else 0.0
-        values[src == -4] = 1.0 if exists else 0.0
-    return np.clip(values / scale, low, high).astype(np.float32)
+    extra = {"dv": SRC_DV, "follower_gap": SRC_FOLLOWER_GAP, "follower_v": SRC_FOLLOWER_V,
+             "has_follower": SRC_HAS_FOLLOWER}
+    src = np.array([OBS_INDEX[f[1]] if f[1] in OBS_INDEX else extra[f[1]] for f in feats],
+                   np.int64)
+    return (src, np.array([f[2] for f in feats], np.float64),
+            np.array([f[3] for f in feats], np.float64), np.array([f[4] for f in feats],
+                                                                  np.float64))

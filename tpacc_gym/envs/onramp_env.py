@@ -40,7 +40,13 @@ Weighted sum (weights `reward_weights`) of named terms, each in `info["rewards"]
 - safety = −1 per safety intervention (the safe speed had to cap the request).
 
 ## Starting State
-Warm-up with q_in only (L/v_free + 5 min), then q_on on and the ego chosen as above.
+Warm-up with q_in only (L/v_free + 5 min), then q_on on and the ego chosen as above. Successive
+episodes share the traffic for `traffic_horizon` s (default 1800 s, the paper's T_ob): a reset
+without a seed picks a new ego in the running traffic (the last one, if still on the road,
+drives on as its own type), and after the horizon the road is warmed up afresh with a new
+noise stream. `reset(seed=...)` always starts a fresh road; `traffic_horizon=0` warms up at
+every reset (independent episodes, about 8 ms each on the paper's road). `info["traffic_t"]`
+is the traffic's time since its warm-up; the breakdown flag and time refer to that traffic.
 
 ## Rendering
 `render_mode="rgb_array"`: the ego's neighbourhood with highway-env's road and vehicle graphics,
@@ -63,57 +69,25 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from tpacc_gym.core.runner import BatchSimulator, default_detectors
 from tpacc_gym.envs import observation as obs_layout
-from tpacc_gym.envs.config import default_config, merge_config, scenario
-from tpacc_gym.envs.episode import (
-    EgoEpisode,
+from tpacc_gym.envs.actions import (
     accel_to_action,
+    action_space,
     action_to_accel,
-    ego_rows,
-    row_index,
+    parse_action,
 )
+from tpacc_gym.envs.config import default_config, merge_config
+from tpacc_gym.envs.episodes import MAP_DT_S, MAP_DX_M, EgoBatch
 
-__all__ = ["TPACCOnRampEnv", "accel_to_action", "action_to_accel", "make_simulator",
-           "parse_action"]
-
-
-def make_simulator(config: dict, batch: int) -> BatchSimulator:
-    """The shared simulator of `batch` ego episodes (streams are set when each one starts)."""
-    from tpacc_gym.core.noise import realisation_rng
-
-    sc = scenario(config)
-    return BatchSimulator(sc, [realisation_rng(0, i) for i in range(batch)],
-                          duration=config["max_steps"] + 60, detectors_m=default_detectors(sc),
-                          map_dt=10 if config["record_episode"] else 0, map_dx_m=50.0)
-
-
-def parse_action(action, config: dict, action_space) -> float:
-    """The requested acceleration (m/s²) of one action; ValueError for NaN/inf or an invalid
-    discrete action. Continuous actions outside [-1, 1] are clipped."""
-    if config["action"] == "discrete":
-        a = np.asarray(action)
-        if a.size != 1 or not np.issubdtype(a.dtype, np.integer) or not (
-                0 <= int(a.reshape(-1)[0]) < action_space.n):
-            raise ValueError(f"action = {action!r} is not in {action_space}")
-        return float(config["discrete_actions"][int(a.reshape(-1)[0])])
-    a = np.asarray(action, dtype=np.float64).reshape(-1)
-    if a.size != 1:
-        raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
-    if not np.isfinite(a[0]):
-        raise ValueError(f"action = {a[0]!r} must be finite; the state is unchanged")
-    return action_to_accel(np.clip(a[0], -1.0, 1.0), config["a_max"], config["b_max"])
+__all__ = ["TPACCOnRampEnv", "accel_to_action", "action_to_accel", "spaces"]
 
 
 def spaces(config: dict):
     """(observation space, action space, observation names) of a config."""
     low, high = obs_layout.bounds(config["follower"], config["frames"])
     obs_space = gym.spaces.Box(low, high, dtype=np.float32)
-    if config["action"] == "continuous":
-        act_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-    else:
-        act_space = gym.spaces.Discrete(len(config["discrete_actions"]))
-    return obs_space, act_space, obs_layout.feature_names(config["follower"], config["frames"])
+    return (obs_space, action_space(config),
+            obs_layout.feature_names(config["follower"], config["frames"]))
 
 
 class TPACCOnRampEnv(gym.Env):
@@ -128,8 +102,8 @@ class TPACCOnRampEnv(gym.Env):
         self._renderer = None
         self.config = merge_config(default_config(), config)
         self.observation_space, self.action_space, self.observation_names = spaces(self.config)
-        self.sim: BatchSimulator | None = None
-        self.episode: EgoEpisode | None = None
+        self.episodes: EgoBatch | None = None
+        self._done = False
 
     @staticmethod
     def default_config() -> dict:
@@ -145,52 +119,20 @@ class TPACCOnRampEnv(gym.Env):
                 self.config = merge_config(self.config, options["config"])
                 self.observation_space, self.action_space, self.observation_names = spaces(
                     self.config)
-                self.sim = None
+                self.episodes = None
                 self._renderer = None
-        if self.sim is None:
-            self.sim = make_simulator(self.config, 1)
-            self.episode = EgoEpisode(self.sim, 0, self.config)
-        # the traffic's noise stream: drawn from the env's seeded generator (reset(seed=...))
-        self.stream = int(self.np_random.integers(0, 2**63 - 1))
-        self.episode.start(self.stream)
-        info = self.episode.observe(ego_rows(self.sim))
+        if self.episodes is None:
+            self.episodes = EgoBatch(self.config, 1)
+        # a seed (or a new config) starts a fresh road; its noise stream comes from the env's
+        # seeded generator, so reset(seed=s) is reproducible
+        self.episodes.start([0], [self.np_random], force=seed is not None)
         self._done = False
-        return self.episode.observation(), info
+        return self.episodes.egos.obs[0].copy(), self.episodes.info(0)
 
-    def render(self):
-        """An rgb_array of the ego's neighbourhood (highway-env graphics; `envs.render`)."""
-        if self.render_mode != "rgb_array":
-            return None
-        if self.episode is None:
-            raise RuntimeError("call reset() before render()")
-        if self._renderer is None:
-            from tpacc_gym.envs.render import Renderer
-
-            self._renderer = Renderer(self.scenario)
-        return self._renderer.frame(self.sim, 0, self.episode.ego)
-
-    def plot_episode(self, path=None):
-        """Speed time-space diagram of the episode so far with the ego's trajectory (white);
-        needs config record_episode=True. Saved to `path` if given; returns the Axes."""
-        if not self.config["record_episode"]:
-            raise RuntimeError("plot_episode needs config {'record_episode': True}")
-        from tpacc_gym.metrics.detectors import speed_map
-        from tpacc_gym.plots import plot_speed_map, save_figure
-
-        rec, road = self.sim.recorders, self.scenario.road
-        t_now = int(self.sim.state.t[0]) - self.scenario.warmup_steps
-        bins = max(1, t_now // rec.map_dt)                 # whole bins only
-        m = speed_map(rec.map_vsum[0, :bins], rec.map_count[0, :bins])
-        ax = plot_speed_map(m, rec.map_dt * np.arange(bins), 50.0 * np.arange(m.shape[1]),
-                            title=f"episode, ego {self.ego}", x_on_m=road.x_on,
-                            merge_end_m=road.x_on + road.merge_length, time_bin_s=rec.map_dt,
-                            space_bin_m=50.0)
-        track = np.array(self.episode.track)
-        ax.plot(track[:, 0] / 60.0, track[:, 1] / 1000.0, "w-", lw=2, label="ego")
-        ax.legend(loc="upper left")
-        if path is not None:
-            save_figure(ax.figure, path)
-        return ax
+    @property
+    def sim(self):
+        """The simulator (`core.runner.BatchSimulator`, one realisation)."""
+        return None if self.episodes is None else self.episodes.sim
 
     @property
     def scenario(self):
@@ -198,20 +140,64 @@ class TPACCOnRampEnv(gym.Env):
 
     @property
     def ego(self) -> int:
-        return self.episode.ego
+        """Id of the ego vehicle."""
+        return int(self.episodes.egos.vid[0])
+
+    @property
+    def stream(self) -> int:
+        """The noise stream of the current traffic (`core.noise.realisation_rng(stream, 0)`)."""
+        return self.episodes.streams[0]
+
+    @property
+    def track(self) -> list[tuple[int, float]]:
+        """(s of traffic, x m) of the ego at each step so far (config record_episode)."""
+        return self.episodes.tracks[0]
 
     def step(self, action):
-        if self.episode is None:
+        if self.episodes is None:
             raise RuntimeError("call reset() before step()")
         if self._done:
             raise RuntimeError("the episode has ended: call reset()")
         accel = parse_action(action, self.config, self.action_space)
-        ep = self.episode
-        requests = np.zeros(self.sim._n_ext)
-        requests[ep.index] = accel
-        ep.begin_step()
-        _, where = self.sim.step_with_requests(requests)        # one kernel call
-        terminated, truncated, rewards, capped = ep.finish_step(row_index(where))
+        ep = self.episodes
+        ep.step(accel)
+        eg = ep.egos
+        terminated, truncated = bool(eg.terminated[0]), bool(eg.truncated[0])
         self._done = terminated or truncated
-        return (ep.observation(), ep.reward(rewards), terminated, truncated,
-                ep.info(rewards, capped))
+        return eg.obs[0].copy(), float(eg.reward[0]), terminated, truncated, ep.info(0)
+
+    def render(self):
+        """An rgb_array of the ego's neighbourhood (highway-env graphics; `envs.render`)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self.episodes is None:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from tpacc_gym.envs.render import Renderer
+
+            self._renderer = Renderer(self.scenario)
+        return self._renderer.frame(self.sim, 0, self.ego)
+
+    def plot_episode(self, path=None):
+        """Speed time-space diagram of the traffic so far with the ego's trajectory (white);
+        needs config record_episode=True. Saved to `path` if given; returns the Axes."""
+        if not self.config["record_episode"]:
+            raise RuntimeError("plot_episode needs config {'record_episode': True}")
+        if self.episodes is None:
+            raise RuntimeError("call reset() before plot_episode()")
+        from tpacc_gym.metrics.detectors import speed_map
+        from tpacc_gym.plots import plot_speed_map, save_figure
+
+        rec, road = self.sim.recorders, self.scenario.road
+        bins = max(1, self.episodes.traffic_time(0) // rec.map_dt)        # whole bins only
+        m = speed_map(rec.map_vsum[0, :bins], rec.map_count[0, :bins])
+        ax = plot_speed_map(m, rec.map_dt * np.arange(bins), MAP_DX_M * np.arange(m.shape[1]),
+                            title=f"episode, ego {self.ego}", x_on_m=road.x_on,
+                            merge_end_m=road.x_on + road.merge_length, time_bin_s=MAP_DT_S,
+                            space_bin_m=MAP_DX_M)
+        track = np.array(self.track)
+        ax.plot(track[:, 0] / 60.0, track[:, 1] / 1000.0, "w-", lw=2, label="ego")
+        ax.legend(loc="upper left")
+        if path is not None:
+            save_figure(ax.figure, path)
+        return ax

@@ -37,11 +37,13 @@ class TPACCOnRampSB3VecEnv(VecEnv):
         obs, rewards, terms, truncs, _ = self.venv.step(self._actions)
         dones = terms | truncs
         out = []
-        for i, info in enumerate(self.venv.step_infos):
-            info = dict(info)
-            if dones[i]:
+        for i in range(self.num_envs):
+            if dones[i]:                  # the last step's info, as SB3 expects
+                info = dict(self.venv.final_infos[i])
                 info["terminal_observation"] = self.venv.final_obs[i]
                 info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i])
+            else:
+                info = self.venv.info_of(i)
             out.append(info)
         return obs, rewards.astype(np.float32), dones, out
 

@@ -6,7 +6,11 @@ Autoreset: SAME_STEP (declared in `metadata`). A sub-env whose episode ends in a
 that same step; the returned observation is its first observation of the new episode, and
 `infos["final_obs"]`, `infos["final_info"]` (masked by `infos["_final_obs"]`) hold the last
 ones, as Gymnasium's SyncVectorEnv does in SAME_STEP mode. Sub-env i seeded with seed + i runs
-exactly as a single env seeded with seed + i (tested).
+exactly as a single env seeded with seed + i whose later resets pass no seed (tested).
+
+Infos are grouped as Gymnasium's vector envs group them (an array over sub-envs per key, with a
+mask "_key"); where the single env's info has None the vector info has NaN.
+`info_of(i)` gives sub-env i's info as the single env returns it.
 """
 
 from __future__ import annotations
@@ -16,9 +20,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from tpacc_gym.envs.actions import parse_actions
 from tpacc_gym.envs.config import default_config, merge_config
-from tpacc_gym.envs.episode import EgoEpisode, ego_rows, row_index
-from tpacc_gym.envs.onramp_env import make_simulator, parse_action, spaces
+from tpacc_gym.envs.episodes import EgoBatch
+from tpacc_gym.envs.onramp_env import spaces
 
 
 class TPACCOnRampVectorEnv(VectorEnv):
@@ -40,10 +45,16 @@ class TPACCOnRampVectorEnv(VectorEnv):
             spaces(self.config))
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self.sim = make_simulator(self.config, num_envs)
-        self.episodes = [EgoEpisode(self.sim, i, self.config) for i in range(num_envs)]
+        self.episodes = EgoBatch(self.config, num_envs)
         self._rngs = [seeding.np_random(None)[0] for _ in range(num_envs)]
         self._started = False
+        self.final_obs: dict[int, np.ndarray] = {}
+        self.final_infos: dict[int, dict] = {}
+
+    @property
+    def sim(self):
+        """The simulator of all sub-envs (`core.runner.BatchSimulator`)."""
+        return self.episodes.sim
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         if options:
@@ -56,63 +67,33 @@ class TPACCOnRampVectorEnv(VectorEnv):
         for i, s in enumerate(seeds):
             if s is not None or not self._started:
                 self._rngs[i] = seeding.np_random(s)[0]
-        for i, ep in enumerate(self.episodes):
-            ep.start(self._stream(i))
-        index = ego_rows(self.sim)
-        infos: dict = {}
-        for i, ep in enumerate(self.episodes):
-            infos = self._add_info(infos, ep.observe(index), i)
+        self.episodes.start(range(self.num_envs), self._rngs, force=True)
         self._started = True
-        return self._observations(), infos
-
-    def _stream(self, i: int) -> int:
-        """The next traffic stream of sub-env i (as a single env draws it at reset)."""
-        return int(self._rngs[i].integers(0, 2**63 - 1))
-
-    def _observations(self) -> np.ndarray:
-        return np.stack([ep.observation() for ep in self.episodes])
+        self.final_obs, self.final_infos = {}, {}
+        return self.episodes.egos.obs.copy(), self.episodes.batched_info()
 
     def step(self, actions):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        actions = np.asarray(actions)
-        if actions.shape[0] != self.num_envs:
-            raise ValueError(f"actions: got {actions.shape[0]} for {self.num_envs} sub-envs")
-        accels = [parse_action(actions[i], self.config, self.single_action_space)
-                  for i in range(self.num_envs)]
-        requests = np.zeros(self.sim._n_ext)
-        for ep, accel in zip(self.episodes, accels, strict=True):
-            requests[ep.index] = accel
-            ep.begin_step()
-        _, where = self.sim.step_with_requests(requests)        # one kernel call for all
-        index = row_index(where)
-        rewards = np.zeros(self.num_envs)
-        terms = np.zeros(self.num_envs, np.bool_)
-        truncs = np.zeros(self.num_envs, np.bool_)
-        infos: dict = {}
-        ended = []
-        # per sub-env: the step's info (for an ended episode its last one) and final observation
-        self.step_infos: list[dict] = []
-        self.final_obs: dict[int, np.ndarray] = {}
-        for i, ep in enumerate(self.episodes):
-            terms[i], truncs[i], terms_i, capped = ep.finish_step(index)
-            rewards[i] = ep.reward(terms_i)
-            info = ep.info(terms_i, capped)
-            self.step_infos.append(info)
-            if terms[i] or truncs[i]:
-                self.final_obs[i] = ep.observation()
-                infos = self._add_info(infos, {"final_obs": ep.observation(),
-                                               "final_info": info}, i)
-                ended.append(i)
-            else:
-                infos = self._add_info(infos, info, i)
-        if ended:
-            for i in ended:
-                self.episodes[i].start(self._stream(i))
-            index = ego_rows(self.sim)                            # rows moved: relocate all
-            for i, ep in enumerate(self.episodes):
-                if i in ended:
-                    infos = self._add_info(infos, ep.observe(index), i)
-                else:
-                    ep.relocate(index)
-        return self._observations(), rewards, terms, truncs, infos
+        accel = parse_actions(actions, self.config, self.single_action_space, self.num_envs)
+        ep = self.episodes
+        ep.step(accel)                                     # one kernel call for all
+        eg = ep.egos
+        rewards, terms, truncs = eg.reward.copy(), eg.terminated.copy(), eg.truncated.copy()
+        ended = np.flatnonzero(terms | truncs)
+        self.final_obs, self.final_infos = {}, {}
+        final: dict = {}
+        for i in ended.tolist():
+            self.final_obs[i], self.final_infos[i] = eg.obs[i].copy(), ep.info(i)
+            final = self._add_info(final, {"final_obs": self.final_obs[i],
+                                           "final_info": self.final_infos[i]}, i)
+        if ended.size:
+            ep.start(ended.tolist(), self._rngs)           # SAME_STEP autoreset
+        infos = ep.batched_info()
+        infos.update(final)
+        return eg.obs.copy(), rewards, terms, truncs, infos
+
+    def info_of(self, i: int) -> dict:
+        """Sub-env i's info after the last step (after its reset if it ended) as a dict like
+        the single env's."""
+        return self.episodes.info(i)

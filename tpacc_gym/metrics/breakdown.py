@@ -75,12 +75,12 @@ def _first_breakdown_minute(speed: np.ndarray, criterion: BreakdownCriterion) ->
     """
     n_rows, n_min = speed.shape
     slow = _slow_minutes(speed, criterion.speed_threshold)
-    run = np.zeros((n_rows, n_min + 1), dtype=np.int64)
-    for i in range(n_min - 1, -1, -1):
-        run[:, i] = np.where(slow[:, i], run[:, i + 1] + 1, 0)
-    run = run[:, :n_min]
-    reaches_end = run == (n_min - np.arange(n_min))
-    qualifies = slow & ((run >= criterion.min_minutes) | reaches_end)
+    minutes = np.arange(n_min)
+    # first minute >= i that is not slow (n_min if none): a reversed running minimum
+    not_slow_at = np.where(slow, n_min, minutes[None, :])
+    next_fast = np.minimum.accumulate(not_slow_at[:, ::-1], axis=1)[:, ::-1]
+    run = np.where(slow, next_fast - minutes[None, :], 0)
+    qualifies = slow & ((run >= criterion.min_minutes) | (next_fast == n_min))
     first = np.argmax(qualifies, axis=1) if n_min else np.zeros(n_rows, dtype=np.int64)
     any_q = qualifies.any(axis=1)
     return np.where(any_q, first, -1)

@@ -1,0 +1,110 @@
+"""Episodes over shared traffic (traffic_horizon), the vector env's grouped infos, and the ego
+kernels with and without numba."""
+
+import json
+import os
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+
+import tpacc_gym  # noqa: F401
+from tpacc_gym.core.state import VTYPE_EXTERNAL, VTYPE_HUMAN
+from tpacc_gym.envs import ENV_ID, REWARD_TERMS, TPACCOnRampVectorEnv
+
+CFG = {"road": {"length": 6000.0, "x_on": 4000.0}, "max_steps": 30}
+
+
+def vtype_of(sim, vid):
+    st = sim.state
+    hit = np.argwhere(st.vid[0, :, :] == vid)
+    for lane, slot in hit:
+        if st.head[0, lane] <= slot < st.head[0, lane] + st.count[0, lane]:
+            return int(st.vtype[0, lane, slot])
+    return None
+
+
+def test_resets_without_seed_share_the_traffic_until_the_horizon():
+    env = gym.make(ENV_ID, config={**CFG, "traffic_horizon": 100.0}).unwrapped
+    _, info = env.reset(seed=2)
+    stream, first_ego = env.stream, env.ego
+    assert info["traffic_t"] == 0
+    for _ in range(30):
+        *_, trunc, info = env.step(np.array([0.0], np.float32))
+    assert trunc and info["traffic_t"] == 30
+    _, info = env.reset()
+    assert env.stream == stream and info["traffic_t"] == 30 and env.ego != first_ego
+    assert vtype_of(env.sim, first_ego) == VTYPE_HUMAN        # the last ego drives on, human
+    assert vtype_of(env.sim, env.ego) == VTYPE_EXTERNAL
+    for _ in range(3):                                        # past the horizon: a new road
+        for _ in range(30):
+            env.step(np.array([0.0], np.float32))
+        _, info = env.reset()
+    assert env.stream != stream and info["traffic_t"] == 0
+    _, info = env.reset(seed=2)                               # a seed always starts afresh
+    assert env.stream == stream and info["traffic_t"] == 0 and env.ego == first_ego
+
+
+def test_zero_horizon_warms_up_at_every_reset():
+    env = gym.make(ENV_ID, config={**CFG, "traffic_horizon": 0.0}).unwrapped
+    env.reset(seed=0)
+    streams = {env.stream}
+    for _ in range(3):
+        env.step(np.array([0.0], np.float32))
+        _, info = env.reset()
+        streams.add(env.stream)
+        assert info["traffic_t"] == 0
+    assert len(streams) == 4
+
+
+def test_vector_infos_are_grouped_with_masks_and_match_the_single_env_info():
+    venv = TPACCOnRampVectorEnv(num_envs=3, config=CFG)
+    _, infos = venv.reset(seed=1)
+    assert infos["_rewards"].all() and set(REWARD_TERMS) <= set(infos["rewards"])
+    ended = False
+    for _ in range(40):
+        _, rewards, terms, truncs, infos = venv.step(np.full((3, 1), 0.3, np.float32))
+        for i in range(3):
+            single = venv.info_of(i)
+            assert infos["ego"]["vid"][i] == single["ego"]["vid"]
+            assert infos["safety_interventions"][i] == single["safety_interventions"]
+            for t in REWARD_TERMS:
+                assert infos["rewards"][t][i] == single["rewards"][t]
+            h = single["ego"]["time_headway"]
+            assert (np.isnan(infos["ego"]["time_headway"][i]) if h is None else
+                    infos["ego"]["time_headway"][i] == h)
+        if (terms | truncs).any():
+            ended = True
+            i = int(np.flatnonzero(terms | truncs)[0])
+            assert infos["_final_obs"][i] and infos["final_info"]["_t"][i]
+            assert infos["final_info"]["t"][i] == 30 and infos["t"][i] == 0   # reset info
+    assert ended
+
+
+SCRIPT = """
+import json, numpy as np, gymnasium as gym, tpacc_gym
+env = gym.make("TPACC-OnRamp-v0", config={"road": {"length": 6000.0, "x_on": 4000.0},
+               "max_steps": 25, "follower": True, "frames": 2, "av_share": 0.3})
+obs, _ = env.reset(seed=4)
+out = [obs.tolist()]
+rng = np.random.default_rng(0)
+for _ in range(60):
+    obs, r, te, tr, info = env.step(rng.uniform(-1, 1, 1).astype(np.float32))
+    out.append(obs.tolist() + [r, info["safety_interventions"]])
+    if te or tr:
+        obs, _ = env.reset()
+        out.append(obs.tolist())
+print(json.dumps(out))
+"""
+
+
+def test_env_kernels_give_the_same_episodes_without_numba():
+    runs = []
+    for disable in ("0", "1"):
+        env = {**os.environ, "NUMBA_DISABLE_JIT": disable}
+        out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
+                             env=env, timeout=900)
+        assert out.returncode == 0, out.stderr
+        runs.append(json.loads(out.stdout))
+    assert runs[0] == runs[1]

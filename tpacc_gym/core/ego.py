@@ -1,0 +1,266 @@
+"""The controllable ego of each realisation (TPACC-OnRamp-v0), for all realisations in one kernel
+call per step: apply its requested acceleration, advance, find it again, write its observation
+row and stacked observation frames, and measure the terms of its reward.
+
+One ego per realisation: an externally controlled vehicle (VTYPE_EXTERNAL, MODEL_SPEC.md 4.3)
+known by its id. The reward terms are documented where the env is (`envs.onramp_env`); here they
+are computed in SI units from the ego's control row (`control.OBS_FIELDS`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from tpacc_gym.core._jit import kernel
+from tpacc_gym.core.control import N_OBS, NO_LEADER_GAP_M, write_observation
+from tpacc_gym.core.state import MAIN, RAMP
+from tpacc_gym.core.step import advance
+
+REWARD_TERMS = ("efficiency", "comfort", "speed_dip", "disturbance", "headway", "safety")
+# Frame feature sources beyond the control-row columns (which are >= 0):
+SRC_DV = -1              # v_leader - v, m/s
+SRC_FOLLOWER_GAP = -2    # gap of the vehicle right behind the ego, m (0 if none)
+SRC_FOLLOWER_V = -3      # its speed, m/s (0 if none)
+SRC_HAS_FOLLOWER = -4    # 1 if there is one
+# Most followers whose speed drops the disturbance term can count.
+MAX_FOLLOWERS = 50
+# The zone around the merging region where the ego's speed dips count, m before and after it.
+MERGE_ZONE_M = 500.0
+# Columns of the control row used here (control.OBS_FIELDS order).
+_V, _GAP, _V_LEADER, _X_REL = 0, 1, 2, 4
+
+
+class EgoState(NamedTuple):
+    """The ego of each realisation b, shape (N, ...) with N realisations."""
+
+    vid: np.ndarray            # (N,) int64, vehicle id
+    vtype_orig: np.ndarray     # (N,) int64, its type before it became the ego
+    present: np.ndarray        # (N,) bool, on the road (False once it has left)
+    lane: np.ndarray           # (N,) int64, lane and slot where it was last found
+    slot: np.ndarray           # (N,) int64
+    row: np.ndarray            # (N, N_OBS) float64, its control row (OBS_FIELDS, SI)
+    obs: np.ndarray            # (N, frames * F) float32, stacked frames, oldest first
+    fol_vid: np.ndarray        # (N, MAX_FOLLOWERS) int64, followers at the last step
+    fol_v: np.ndarray          # (N, MAX_FOLLOWERS) float64, their speeds then, m/s
+    n_fol: np.ndarray          # (N,) int64
+    v_ref: np.ndarray          # (N,) float64, speed on entering the merge zone, m/s (NaN: not yet)
+    min_merge: np.ndarray      # (N,) float64, lowest speed in the merge zone, m/s (inf: none)
+    capped_seen: np.ndarray    # (N,) int64, the realisation's intervention count last seen
+    steps: np.ndarray          # (N,) int64, steps of the episode
+    interventions: np.ndarray  # (N,) int64, safety interventions of the episode
+    capped: np.ndarray         # (N,) int64, interventions of the last step
+    terms: np.ndarray          # (N, 6) float64, reward terms of the last step (REWARD_TERMS)
+    reward: np.ndarray         # (N,) float64, their weighted sum
+    terminated: np.ndarray     # (N,) bool, the ego left the road in the last step
+    truncated: np.ndarray      # (N,) bool, the episode reached max_steps in the last step
+
+
+class EgoParams(NamedTuple):
+    """Constants of the ego kernels (SI units)."""
+
+    weights: np.ndarray        # (6,) float64, reward weights in REWARD_TERMS order
+    v_free: float              # m/s, speed scale of efficiency, speed_dip, disturbance
+    a_max: float               # m/s², scale of comfort
+    headway_max: float         # s
+    n_followers: int           # followers counted by the disturbance term
+    max_steps: int             # steps before truncation
+    zone_lo: float             # m, merge zone [zone_lo, zone_hi]
+    zone_hi: float
+    x_on: float                # m
+    src: np.ndarray            # (F,) int64, source of each frame feature (column or SRC_*)
+    scale: np.ndarray          # (F,) float64, divisor of each feature
+    low: np.ndarray            # (F,) float64, bounds after scaling
+    high: np.ndarray
+
+
+def allocate_egos(n: int, obs_size: int) -> EgoState:
+    """Ego state of n realisations with observations of obs_size entries."""
+    i64 = lambda: np.zeros(n, np.int64)                                    # noqa: E731
+    return EgoState(
+        vid=np.full(n, -1, np.int64), vtype_orig=i64(), present=np.zeros(n, np.bool_),
+        lane=np.full(n, -1, np.int64), slot=np.full(n, -1, np.int64),
+        row=np.zeros((n, N_OBS)), obs=np.zeros((n, obs_size), np.float32),
+        fol_vid=np.full((n, MAX_FOLLOWERS), -1, np.int64), fol_v=np.zeros((n, MAX_FOLLOWERS)),
+        n_fol=i64(), v_ref=np.full(n, np.nan), min_merge=np.full(n, np.inf),
+        capped_seen=i64(), steps=i64(), interventions=i64(), capped=i64(),
+        terms=np.zeros((n, len(REWARD_TERMS))), reward=np.zeros(n),
+        terminated=np.zeros(n, np.bool_), truncated=np.zeros(n, np.bool_),
+    )
+
+
+@kernel
+def find_vehicle(st, b, vid, lane_hint, slot_hint):
+    """(lane, slot) of vehicle `vid` in realisation b, trying the hint first; (-1, -1) if gone."""
+    if lane_hint >= 0:
+        h = st.head[b, lane_hint]
+        if h <= slot_hint < h + st.count[b, lane_hint] and st.vid[b, lane_hint, slot_hint] == vid:
+            return lane_hint, slot_hint
+    for lane in (MAIN, RAMP):
+        h = st.head[b, lane]
+        for j in range(h, h + st.count[b, lane]):
+            if st.vid[b, lane, j] == vid:
+                return lane, j
+    return -1, -1
+
+
+@kernel
+def follower_speed(st, b, vid, lane, slot, k):
+    """Speed (cm/s) of vehicle `vid`, looked for among the k slots behind (lane, slot) first;
+    -1 if it has left the road."""
+    end = st.head[b, lane] + st.count[b, lane]
+    for j in range(slot + 1, min(slot + 1 + k, end)):
+        if st.vid[b, lane, j] == vid:
+            return st.v[b, lane, j]
+    ln, j = find_vehicle(st, b, vid, -1, -1)
+    return st.v[b, ln, j] if ln >= 0 else -1
+
+
+@kernel
+def locate_ego(st, kp, eg, b):
+    """Find the ego of realisation b and write its control row; False (row kept) if it left."""
+    lane, slot = find_vehicle(st, b, eg.vid[b], eg.lane[b], eg.slot[b])
+    if lane < 0:
+        eg.present[b] = False
+        return False
+    eg.present[b] = True
+    eg.lane[b] = lane
+    eg.slot[b] = slot
+    write_observation(st, b, lane, slot - st.head[b, lane], kp, eg.row[b])
+    return True
+
+
+@kernel
+def remember_followers(st, eg, ep, b):
+    """Keep the ids and speeds (m/s) of the next n_followers vehicles behind the ego."""
+    lane, slot = eg.lane[b], eg.slot[b]
+    end = st.head[b, lane] + st.count[b, lane]
+    n = 0
+    for j in range(slot + 1, min(slot + 1 + ep.n_followers, end)):
+        eg.fol_vid[b, n] = st.vid[b, lane, j]
+        eg.fol_v[b, n] = st.v[b, lane, j] / 100.0
+        n += 1
+    eg.n_fol[b] = n
+
+
+@kernel
+def write_frame(st, kp, eg, ep, b, out):
+    """One observation frame of the ego of b into `out` (F,) float32: features scaled and
+    clipped to their bounds (envs.observation)."""
+    row = eg.row[b]
+    lane, slot = eg.lane[b], eg.slot[b]
+    has_f = slot + 1 < st.head[b, lane] + st.count[b, lane]
+    for f in range(ep.src.shape[0]):
+        s = ep.src[f]
+        if s >= 0:
+            value = row[s]
+        elif s == SRC_DV:
+            value = row[_V_LEADER] - row[_V]
+        elif not has_f:
+            value = 0.0
+        elif s == SRC_FOLLOWER_GAP:
+            value = (st.x[b, lane, slot] - st.x[b, lane, slot + 1] - kp.d) / 100.0
+        elif s == SRC_FOLLOWER_V:
+            value = st.v[b, lane, slot + 1] / 100.0
+        else:
+            value = 1.0
+        out[f] = min(max(value / ep.scale[f], ep.low[f]), ep.high[f])
+
+
+@kernel
+def begin_episodes(st, kp, eg, ep, mask):
+    """Start the episodes of the realisations with mask[b] (ego id already set): locate the egos,
+    fill all frames with the first one, remember the followers, zero the counters. Returns the
+    first b whose ego is not on the road, or -1."""
+    width = ep.src.shape[0]
+    for b in range(mask.shape[0]):
+        if not mask[b]:
+            continue
+        eg.lane[b] = -1
+        if not locate_ego(st, kp, eg, b):
+            return b
+        frames = eg.obs.shape[1] // width
+        write_frame(st, kp, eg, ep, b, eg.obs[b, (frames - 1) * width:])
+        for k in range(frames - 1):
+            eg.obs[b, k * width:(k + 1) * width] = eg.obs[b, (frames - 1) * width:]
+        remember_followers(st, eg, ep, b)
+        eg.v_ref[b] = np.nan
+        eg.min_merge[b] = np.inf
+        eg.capped_seen[b] = st.capped[b]
+        eg.steps[b] = 0
+        eg.interventions[b] = 0
+        eg.capped[b] = 0
+        eg.terms[b, :] = 0.0
+        eg.reward[b] = 0.0
+        eg.terminated[b] = False
+        eg.truncated[b] = False
+    return -1
+
+
+@kernel
+def measure_terms(st, eg, ep, b, v_before, capped):
+    """Reward terms (REWARD_TERMS order) of the step the ego of b just made, into eg.terms[b]."""
+    row = eg.row[b]
+    v = row[_V]
+    x = ep.x_on + row[_X_REL]
+    in_zone = ep.zone_lo <= x <= ep.zone_hi
+    if in_zone and np.isnan(eg.v_ref[b]):
+        eg.v_ref[b] = v_before
+    dip = max(0.0, eg.v_ref[b] - v) / ep.v_free if in_zone else 0.0
+    if in_zone:
+        eg.min_merge[b] = min(eg.min_merge[b], v)
+    drops = 0.0
+    for k in range(eg.n_fol[b]):
+        v_now = follower_speed(st, b, eg.fol_vid[b, k], eg.lane[b], eg.slot[b], eg.n_fol[b])
+        if v_now >= 0:
+            drops += max(0.0, eg.fol_v[b, k] - v_now / 100.0)
+    gap = row[_GAP]
+    headway = gap / v if v > 1.0 and gap < NO_LEADER_GAP_M / 2 else 0.0     # no leader: free
+    eg.terms[b, 0] = v / ep.v_free                                           # efficiency
+    eg.terms[b, 1] = -((v - v_before) / ep.a_max) ** 2                       # comfort
+    eg.terms[b, 2] = -dip                                                    # speed_dip
+    eg.terms[b, 3] = -drops / ep.v_free                                      # disturbance
+    eg.terms[b, 4] = -max(0.0, headway - ep.headway_max) / ep.headway_max    # headway
+    eg.terms[b, 5] = -float(capped)                                          # safety
+
+
+@kernel
+def ego_step(st, kp, noise, rec, active, accel, eg, ep):
+    """One env step of every realisation: the ego of b requests accel[b] (m/s², through
+    (C2)-(C3) in the step), all realisations advance one step, then per realisation the ego is
+    found again, its reward terms and their weighted sum measured, its frames shifted and the
+    new one appended, and `terminated` / `truncated` set."""
+    n = eg.vid.shape[0]
+    v_before = np.empty(n)
+    for b in range(n):
+        v_before[b] = eg.row[b, _V]
+        if eg.present[b]:
+            st.a_ext[b, eg.lane[b], eg.slot[b]] = accel[b]
+    advance(st, kp, noise, rec, 1, active)
+    width = ep.src.shape[0]
+    for b in range(n):
+        if not active[b] or not eg.present[b]:
+            continue
+        eg.steps[b] += 1
+        capped = st.capped[b] - eg.capped_seen[b]
+        eg.capped_seen[b] = st.capped[b]
+        eg.capped[b] = capped
+        eg.interventions[b] += capped
+        eg.terms[b, :] = 0.0
+        if locate_ego(st, kp, eg, b):
+            eg.terminated[b] = False
+            eg.truncated[b] = eg.steps[b] >= ep.max_steps
+            measure_terms(st, eg, ep, b, v_before[b], capped)
+            size = eg.obs.shape[1]
+            eg.obs[b, : size - width] = eg.obs[b, width:].copy()
+            write_frame(st, kp, eg, ep, b, eg.obs[b, size - width:])
+            remember_followers(st, eg, ep, b)
+        else:
+            eg.terminated[b] = True
+            eg.truncated[b] = False
+            eg.terms[b, 5] = -float(capped)
+        total = 0.0
+        for k in range(ep.weights.shape[0]):
+            total += ep.weights[k] * eg.terms[b, k]
+        eg.reward[b] = total

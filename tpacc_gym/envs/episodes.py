@@ -1,0 +1,260 @@
+"""N ego episodes of TPACC-OnRamp-v0 over one `BatchSimulator`, one per realisation: what the
+single env (N = 1) and the native vector env have in common.
+
+Starting: a realisation is warmed up afresh (a new traffic stream) when asked to, when it has
+never run, or when its traffic has run `traffic_horizon` s past the warm-up; otherwise the next
+episode continues its traffic with a new ego. The ego is the vehicle nearest to `ego_start` m
+upstream of the merge; the previous ego, if still on the road, gets its own type back.
+
+Stepping: one kernel call (`core.ego.ego_step`) applies every ego's request, advances all
+realisations, finds the egos again, writes their observations and measures their reward terms.
+Traffic at the detectors (breakdown flag and time) is recomputed when a minute completes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tpacc_gym.core._jit import compiled_entry
+from tpacc_gym.core.control import NO_LEADER_GAP_M, OBS_INDEX
+from tpacc_gym.core.ego import (
+    MERGE_ZONE_M,
+    REWARD_TERMS,
+    EgoParams,
+    allocate_egos,
+    begin_episodes,
+    ego_step,
+)
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.runner import BatchSimulator, default_detectors
+from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL
+from tpacc_gym.envs import observation as obs_layout
+from tpacc_gym.envs.config import scenario
+from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, detect_breakdowns
+from tpacc_gym.metrics.detectors import detector_series
+
+# Map of the speeds kept for `plot_episode` (config record_episode): s x m per bin.
+MAP_DT_S, MAP_DX_M = 10, 50.0
+
+
+def make_simulator(config: dict, batch: int) -> BatchSimulator:
+    """The shared simulator of `batch` realisations; records last long enough for an episode
+    started at the end of the traffic horizon."""
+    sc = scenario(config)
+    duration = int(np.ceil(config["traffic_horizon"])) + config["max_steps"] + 60
+    return BatchSimulator(sc, [realisation_rng(0, i) for i in range(batch)], duration=duration,
+                          detectors_m=default_detectors(sc),
+                          map_dt=MAP_DT_S if config["record_episode"] else 0, map_dx_m=MAP_DX_M)
+
+
+def ego_params(config: dict, sc) -> EgoParams:
+    """The ego kernels' constants of a config."""
+    src, scale, low, high = obs_layout.plan(config["follower"])
+    road = sc.road
+    return EgoParams(
+        weights=np.array([config["reward_weights"][t] for t in REWARD_TERMS], np.float64),
+        v_free=float(sc.kk.v_free), a_max=float(config["a_max"]),
+        headway_max=float(config["headway_max"]),
+        n_followers=int(config["disturbance_followers"]), max_steps=int(config["max_steps"]),
+        zone_lo=road.x_on - MERGE_ZONE_M, zone_hi=road.x_on + road.merge_length + MERGE_ZONE_M,
+        x_on=float(road.x_on), src=src, scale=scale, low=low, high=high)
+
+
+class EgoBatch:
+    """The ego episodes of all realisations of one simulator (see the module docstring)."""
+
+    def __init__(self, config: dict, n: int):
+        self.config, self.n = config, n
+        self.sim = make_simulator(config, n)
+        self.scenario = self.sim.scenario
+        self.params = ego_params(config, self.scenario)
+        width = self.params.src.shape[0]
+        self.egos = allocate_egos(n, width * config["frames"])
+        self.streams: list[int | None] = [None] * n     # traffic stream of each realisation
+        self.tracks: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+        self._accel = np.zeros(n)
+        self._active = np.ones(n, np.bool_)
+        self._mask = np.ones(n, np.bool_)             # every sub-env has every info key
+        self._entry = None
+        self._traffic = TrafficInfo(self.sim)
+
+    # ------------------------------------------------------------------ start ----------------
+
+    def traffic_time(self, i: int) -> int:
+        """s of traffic of realisation i since its warm-up ended."""
+        return int(self.sim.state.t[i]) - self.scenario.warmup_steps
+
+    def needs_warmup(self, i: int) -> bool:
+        """Realisation i has never run or has run past the traffic horizon."""
+        return self.streams[i] is None or self.traffic_time(i) >= self.config["traffic_horizon"]
+
+    def start(self, indices, rngs, force: bool = False) -> None:
+        """Start new episodes in the realisations `indices`; a realisation that is warmed up
+        afresh (force, or `needs_warmup`) takes its traffic stream from rngs[i]."""
+        sim, eg = self.sim, self.egos
+        fresh = np.zeros(self.n, np.bool_)
+        for i in indices:
+            if force or self.needs_warmup(i):
+                self.streams[i] = int(rngs[i].integers(0, 2**63 - 1))
+                sim.reset_realisation(i, realisation_rng(self.streams[i], 0))
+                self._traffic.forget(i)
+                fresh[i] = True
+            elif eg.present[i]:                       # the last ego is a road user again
+                sim.set_vehicle_type(i, int(eg.vid[i]), int(eg.vtype_orig[i]))
+        if fresh.any():
+            sim.advance(self.scenario.warmup_steps, fresh)
+        mask = np.zeros(self.n, np.bool_)
+        for i in indices:
+            eg.vid[i], eg.vtype_orig[i] = self._pick_ego(i)
+            sim.set_vehicle_type(i, int(eg.vid[i]), VTYPE_EXTERNAL)
+            self.tracks[i] = []
+            mask[i] = True
+        missing = begin_episodes(sim.state, sim.kp, eg, self.params, mask)
+        if missing >= 0:
+            raise RuntimeError(f"the ego of sub-env {missing} is not on the road")
+        for i in indices:
+            self._track(i)
+
+    def _pick_ego(self, i: int) -> tuple[int, int]:
+        """(id, type) of the vehicle nearest to ego_start m upstream of the merge."""
+        st, road = self.sim.state, self.scenario.road
+        lane = MAIN if self.config["ego_lane"] == "main" else RAMP
+        end = road.x_on if lane == MAIN else road.x_on + road.merge_length
+        target = round((end - self.config["ego_start"]) * 100)
+        lo, n = int(st.head[i, lane]), int(st.count[i, lane])
+        if n == 0:
+            raise RuntimeError(f"no vehicle on the {self.config['ego_lane']} lane to become the "
+                               f"ego; raise q_in/q_on or the warm-up")
+        k = lo + int(np.argmin(np.abs(st.x[i, lane, lo: lo + n] - target)))
+        return int(st.vid[i, lane, k]), int(st.vtype[i, lane, k])
+
+    def _track(self, i: int) -> None:
+        if self.config["record_episode"] and self.egos.present[i]:
+            x = self.scenario.road.x_on + float(self.egos.row[i, OBS_INDEX["x_rel_merge"]])
+            self.tracks[i].append((self.traffic_time(i), x))
+
+    # ------------------------------------------------------------------ step -----------------
+
+    def step(self, accel: np.ndarray) -> None:
+        """One step of every episode with requested accelerations accel (n,) m/s² (checked by
+        the caller); results are in `egos` (terms, reward, terminated, truncated, obs)."""
+        sim = self.sim
+        self._accel[:] = accel
+        args = (sim.state, sim.kp, sim.noise_for_one_step(), sim.recorders, self._active,
+                self._accel, self.egos, self.params)
+        if self._entry is None:
+            self._entry = compiled_entry(ego_step, args)
+        self._entry(*args)
+        if self.config["record_episode"]:
+            for i in range(self.n):
+                self._track(i)
+
+    # ------------------------------------------------------------------ info -----------------
+
+    def info(self, i: int) -> dict:
+        """The info dict of sub-env i after its last reset or step (None where a value does not
+        exist: no leader, not yet in the merge zone, no whole minute of traffic yet)."""
+        eg = self.egos
+        row = eg.row[i]
+        v, gap = float(row[0]), float(row[1])
+        min_merge = float(eg.min_merge[i])
+        breakdown, t_b, speeds = self._traffic.of(i)
+        return {
+            "rewards": dict(zip(REWARD_TERMS, eg.terms[i].tolist(), strict=True)),
+            "safety_interventions": int(eg.capped[i]),
+            "safety_interventions_total": int(eg.interventions[i]),
+            "ego": {"vid": int(eg.vid[i]), "v": v, "x_rel_merge": float(row[4]),
+                    "lane": int(row[5]),
+                    "time_headway": gap / v if v > 0.1 and gap < NO_LEADER_GAP_M / 2 else None,
+                    "min_speed_merge": None if min_merge == np.inf else min_merge},
+            "ego_observation": row.copy(),
+            "detectors": {"positions_m": self._traffic.positions_m,
+                          "speed_mps": [None if s != s else s for s in speeds]},
+            "breakdown": breakdown, "breakdown_time": None if t_b != t_b else t_b,
+            "t": int(eg.steps[i]), "traffic_t": self.traffic_time(i),
+        }
+
+    def batched_info(self) -> dict:
+        """The infos of all sub-envs as Gymnasium's vector envs group them: arrays over sub-envs,
+        each key with its mask "_key"; NaN where `info` has None."""
+        eg = self.egos
+        row, terms = eg.row.copy(), eg.terms.copy()
+        v, gap = row[:, 0], row[:, 1]
+        headway = np.full(self.n, np.nan)
+        np.divide(gap, v, out=headway, where=(v > 0.1) & (gap < NO_LEADER_GAP_M / 2))
+        min_merge = eg.min_merge.copy()
+        min_merge[min_merge == np.inf] = np.nan
+        breakdown, t_b, speeds = self._traffic.all()
+        return _masked({
+            "rewards": {t: terms[:, k] for k, t in enumerate(REWARD_TERMS)},
+            "safety_interventions": eg.capped.copy(),
+            "safety_interventions_total": eg.interventions.copy(),
+            "ego": {"vid": eg.vid.copy(), "v": v, "x_rel_merge": row[:, 4],
+                    "lane": row[:, 5].astype(np.int64), "time_headway": headway,
+                    "min_speed_merge": min_merge},
+            "ego_observation": row,
+            "detectors": {"positions_m": self._traffic.positions_array(self.n),
+                          "speed_mps": speeds},
+            "breakdown": breakdown, "breakdown_time": t_b, "t": eg.steps.copy(),
+            "traffic_t": self.sim.state.t - self.scenario.warmup_steps,
+        }, self._mask)
+
+
+def _masked(info: dict, mask: np.ndarray) -> dict:
+    """`info` with a mask "_key" beside every key, recursively (Gymnasium's vector info)."""
+    out = {}
+    for key, value in info.items():
+        out[key] = _masked(value, mask) if isinstance(value, dict) else value
+        out["_" + key] = mask
+    return out
+
+
+class TrafficInfo:
+    """Breakdown flag, breakdown time (s of traffic) and the last minute's detector speeds of
+    each realisation, from the whole minutes so far; recomputed only when a minute completes."""
+
+    def __init__(self, sim: BatchSimulator):
+        self.sim = sim
+        n, d = sim.state.t.shape[0], sim.recorders.det_pos.size
+        self.positions_m = (sim.recorders.det_pos / 100.0).tolist()
+        self.minutes = np.full(n, -1, np.int64)
+        self.breakdown = np.zeros(n, np.bool_)
+        self.t_b = np.full(n, np.nan)
+        self.speeds = np.full((n, d), np.nan)
+
+    def positions_array(self, n: int) -> np.ndarray:
+        """Detector positions (n, D), m."""
+        return np.tile(np.array(self.positions_m), (n, 1))
+
+    def forget(self, i: int) -> None:
+        """Realisation i restarts: recompute its values next time."""
+        self.minutes[i] = -1
+
+    def _update(self, i: int, minutes: int) -> None:
+        rec = self.sim.recorders
+        self.minutes[i] = minutes
+        if minutes == 0:
+            self.breakdown[i], self.t_b[i], self.speeds[i] = False, np.nan, np.nan
+            return
+        _, speed = detector_series(rec.det_count[i: i + 1, :minutes],
+                                   rec.det_vsum[i: i + 1, :minutes])
+        flags, times = detect_breakdowns(speed[:, :, 0], DEFAULT_CRITERION)
+        self.breakdown[i], self.t_b[i], self.speeds[i] = bool(flags[0]), times[0], speed[0, -1]
+
+    def _now(self) -> np.ndarray:
+        st, warm = self.sim.state, self.sim.kp.n_warm
+        return np.minimum(np.maximum(st.t - warm, 0) // 60, self.sim.recorders.det_count.shape[1])
+
+    def all(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(breakdown (n,), T_B (n,) NaN if none, speeds (n, D) m/s NaN if no vehicle)."""
+        now = self._now()
+        for i in np.flatnonzero(now != self.minutes):
+            self._update(int(i), int(now[i]))
+        return self.breakdown.copy(), self.t_b.copy(), self.speeds.copy()
+
+    def of(self, i: int) -> tuple[bool, float, list[float]]:
+        """The values of realisation i (T_B and speeds NaN where there are none)."""
+        minutes = int(self._now()[i])
+        if minutes != self.minutes[i]:
+            self._update(i, minutes)
+        return bool(self.breakdown[i]), float(self.t_b[i]), self.speeds[i].tolist()
