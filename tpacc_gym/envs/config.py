@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 
+from tpacc_gym.core.ego import MAX_FOLLOWERS, REWARD_TERMS
 from tpacc_gym.core.params import (
     ACCParams,
     ExternalParams,
@@ -17,7 +18,6 @@ from tpacc_gym.core.params import (
     TPACCParams,
     check_number,
 )
-from tpacc_gym.core.ego import MAX_FOLLOWERS, REWARD_TERMS
 from tpacc_gym.core.scenario import Scenario
 
 __all__ = ["REWARD_TERMS", "default_config", "merge_config", "scenario", "validate"]
