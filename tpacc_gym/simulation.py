@@ -15,6 +15,7 @@ import numpy as np
 
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import check_group, check_number
+from tpacc_gym.core.policy import Policy, as_controller
 from tpacc_gym.core.runner import BatchSimulator, Controller, default_detectors, snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
@@ -144,8 +145,14 @@ def _check_run_args(scenario, duration, seed, criterion, controller) -> None:
     if external and controller is None:
         raise ValueError("simulate: scenario.av_model = 'external' needs a controller "
                          "(obs rows (K, N_OBS) -> accelerations (K,) in m/s²)")
-    if controller is not None and not callable(controller):
-        raise TypeError(f"simulate: controller = {controller!r} must be callable")
+    if controller is not None and not (callable(controller) or isinstance(controller, Policy)):
+        raise TypeError(f"simulate: controller = {controller!r} must be callable or a policy "
+                        f"with predict()")
+
+
+def _controller(controller, scenario: Scenario):
+    """A policy as a controller within the scenario's external limits (core.policy)."""
+    return as_controller(controller, scenario.external.a_max, scenario.external.b_max)
 
 
 def _detectors_with_criterion(scenario: Scenario, detectors, criterion) -> list[float]:
@@ -202,7 +209,8 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
     always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
     vehicle every step; criterion: the breakdown rule; controller: drives the externally
     controlled vehicles (batched: observation rows -> accelerations in m/s², see
-    `tpacc_gym.core.control`), needed when av_model = "external"; progress: show a progress bar
+    `tpacc_gym.core.control`, or a policy with SB3's `predict`, `tpacc_gym.core.policy`), needed
+    when av_model = "external"; progress: show a progress bar
     (None: only on a terminal).
     """
     _check_run_args(scenario, duration, seed, criterion, controller)
@@ -212,7 +220,7 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
     sim = BatchSimulator(scenario, [realisation_rng(int(seed), 0)], duration=int(duration),
                          detectors_m=positions, map_dt=int(map_dt), map_dx_m=float(map_dx),
                          trajectories=bool(trajectories))
-    _run(sim, progress, "simulate", controller)
+    _run(sim, progress, "simulate", _controller(controller, scenario))
     flags, times = _breakdowns(sim, positions, criterion, scenario)
     rec = sim.recorders
     flow, speed = detector_series(rec.det_count[0], rec.det_vsum[0])
@@ -262,7 +270,7 @@ def breakdown_probability(scenario: Scenario, runs: int = 100, duration: int = 1
     positions = _detectors_with_criterion(scenario, None, criterion)
     rngs = [realisation_rng(int(seed), i) for i in range(int(runs))]
     sim = BatchSimulator(scenario, rngs, duration=int(duration), detectors_m=positions)
-    _run(sim, progress, f"P(B) q_sum={scenario.q_sum:g}", controller)
+    _run(sim, progress, f"P(B) q_sum={scenario.q_sum:g}", _controller(controller, scenario))
     flags, times = _breakdowns(sim, positions, criterion, scenario)
     n_b = int(flags.sum())
     low, high = wilson_interval(n_b, int(runs), confidence)

@@ -64,3 +64,19 @@ def law_acceleration(vtype, g, v, v_l, a_ext, kp):
                 kp.acc_a_max, kp.acc_b_max)
     return (tpacc_acceleration(g_m, v_m, vl_m, kp.tp_k1, kp.tp_k2, kp.tp_k_dv, kp.tp_tau_p,
                                kp.tp_tau_g), kp.tp_a_max, kp.tp_b_max)
+
+
+@kernel
+def acc_accelerations(g, v, v_l, k1, k2, tau_d, out):
+    """`acc_acceleration` of every entry of the arrays g (m), v, v_l (m/s), into out (m/s²)."""
+    for i in range(g.shape[0]):
+        out[i] = acc_acceleration(g[i], v[i], v_l[i], k1, k2, tau_d)
+    return out
+
+
+@kernel
+def tpacc_accelerations(g, v, v_l, k1, k2, k_dv, tau_p, tau_g, out):
+    """`tpacc_acceleration` of every entry of the arrays g (m), v, v_l (m/s), into out (m/s²)."""
+    for i in range(g.shape[0]):
+        out[i] = tpacc_acceleration(g[i], v[i], v_l[i], k1, k2, k_dv, tau_p, tau_g)
+    return out

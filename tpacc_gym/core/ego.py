@@ -147,7 +147,7 @@ def remember_followers(st, eg, ep, b):
 @kernel
 def write_frame(st, kp, eg, ep, b, out):
     """One observation frame of the ego of b into `out` (F,) float32: features scaled and
-    clipped to their bounds (envs.observation)."""
+    clipped to their bounds (core.observation)."""
     row = eg.row[b]
     lane, slot = eg.lane[b], eg.slot[b]
     has_f = slot + 1 < st.head[b, lane] + st.count[b, lane]

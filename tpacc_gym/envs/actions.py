@@ -8,15 +8,10 @@ import math
 import gymnasium as gym
 import numpy as np
 
+from tpacc_gym.core.policy import accel_to_action, action_to_accel
 
-def action_to_accel(action: float, a_max: float, b_max: float) -> float:
-    """Linear map of an action in [-1, 1] to an acceleration in [-b_max, a_max] m/s²."""
-    return -b_max + (float(action) + 1.0) * 0.5 * (a_max + b_max)
-
-
-def accel_to_action(accel: float, a_max: float, b_max: float) -> float:
-    """Inverse of `action_to_accel` (not clipped)."""
-    return 2.0 * (float(accel) + b_max) / (a_max + b_max) - 1.0
+__all__ = ["accel_to_action", "action_space", "action_to_accel", "parse_action",
+           "parse_actions"]
 
 
 def action_space(config: dict) -> gym.Space:
@@ -64,5 +59,4 @@ def parse_actions(actions, config: dict, space, n: int) -> np.ndarray:
         bad = np.flatnonzero(~np.isfinite(a))
         raise ValueError(f"actions of sub-envs {bad.tolist()} are {a[bad].tolist()}: they must "
                          f"be finite; the state is unchanged")
-    b_max, a_max = config["b_max"], config["a_max"]
-    return -b_max + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (a_max + b_max)
+    return action_to_accel(np.clip(a, -1.0, 1.0), config["a_max"], config["b_max"])

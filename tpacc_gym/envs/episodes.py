@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tpacc_gym.core import observation as obs_layout
 from tpacc_gym.core._jit import compiled_entry
 from tpacc_gym.core.control import NO_LEADER_GAP_M, OBS_INDEX
 from tpacc_gym.core.ego import (
@@ -28,7 +29,6 @@ from tpacc_gym.core.ego import (
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import BatchSimulator, default_detectors
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL
-from tpacc_gym.envs import observation as obs_layout
 from tpacc_gym.envs.config import scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_series

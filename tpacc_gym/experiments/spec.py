@@ -32,12 +32,17 @@ GROUPS = {"kk": KKParams, "road": RoadParams, "acc": ACCParams, "tpacc": TPACCPa
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class Curve:
-    """One P(B)(q_sum) curve: `base` with `axis` ("q_on" or "q_in") set to each of `flows`."""
+    """One P(B)(q_sum) curve: `base` with `axis` ("q_on" or "q_in") set to each of `flows`.
+
+    policy: for av_model = "external", the policy that drives the automated vehicles, as a spec
+    "module:function:argument" (`core.policy.resolve_policy`, e.g. "agents:make_policy:idm").
+    """
 
     label: str
     base: Scenario
     axis: str
     flows: tuple[float, ...]
+    policy: str | None = None
 
     def __post_init__(self):
         if not isinstance(self.label, str) or not self.label:
@@ -52,9 +57,17 @@ class Curve:
         for i, q in enumerate(flows):
             check_number(f"Curve {self.label!r}", f"flows[{i}]", q, 0.0, 3600.0)
         object.__setattr__(self, "flows", tuple(float(q) for q in flows))
-        if self.base.av_model == "external" and max(self.base.share_in, self.base.share_on):
+        external = self.base.av_model == "external"
+        if external and max(self.base.share_in, self.base.share_on) and self.policy is None:
             raise ValueError(f"Curve {self.label!r}: av_model = 'external' needs a policy to "
-                             f"drive the vehicles; sweeps run 'acc' and 'tpacc' vehicles")
+                             f"drive the vehicles (policy='module:function:argument')")
+        if self.policy is not None:
+            if not external:
+                raise ValueError(f"Curve {self.label!r}: a policy drives only av_model = "
+                                 f"'external' vehicles, not {self.base.av_model!r}")
+            if not isinstance(self.policy, str) or self.policy.count(":") < 2:
+                raise ValueError(f"Curve {self.label!r}: policy = {self.policy!r} must be "
+                                 f"'module:function:argument'")
 
     def scenarios(self) -> list[Scenario]:
         """The curve's scenarios, in the order of `flows`."""
@@ -113,7 +126,8 @@ def spec_from_json(text: str) -> SweepSpec:
     """A SweepSpec from `SweepSpec.to_json()` output."""
     d = json.loads(text)
     curves = tuple(Curve(label=c["label"], base=scenario_from_dict(c["base"]), axis=c["axis"],
-                         flows=tuple(c["flows"])) for c in d.pop("curves"))
+                         flows=tuple(c["flows"]), policy=c.get("policy"))
+                   for c in d.pop("curves"))
     return SweepSpec(curves=curves, criterion=BreakdownCriterion(**d.pop("criterion")), **d)
 
 

@@ -52,7 +52,8 @@ def plan(spec: SweepSpec, done: set[tuple[str, int, int]]) -> list[Task]:
             for lo in range(0, len(missing), spec.chunk):
                 tasks.append(Task(curve=curve.label, flow_index=k, scenario=sc, seed_key=key,
                                   runs=tuple(missing[lo: lo + spec.chunk]),
-                                  duration=spec.duration, criterion=spec.criterion))
+                                  duration=spec.duration, criterion=spec.criterion,
+                                  policy=curve.policy))
     return tasks
 
 

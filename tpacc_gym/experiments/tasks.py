@@ -7,10 +7,12 @@ its rows depend only on (scenario, seed key, run indices), not on where or with 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
 from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.policy import as_controller, resolve_policy
 from tpacc_gym.core.runner import BatchSimulator, default_detectors
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import BreakdownCriterion, detect_breakdowns
@@ -32,16 +34,27 @@ class Task:
     runs: tuple[int, ...]
     duration: int
     criterion: BreakdownCriterion
+    policy: str | None = None
+
+
+@functools.lru_cache(maxsize=8)
+def _policy(spec: str):
+    """A policy spec resolved once per process (an SB3 model is loaded once per worker)."""
+    return resolve_policy(spec)
 
 
 def run_task(task: Task) -> list[dict]:
-    """One batch: rows (ROW_FIELDS) of every realisation of the task, in run order."""
+    """One batch: rows (ROW_FIELDS) of every realisation of the task, in run order; the
+    external vehicles (if any) are driven by the task's policy, one predict per step."""
     sc = task.scenario
     crit_x = task.criterion.detector_position(sc.road.x_on)
     detectors = sorted(set(default_detectors(sc)) | {crit_x})
     sim = BatchSimulator(sc, [realisation_rng(task.seed_key, i) for i in task.runs],
                          duration=task.duration, detectors_m=detectors)
-    sim.run()
+    controller = None
+    if task.policy is not None:
+        controller = as_controller(_policy(task.policy), sc.external.a_max, sc.external.b_max)
+    sim.run(controller=controller)
     _, speed = detector_series(sim.recorders.det_count, sim.recorders.det_vsum)
     flags, times = detect_breakdowns(speed[:, :, detectors.index(crit_x)], task.criterion)
     rows = []

@@ -3,7 +3,8 @@
 The platoon runs in the core itself (same safe speed, same grid, same (C2)–(C3) as in traffic) on
 a long empty road: the leader is an externally controlled vehicle that follows the script, the
 followers are ACC or TPACC vehicles of the core, or external vehicles driven by any batched
-controller `obs (K, N_OBS) -> accel (K,)` in m/s² (`tpacc_gym.core.control.OBS_FIELDS`).
+controller `obs (K, N_OBS) -> accel (K,)` in m/s² (`tpacc_gym.core.control.OBS_FIELDS`) or by
+any policy with SB3's `predict` (`tpacc_gym.core.policy`, one predict per step for all).
 
 - Sine sweep: leader v_0(t) = v* + A sin(ωt) for each ω (one realisation per ω, one batch);
   per vehicle the steady-state amplitude from a least-squares fit over whole periods, the ratio
@@ -23,7 +24,8 @@ import numpy as np
 
 from tpacc_gym.core.control import OBS_INDEX
 from tpacc_gym.core.noise import realisation_rng
-from tpacc_gym.core.params import ACCParams, RoadParams, TPACCParams, check_number
+from tpacc_gym.core.params import ACCParams, ExternalParams, RoadParams, TPACCParams, check_number
+from tpacc_gym.core.policy import Policy, PolicyController
 from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
@@ -136,9 +138,12 @@ def _resolve(controller, params):
             return "tpacc", VTYPE_TPACC, {"tpacc": p}, None
         raise ValueError(f"string_stability: controller = {controller!r} is not one of "
                          f"['acc', 'tpacc'] or a callable")
+    if isinstance(controller, Policy):
+        limits = ExternalParams()
+        controller = PolicyController(controller, limits.a_max, limits.b_max)
     if not callable(controller):
         raise TypeError(f"string_stability: controller = {controller!r} must be 'acc', "
-                        f"'tpacc' or a callable obs -> acceleration")
+                        f"'tpacc', a policy with predict() or a callable obs -> acceleration")
     name = getattr(controller, "__name__", type(controller).__name__)
     return name, VTYPE_EXTERNAL, {}, controller
 

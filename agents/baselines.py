@@ -1,0 +1,125 @@
+"""Baseline policies: classical ACC, TPACC and the Intelligent Driver Model, batched, with
+stable-baselines3's `predict` (`tpacc_gym.core.policy.Policy`).
+
+ACC and TPACC evaluate the very core functions that simulated ACC and TPACC vehicles use
+(`core.acc_tpacc.acc_accelerations` / `tpacc_accelerations`, numba loops over the batch) on the
+observation multiplied back to SI units; driving every automated vehicle through the
+external-control path they give states identical to simulated vehicles (tests/agents).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tpacc_gym.core import observation as obs_layout
+from tpacc_gym.core.acc_tpacc import acc_accelerations, tpacc_accelerations
+from tpacc_gym.core.params import ACCParams, TPACCParams, check_group, check_number
+from tpacc_gym.core.policy import DEFAULT_LAYOUT, accel_to_action, expected_shape
+
+_NAMES = obs_layout.feature_names(*DEFAULT_LAYOUT)
+_SCALES = {f[0]: f[2] for f in obs_layout.layout(DEFAULT_LAYOUT[0])}
+_GAP, _V, _VL = (_NAMES.index(n) for n in ("gap", "v", "v_leader"))
+
+
+def _si(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """(gap m, v m/s, v_leader m/s, batched) of observations (K, F) or (F,)."""
+    obs = np.asarray(observation, np.float64)
+    batched = obs.ndim == 2
+    obs = obs.reshape(-1, obs.shape[-1]) if obs.ndim else obs
+    if obs.ndim != 2 or obs.shape[1:] != expected_shape():
+        raise ValueError(f"observation must have shape (K, {expected_shape()[0]}) or "
+                         f"{expected_shape()} (layout {list(_NAMES)}), got "
+                         f"{np.shape(observation)}")
+    return (obs[:, _GAP] * _SCALES["gap"], obs[:, _V] * _SCALES["v"],
+            obs[:, _VL] * _SCALES["v_leader"], batched)
+
+
+class _LawPolicy:
+    """A car-following law as a policy: predict -> actions (K, 1) float64 in [-1, 1]."""
+
+    name = "law"
+
+    def __init__(self, a_max: float, b_max: float):
+        check_number(type(self).__name__, "a_max", a_max, 0.0, 10.0, low_open=True)
+        check_number(type(self).__name__, "b_max", b_max, 0.0, 10.0, low_open=True)
+        self.a_max, self.b_max = float(a_max), float(b_max)
+
+    def accelerations(self, gap, v, v_leader) -> np.ndarray:
+        raise NotImplementedError
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        """Actions (K, 1) for observations (K, F) ((1,) for one (F,) observation) and state."""
+        gap, v, v_l, batched = _si(observation)
+        a = np.clip(self.accelerations(gap, v, v_l), -self.b_max, self.a_max)
+        actions = accel_to_action(a, self.a_max, self.b_max).reshape(-1, 1)
+        return (actions if batched else actions[0]), state
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+
+class ACCPolicy(_LawPolicy):
+    """Classical ACC (C1) with `params` (the paper's by default); actions map onto
+    [-b_max, a_max] = the parameters' limits."""
+
+    native_model = "acc"
+
+    def __init__(self, params: ACCParams | None = None, name: str | None = None):
+        self.params = ACCParams() if params is None else params
+        check_group("ACCPolicy", "params", self.params, ACCParams)
+        super().__init__(self.params.a_max, self.params.b_max)
+        p = self.params
+        self.name = name or f"ACC (K2 = {p.k2:g}, tau_d = {p.tau_d:g} s)"
+
+    def accelerations(self, gap, v, v_leader) -> np.ndarray:
+        p = self.params
+        return acc_accelerations(gap, v, v_leader, p.k1, p.k2, p.tau_d, np.empty(gap.shape[0]))
+
+
+class TPACCPolicy(_LawPolicy):
+    """TPACC (C4) with `params` (the paper's by default)."""
+
+    native_model = "tpacc"
+
+    def __init__(self, params: TPACCParams | None = None, name: str | None = None):
+        self.params = TPACCParams() if params is None else params
+        check_group("TPACCPolicy", "params", self.params, TPACCParams)
+        super().__init__(self.params.a_max, self.params.b_max)
+        p = self.params
+        self.name = name or f"TPACC (K_dv = {p.k_dv:g}, K2 = {p.k2:g})"
+
+    def accelerations(self, gap, v, v_leader) -> np.ndarray:
+        p = self.params
+        return tpacc_accelerations(gap, v, v_leader, p.k1, p.k2, p.k_dv, p.tau_p, p.tau_g,
+                                   np.empty(gap.shape[0]))
+
+
+class IDMPolicy(_LawPolicy):
+    """The Intelligent Driver Model (Treiber, Hennecke, Helbing 2000):
+    a = a_max [1 − (v/v0)^δ − (s*/s)²], s* = s0 + max(0, v T + v (v − v_ℓ) / (2 √(a_max b))).
+
+    Units m, m/s, s, m/s². The observation's gap g is net of the core's vehicle length d =
+    7.5 m, which already holds the mean standing gap, so IDM's bumper gap is s = g + s0: a
+    vehicle standing at g = 0 is at IDM's jam distance. Braking beyond b_max (3 m/s²) is
+    clipped; the core's safe speed then caps what is left.
+    """
+
+    native_model = None
+
+    def __init__(self, v0: float = 33.33, time_headway: float = 1.5, a: float = 1.0,
+                 b: float = 1.5, s0: float = 2.0, delta: float = 4.0, b_max: float = 3.0,
+                 name: str | None = None):
+        for field, value, hi in (("v0", v0, 60.0), ("time_headway", time_headway, 10.0),
+                                 ("a", a, 10.0), ("b", b, 10.0), ("delta", delta, 10.0)):
+            check_number("IDMPolicy", field, value, 0.0, hi, low_open=True)
+        check_number("IDMPolicy", "s0", s0, 0.0, 20.0)
+        super().__init__(max(a, 0.01), b_max)
+        self.v0, self.time_headway, self.a, self.b = float(v0), float(time_headway), a, b
+        self.s0, self.delta = float(s0), float(delta)
+        self.name = name or f"IDM (T = {time_headway:g} s, a = {a:g}, b = {b:g})"
+
+    def accelerations(self, gap, v, v_leader) -> np.ndarray:
+        s = np.maximum(gap + self.s0, 0.01)
+        s_star = self.s0 + np.maximum(0.0, v * self.time_headway + v * (v - v_leader)
+                                      / (2.0 * np.sqrt(self.a * self.b)))
+        return self.a * (1.0 - (v / self.v0) ** self.delta - (s_star / s) ** 2)

@@ -1,0 +1,70 @@
+"""stable-baselines3 models (.zip) as policies: `load_policy(path)` with clear errors for a
+missing file, a file that is not an SB3 model, and a model whose spaces do not fit the env."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+from tpacc_gym.core.policy import check_policy
+
+# Algorithm of a saved model by the module of its policy class (SB3's own layout); PPO and A2C
+# share `common.policies`: loaded as PPO (prediction is the same).
+_ALGORITHMS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3", "ddpg": "DDPG", "a2c": "A2C",
+               "dqn": "DQN", "common": "PPO"}
+
+
+class SB3Policy:
+    """An SB3 model as a policy (delegates `predict`); `name` is the file's stem."""
+
+    def __init__(self, model, path: Path):
+        self.model, self.path, self.name = model, path, path.stem
+        self.observation_space, self.action_space = model.observation_space, model.action_space
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return self.model.predict(observation, state=state, episode_start=episode_start,
+                                  deterministic=deterministic)
+
+    def __repr__(self) -> str:
+        return f"SB3Policy({str(self.path)!r})"
+
+
+def algorithm_of(path: Path) -> str:
+    """The SB3 algorithm class name of a model file; ValueError if it is not an SB3 model."""
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"load_policy: {path} is not a stable-baselines3 model (not a zip "
+                         f"archive)")
+    try:
+        with zipfile.ZipFile(path) as z:
+            data = json.loads(z.read("data"))
+        module = data["policy_class"]["__module__"]
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ValueError(f"load_policy: {path} is not a stable-baselines3 model (no readable "
+                         f"'data' entry with a policy class)") from exc
+    parts = module.split(".")
+    if len(parts) < 2 or parts[0] != "stable_baselines3" or parts[1] not in _ALGORITHMS:
+        raise ValueError(f"load_policy: {path}: unknown policy module {module!r}")
+    return _ALGORITHMS[parts[1]]
+
+
+def load_policy(path) -> SB3Policy:
+    """Load an SB3 model file as a policy on the CPU; checks its spaces against the env's."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"load_policy: model file {path} does not exist")
+    name = algorithm_of(path)
+    import stable_baselines3
+
+    cls = getattr(stable_baselines3, name)
+    try:
+        model = cls.load(path, device="cpu")
+    except Exception as exc:                      # SB3 raises many kinds on a damaged file
+        raise ValueError(f"load_policy: {path} could not be loaded as an SB3 {name} model: "
+                         f"{exc}") from exc
+    policy = SB3Policy(model, path)
+    try:
+        check_policy(policy, where=f"load_policy: {path}")
+    except ValueError as exc:
+        raise ValueError(f"{exc} (the model was trained on another observation layout)") from exc
+    return policy

@@ -1,0 +1,127 @@
+"""The policy protocol shared by the core side (scenario runs, string-stability probes, sweeps)
+and `agents/`: stable-baselines3's `predict`, batched, on the env's observation layout.
+
+A policy maps observations (K, F) of the layout `core.observation` (by default one frame
+without the follower: `DEFAULT_LAYOUT`) to actions (K, 1) in [-1, 1], which map linearly to
+accelerations in [-b_max, a_max] m/s² (`action_to_accel`). `PolicyController` turns a policy into
+the core's batched controller (control rows (K, N_OBS) -> accelerations (K,)), so one `predict`
+drives every externally controlled vehicle of every realisation in a step.
+
+The observations handed to a policy here are float64 (scaled by powers of two, so a policy that
+multiplies back gets the control row exactly); the env hands out float32.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from tpacc_gym.core import observation as obs_layout
+from tpacc_gym.core.control import N_OBS
+
+# The observation layout a policy driving vehicles in traffic sees: (follower, frames).
+DEFAULT_LAYOUT = (False, 1)
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """stable-baselines3's prediction interface, batched over the first axis."""
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        ...
+
+
+def action_to_accel(action, a_max: float, b_max: float):
+    """Linear map of actions in [-1, 1] to accelerations in [-b_max, a_max] m/s² (scalar or
+    array; the ends map exactly to -b_max and a_max)."""
+    if np.ndim(action) == 0:
+        return -b_max + (float(action) + 1.0) * 0.5 * (a_max + b_max)
+    return -b_max + (np.asarray(action, np.float64) + 1.0) * 0.5 * (a_max + b_max)
+
+
+def accel_to_action(accel, a_max: float, b_max: float):
+    """Inverse of `action_to_accel` (not clipped); scalar or array."""
+    if np.ndim(accel) == 0:
+        return 2.0 * (float(accel) + b_max) / (a_max + b_max) - 1.0
+    return 2.0 * (np.asarray(accel, np.float64) + b_max) / (a_max + b_max) - 1.0
+
+
+def observations_from_rows(rows: np.ndarray) -> np.ndarray:
+    """Observations (K, F) float64 of the default layout from control rows (K, N_OBS): each
+    feature scaled and clipped to its bounds as the env does (without the float32 cast)."""
+    src, scale, low, high = obs_layout.plan(DEFAULT_LAYOUT[0])
+    rows = np.asarray(rows, np.float64)
+    values = rows[:, np.maximum(src, 0)]
+    dv = rows[:, 2] - rows[:, 0]                       # v_leader - v (control.OBS_FIELDS)
+    values[:, src < 0] = dv[:, None]                   # the default layout's only derived one
+    return np.clip(values / scale, low, high)
+
+
+def expected_shape() -> tuple[int]:
+    """Shape of one observation of the default layout."""
+    return (len(obs_layout.feature_names(*DEFAULT_LAYOUT)),)
+
+
+def check_policy(policy, where: str = "policy") -> None:
+    """TypeError unless `policy` has `predict`; ValueError if it declares an observation or
+    action space that does not fit the default layout / Box(-1, 1, (1,))."""
+    if not callable(getattr(policy, "predict", None)):
+        raise TypeError(f"{where}: {policy!r} has no predict(observation, state, "
+                        f"episode_start, deterministic) method")
+    space = getattr(policy, "observation_space", None)
+    shape = getattr(space, "shape", None)
+    if space is not None and tuple(shape or ()) != expected_shape():
+        raise ValueError(f"{where}: its observation space has shape {shape}, the layout "
+                         f"{obs_layout.feature_names(*DEFAULT_LAYOUT)} has "
+                         f"{expected_shape()}")
+    act = getattr(policy, "action_space", None)
+    if act is not None and tuple(getattr(act, "shape", None) or ()) != (1,):
+        raise ValueError(f"{where}: its action space {act} is not Box(-1, 1, (1,))")
+
+
+class PolicyController:
+    """A policy as the core's batched controller: rows (K, N_OBS) -> accelerations (K,) m/s²,
+    one `predict` per call. Actions outside [-1, 1] are clipped, NaN/inf are errors."""
+
+    def __init__(self, policy, a_max: float = 3.0, b_max: float = 3.0):
+        check_policy(policy)
+        self.policy, self.a_max, self.b_max = policy, float(a_max), float(b_max)
+        self.__name__ = getattr(policy, "name", type(policy).__name__)
+
+    def __call__(self, rows: np.ndarray) -> np.ndarray:
+        rows = np.asarray(rows)
+        if rows.ndim != 2 or rows.shape[1] != N_OBS:
+            raise ValueError(f"PolicyController: rows must have shape (K, {N_OBS})")
+        if rows.shape[0] == 0:
+            return np.zeros(0)
+        actions, _ = self.policy.predict(observations_from_rows(rows), deterministic=True)
+        a = np.asarray(actions, np.float64).reshape(rows.shape[0], -1)[:, 0]
+        if not np.isfinite(a).all():
+            raise ValueError(f"PolicyController: {self.__name__} returned non-finite actions")
+        return action_to_accel(np.clip(a, -1.0, 1.0), self.a_max, self.b_max)
+
+
+def resolve_policy(spec: str):
+    """A policy from a spec string "module:function:argument" (function(argument) returns the
+    policy), e.g. "agents:make_policy:idm". Imports the module at call time, so that plain-data
+    sweep tasks can name a policy of `agents/` without the core importing it."""
+    parts = spec.split(":", 2) if isinstance(spec, str) else []
+    if len(parts) != 3 or not all(parts[:2]):
+        raise ValueError(f"policy spec {spec!r} must be 'module:function:argument', e.g. "
+                         f"'agents:make_policy:idm'")
+    module, function, argument = parts
+    factory = getattr(importlib.import_module(module), function, None)
+    if factory is None:
+        raise ValueError(f"policy spec {spec!r}: {module} has no {function}")
+    return factory(argument)
+
+
+def as_controller(controller, a_max: float, b_max: float):
+    """A policy (has `predict`) as a `PolicyController` with the limits [-b_max, a_max] m/s²;
+    a plain batched controller (callable rows -> accelerations) or None as it is."""
+    if controller is not None and callable(getattr(controller, "predict", None)):
+        return PolicyController(controller, a_max, b_max)
+    return controller
