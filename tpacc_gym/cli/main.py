@@ -174,6 +174,13 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def cmd_evaluate(args) -> int:
+    # the application layer: training/ sits above tpacc_gym, so it is imported only here
+    from training.evaluate import run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tpacc-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -212,6 +219,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("evaluate", help="evaluate agents on the paper's criteria: the "
+                                        "leaderboard (training/evaluate.py)")
+    from training.evaluate import add_arguments
+
+    add_arguments(p)
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("bench", help="benchmarks (print figures; record them in "
                                      "results/benchmarks.md)")

@@ -98,3 +98,26 @@ def merge_neighbourhood(trajectories: dict, after_s: float, n_followers: int = 3
                 return [int(i) for i in ids[k - 1: k + 1 + n_followers]]
     raise ValueError(f"merge_neighbourhood: no merge after {after_s} s with {n_followers} "
                      f"followers in the record")
+
+
+def travel_times(trajectories: dict, x_from_m: float, x_to_m: float) -> np.ndarray:
+    """Travel times (s) of the vehicles that cross both x_from and x_to (m) on the main road in
+    the record: time of the first record at x >= x_to minus that of the first at x >= x_from
+    (1-s steps). Vehicles already past x_from when the record starts are skipped."""
+    if not x_to_m > x_from_m:
+        raise ValueError(f"travel_times: x_to_m = {x_to_m} must exceed x_from_m = {x_from_m}")
+    t, vid, lane, x = (np.asarray(trajectories[k]) for k in ("t", "vid", "lane", "x"))
+    main = lane == 0
+    t, vid, x = t[main], vid[main], x[main]
+    order = np.lexsort((t, vid))
+    t, vid, x = t[order], vid[order], x[order]
+    bounds = np.flatnonzero(np.diff(vid)) + 1
+    out = []
+    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, vid.size], strict=True):
+        xs = x[lo:hi]
+        if xs.size == 0 or xs[0] >= x_from_m or xs[-1] < x_to_m:
+            continue
+        t_in = t[lo + int(np.argmax(xs >= x_from_m))]
+        t_out = t[lo + int(np.argmax(xs >= x_to_m))]
+        out.append(float(t_out - t_in))
+    return np.array(out)

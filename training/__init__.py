@@ -1,0 +1,1 @@
+"""Evaluation (and, later, training) of policies for TPACC-OnRamp-v0: `training.evaluate`."""

@@ -1,0 +1,196 @@
+"""The measurements of one agent on the seed paper's criteria (issue "agents/ and the evaluation
+harness"): string stability, the Fig. 2 bottleneck test, P(B) at 2 % and 20 % share, throughput
+and travel time, and episodes of TPACC-OnRamp-v0.
+
+An agent is "human" (no automated vehicles), a preset of `agents.PRESETS` or an SB3 model file.
+Presets of the core's laws (ACC, TPACC) run as simulated ACC/TPACC vehicles, which is the same
+physics as the policy driving them through the external-control path (tests/agents) and faster;
+every other agent drives the automated vehicles as external ones, one batched predict per step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+import tpacc_gym as tg
+from agents import PRESETS, make_policy
+from tpacc_gym.experiments.spec import Curve, SweepSpec
+from tpacc_gym.experiments.sweep import run_sweep
+from tpacc_gym.metrics.disturbances import merge_speed_drops, moving_jams, travel_times
+from tpacc_gym.metrics.string_stability import string_stability
+
+HUMAN = "human"
+ROAD = tg.RoadParams()
+# The stretch scored at the bottleneck: the merging region ± 500 m (as results/fig2).
+WINDOW_M = (ROAD.x_on - 500.0, ROAD.x_on + ROAD.merge_length + 500.0)
+JAM_SPEED_MPS = 5.0                   # a moving jam: the map speed below this ...
+JAM_AT_M = ROAD.x_on - 1000.0         # ... passing 1 km upstream of the merge
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """What an evaluation runs. Flows in veh/h, times in s."""
+
+    runs: int = 100                        # realisations per P(B) point
+    duration: int = 1800                   # T_ob of the P(B) runs
+    shares: tuple[float, ...] = (0.02, 0.2)
+    q_in: float = 2000.0
+    q_ons: tuple[float, ...] = (290.0, 320.0, 350.0)   # q_sum 2290, 2320, 2350 around q_P
+    bottleneck_q: tuple[float, float] = (2002.6, 320.0)  # Fig. 2 flows, 100 % share
+    bottleneck_duration: int = 1800
+    env_seeds: int = 20                    # TPACC-OnRamp-v0 episodes (seeds 0 .. n-1)
+    env_config: dict = dataclasses.field(default_factory=dict)
+    platoon: int = 8                       # followers of the string-stability probes
+    seed: int = 0
+    workers: int | None = None
+    backend: str = "local"
+
+
+@dataclasses.dataclass
+class Agent:
+    """One agent: its spec, display name, policy (None for human) and, for presets of the core's
+    laws, the simulated vehicle type and parameters that are the same physics."""
+
+    spec: str
+    name: str
+    policy: object | None
+    native: tuple[str, object] | None
+
+    @property
+    def slug(self) -> str:
+        return "".join(c if c.isalnum() or c in "-._" else "_" for c in Path(self.spec).stem)
+
+    def scenario_kwargs(self) -> dict:
+        """av_model and parameter group of this agent's automated vehicles."""
+        if self.native is not None:
+            model, params = self.native
+            return {"av_model": model, model: params}
+        return {"av_model": "external"}
+
+    def policy_spec(self) -> str | None:
+        """The sweep's policy spec (core.policy.resolve_policy) when driven externally."""
+        if self.policy is None or self.native is not None:
+            return None
+        spec = self.spec if self.spec in PRESETS else str(Path(self.spec).resolve())
+        return f"agents:make_policy:{spec}"
+
+
+def make_agent(spec: str) -> Agent:
+    """An `Agent` from "human", a preset name or an SB3 model path (errors name the spec)."""
+    if spec == HUMAN:
+        return Agent(HUMAN, "human only", None, None)
+    policy = make_policy(spec)
+    model = getattr(policy, "native_model", None)
+    native = (model, policy.params) if model is not None else None
+    return Agent(spec, getattr(policy, "name", spec), policy, native)
+
+
+def run_string_stability(agent: Agent, s: Settings) -> dict | None:
+    """Sine-sweep gain per ω and pulse figures of a platoon of the agent (None for human)."""
+    if agent.policy is None:
+        return None
+    if agent.native is not None:
+        rep = string_stability(agent.native[0], agent.native[1], n_vehicles=s.platoon)
+    else:
+        rep = string_stability(agent.policy, n_vehicles=s.platoon)
+    return {"gain": rep.gain, "stable": bool(rep.stable), "tolerance": rep.tolerance,
+            "omegas": rep.omegas.tolist(), "gain_per_omega": rep.gain_per_omega.tolist(),
+            "pulse_head_to_tail": rep.pulse_head_to_tail,
+            "pulse_min_speed_mps": float(rep.pulse_min_speed[-1]),
+            "interventions": rep.interventions}
+
+
+def run_bottleneck(agent: Agent, s: Settings) -> dict:
+    """The Fig. 2 test (100 % share; human only: 0 %): speed drops at the merge, moving jams,
+    downstream flow and the travel time through the stretch."""
+    q_in, q_on = s.bottleneck_q
+    share = 0.0 if agent.policy is None else 1.0
+    sc = tg.Scenario(q_in=q_in, q_on=q_on, av_share=share,
+                     **(agent.scenario_kwargs() if share else {}))
+    controller = agent.policy if share and agent.native is None else None
+    r = tg.simulate(sc, duration=s.bottleneck_duration, seed=s.seed, trajectories=True,
+                    controller=controller, progress=False)
+    md = merge_speed_drops(r.trajectories, *WINDOW_M)
+    main = md.drop[~md.merged]
+    k_down = int(np.argmin(np.abs(r.detector_positions - WINDOW_M[1])))
+    tt = travel_times(r.trajectories, *WINDOW_M)
+    return {
+        "largest_drop_mps": md.largest_drop,
+        "largest_drop_main_mps": float(main.max()) if main.size else 0.0,
+        "mean_drop_main_mps": float(main.mean()) if main.size else 0.0,
+        "moving_jams": moving_jams(r.speed_map, r.map_positions, JAM_AT_M, JAM_SPEED_MPS),
+        "breakdown": r.breakdown,
+        "throughput_veh_h": float(np.nanmean(r.detector_flow[:, k_down])),
+        "travel_time_s": float(tt.mean()) if tt.size else float("nan"),
+        "free_travel_time_s": (WINDOW_M[1] - WINDOW_M[0]) / sc.kk.v_free,
+        "vehicles_scored": int(md.vid.size),
+    }
+
+
+def breakdown_spec(agent: Agent, s: Settings) -> SweepSpec:
+    """P(B) curves of the agent at each share over s.q_ons (human only: one curve)."""
+    shares = (0.0,) if agent.policy is None else s.shares
+    curves = []
+    for share in shares:
+        base = tg.Scenario(q_in=s.q_in, av_share=share,
+                           **(agent.scenario_kwargs() if share else {}))
+        curves.append(Curve(label=f"share={share:g}", base=base, axis="q_on",
+                            flows=tuple(s.q_ons), policy=agent.policy_spec() if share else None))
+    return SweepSpec(curves=tuple(curves), runs=s.runs, duration=s.duration, seed=s.seed)
+
+
+def run_breakdowns(agent: Agent, s: Settings, out: Path, progress) -> list[dict]:
+    """P(B) with Wilson intervals per (share, flow), from a resumable sweep in out/."""
+    result = run_sweep(breakdown_spec(agent, s), out, backend=s.backend, workers=s.workers,
+                       progress=progress)
+    rows = []
+    for r in result.summary:
+        shares = ([float(r["curve"].split("=")[1])] if agent.policy is not None
+                  else list(s.shares))            # human only: the same runs for every share
+        for share in shares:
+            rows.append({"share": share, "q_sum": r["q_sum"], "p": r["p"], "low": r["low"],
+                         "high": r["high"], "runs": r["runs"], "breakdowns": r["breakdowns"]})
+    return rows
+
+
+def run_env(agent: Agent, s: Settings) -> dict | None:
+    """One TPACC-OnRamp-v0 episode per seed 0 .. env_seeds-1 with the agent driving the ego:
+    return, reward terms, the ego's min speed at the merge, safety interventions."""
+    if agent.policy is None:
+        return None
+    from tpacc_gym.envs import REWARD_TERMS, TPACCOnRampVectorEnv
+
+    n = s.env_seeds
+    venv = TPACCOnRampVectorEnv(num_envs=n, config=s.env_config)
+    obs, _ = venv.reset(seed=list(range(n)))
+    done = np.zeros(n, np.bool_)
+    ret = np.zeros(n)
+    terms = {t: np.zeros(n) for t in REWARD_TERMS}
+    min_merge, interventions, steps = np.full(n, np.nan), np.zeros(n, np.int64), np.zeros(n)
+    while not done.all():
+        actions, _ = agent.policy.predict(obs, deterministic=True)
+        obs, rewards, te, tr, info = venv.step(np.asarray(actions, np.float32).reshape(n, -1))
+        ended = te | tr
+        live = ~done
+        ret[live] += rewards[live]
+        for t in REWARD_TERMS:
+            step_terms = info["rewards"][t].copy()
+            if ended.any():
+                step_terms[ended] = info["final_info"]["rewards"][t][ended]
+            terms[t][live] += step_terms[live]
+        for i in np.flatnonzero(ended & live):
+            fin = venv.final_infos[int(i)]
+            m = fin["ego"]["min_speed_merge"]
+            min_merge[i] = np.nan if m is None else m
+            interventions[i] = fin["safety_interventions_total"]
+            steps[i] = fin["t"]
+        done |= ended
+    return {"episodes": n, "return_mean": float(ret.mean()), "return_std": float(ret.std()),
+            "terms": {t: float(v.mean()) for t, v in terms.items()},
+            "min_merge_speed_mps": float(np.nanmean(min_merge)),
+            "min_merge_speed_lowest_mps": float(np.nanmin(min_merge)),
+            "interventions_mean": float(interventions.mean()),
+            "episode_steps_mean": float(steps.mean())}

@@ -1,0 +1,175 @@
+"""Evaluate agents on the seed paper's criteria and write the leaderboard.
+
+    python training/evaluate.py --agents human acc-k2-0.3 acc-k2-0.6 tpacc-kdv-0.3 \\
+        tpacc-kdv-0.6 idm --out results/leaderboard        # also: tpacc-gym evaluate ...
+
+For each agent ("human", a preset of `agents.PRESETS`, or an SB3 model .zip): string stability
+(sine sweep and pulse of a platoon), the Fig. 2 bottleneck test at 100 % share, P(B) at each
+share and flow (resumable sweeps under out/sweeps/<agent>, local processes or Ray), throughput
+and travel time, and TPACC-OnRamp-v0 episodes. Each agent's results are written to
+out/agents/<agent>.json as soon as it is done (reused when the settings match: a rerun only does
+what is missing); then leaderboard.md / .csv, pb_bars.png, gain_vs_frequency.png, meta.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):                     # run as a script: make `training` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from training.eval_runs import (  # noqa: E402
+    Settings,
+    make_agent,
+    run_bottleneck,
+    run_breakdowns,
+    run_env,
+    run_string_stability,
+)
+from training.leaderboard import plot_all, write_tables  # noqa: E402
+
+PARTS = ("string_stability", "bottleneck", "breakdown", "env")
+
+
+def evaluate_agent(spec: str, settings: Settings, out: Path, progress=None) -> dict:
+    """All measurements of one agent; cached in out/agents/<slug>.json with its settings."""
+    agent = make_agent(spec)
+    path = out / "agents" / f"{agent.slug}.json"
+    key = _settings_key(settings)
+    if path.exists():
+        try:
+            cached = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"evaluate: {path} is not valid JSON ({exc}); delete it to "
+                             f"evaluate {spec} again") from exc
+        if cached.get("settings") == key:
+            return cached
+    t0 = time.perf_counter()
+    bar = _bar(len(PARTS), progress, agent.name)
+    res: dict = {"agent": agent.name, "spec": spec, "settings": key, "runtime_s": {}}
+    for part, run in (("string_stability", lambda: run_string_stability(agent, settings)),
+                      ("bottleneck", lambda: run_bottleneck(agent, settings)),
+                      ("breakdown", lambda: run_breakdowns(
+                          agent, settings, out / "sweeps" / agent.slug, progress)),
+                      ("env", lambda: run_env(agent, settings))):
+        t = time.perf_counter()
+        res[part] = run()
+        res["runtime_s"][part] = round(time.perf_counter() - t, 1)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    res["runtime_s"]["total"] = round(time.perf_counter() - t0, 1)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(res, indent=1, default=_jsonable) + "\n")
+    tmp.replace(path)                                  # never a half-written result
+    return json.loads(path.read_text())
+
+
+def _jsonable(x):
+    if hasattr(x, "item"):
+        return x.item()
+    raise TypeError(f"not JSON: {x!r}")
+
+
+def _settings_key(s: Settings) -> dict:
+    d = dataclasses.asdict(s)
+    for k in ("workers", "backend"):                    # how, not what
+        d.pop(k)
+    return json.loads(json.dumps(d))
+
+
+def _bar(total: int, progress, desc: str):
+    if progress is None:
+        progress = sys.stderr.isatty()
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="part")
+
+
+def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[dict]:
+    """Evaluate every agent (in order), then write the leaderboard files into `out`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    agents = [make_agent(s) for s in specs]          # bad specs fail before any work starts
+    if len({a.slug for a in agents}) != len(agents):
+        raise ValueError(f"evaluate: agents {specs} are not distinct")
+    results = [evaluate_agent(s, settings, out, progress) for s in specs]
+    q_sums = [settings.q_in + q for q in settings.q_ons]
+    header = (f"## Leaderboard\n\nP(B): {settings.runs} realisations per point, T_ob = "
+              f"{settings.duration} s, q_in = {settings.q_in:g} veh/h, 95 % Wilson intervals "
+              f"in brackets. Bottleneck test: Fig. 2's flows "
+              f"({settings.bottleneck_q[0]:g} + {settings.bottleneck_q[1]:g} veh/h) at 100 % "
+              f"share (human only: 0 %), {settings.bottleneck_duration} s, seed "
+              f"{settings.seed}; merge drop = entry speed − lowest speed in the merging "
+              f"region ± 500 m; moving jams = dips below 5 m/s at x_on − 1 km; throughput at "
+              f"x_on + L_m + 500 m; travel time of main-road vehicles through that stretch. "
+              f"Env: {settings.env_seeds} episodes of TPACC-OnRamp-v0 (seeds 0 .. "
+              f"{settings.env_seeds - 1}), returns and reward terms summed per episode.")
+    write_tables(results, out, settings.shares, q_sums, header)
+    plot_all(results, out, settings.shares, q_sums)
+    return results
+
+
+def build_parser(prog: str = "evaluate") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(p)
+    return p
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = Settings()
+    p.add_argument("--agents", nargs="+", required=True,
+                   help="'human', presets (agents.PRESETS) or SB3 model .zip files")
+    p.add_argument("--out", type=Path, required=True, help="output folder (resumed)")
+    p.add_argument("--runs", type=int, default=d.runs, help="realisations per P(B) point")
+    p.add_argument("--duration", type=int, default=d.duration, help="T_ob of P(B), s")
+    p.add_argument("--q-ons", type=float, nargs="+", default=list(d.q_ons),
+                   help="on-ramp flows of the P(B) points, veh/h")
+    p.add_argument("--bottleneck-duration", type=int, default=d.bottleneck_duration)
+    p.add_argument("--env-seeds", type=int, default=d.env_seeds)
+    p.add_argument("--platoon", type=int, default=d.platoon)
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+
+
+def settings_from(args) -> Settings:
+    return Settings(runs=args.runs, duration=args.duration, q_ons=tuple(args.q_ons),
+                    bottleneck_duration=args.bottleneck_duration, env_seeds=args.env_seeds,
+                    platoon=args.platoon, workers=args.workers, backend=args.backend)
+
+
+def run(args) -> int:
+    """The command: evaluate, write meta.json (command, runtime, commit), print the table."""
+    from tpacc_gym.bench import git_commit, machine_info
+
+    t0 = time.perf_counter()
+    try:
+        results = evaluate(args.agents, settings_from(args), args.out)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"evaluate: {exc}", file=sys.stderr)
+        return 2
+    meta = {"command": "python training/evaluate.py " + " ".join(sys.argv[1:]),
+            "runtime_s": round(time.perf_counter() - t0, 1),
+            "runtime_per_agent_s": {r["spec"]: r["runtime_s"] for r in results},
+            "commit": git_commit(), "machine": machine_info()}
+    (Path(args.out) / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    print((Path(args.out) / "leaderboard.md").read_text())
+    return 0
+
+
+def main(argv=None) -> int:
+    return run(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
