@@ -70,3 +70,17 @@ def test_bench_sweep_json():
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
     assert result["curve_wall_s"] > 0 and result["flows"] == 2
+
+
+def test_leaderboard_script(tmp_path):
+    script = ROOT / "results" / "leaderboard" / "make_leaderboard.py"
+    run = subprocess.run([sys.executable, str(script), "--runs", "2", "--duration", "120",
+                          "--workers", "1", "--out", str(tmp_path)], capture_output=True,
+                         text=True, timeout=900)
+    assert run.returncode == 0, run.stderr
+    for f in ("leaderboard.md", "leaderboard.csv", "pb_bars.png", "gain_vs_frequency.png",
+              "consistency.md", "meta.json", "agents/idm.json"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    text = (tmp_path / "consistency.md").read_text()
+    assert "| 1 | sine-sweep gain, acc-k2-0.3 | 1.0345 | 1.0345 | yes |" in text
+    assert "--runs 2" in json.loads((tmp_path / "meta.json").read_text())["command"]

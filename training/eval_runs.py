@@ -38,11 +38,14 @@ class Settings:
     duration: int = 1800                   # T_ob of the P(B) runs
     shares: tuple[float, ...] = (0.02, 0.2)
     q_in: float = 2000.0
-    q_ons: tuple[float, ...] = (290.0, 320.0, 350.0)   # q_sum 2290, 2320, 2350 around q_P
+    q_ons: tuple[float, ...] = (300.0, 320.0, 340.0)   # q_sum 2300-2340 around q_P (2320),
+                                                        # on the grid of results/fig3
     bottleneck_q: tuple[float, float] = (2002.6, 320.0)  # Fig. 2 flows, 100 % share
     bottleneck_duration: int = 1800
     env_seeds: int = 20                    # TPACC-OnRamp-v0 episodes (seeds 0 .. n-1)
-    env_config: dict = dataclasses.field(default_factory=dict)
+    # A busier on-ramp than the env's default (320 veh/h), so that vehicles merge around the
+    # ego: at the default every baseline drives the same free-flow episode (return 199.5 each).
+    env_config: dict = dataclasses.field(default_factory=lambda: {"q_on": 600.0})
     platoon: int = 8                       # followers of the string-stability probes
     seed: int = 0
     workers: int | None = None
@@ -61,7 +64,10 @@ class Agent:
 
     @property
     def slug(self) -> str:
-        return "".join(c if c.isalnum() or c in "-._" else "_" for c in Path(self.spec).stem)
+        """File-name form of the agent: the preset name, or the model file's stem."""
+        name = self.spec if self.spec in PRESETS or self.spec == HUMAN else (
+            Path(self.spec).stem)
+        return "".join(c if c.isalnum() or c in "-._" else "_" for c in name)
 
     def scenario_kwargs(self) -> dict:
         """av_model and parameter group of this agent's automated vehicles."""

@@ -101,7 +101,8 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
     out.mkdir(parents=True, exist_ok=True)
     agents = [make_agent(s) for s in specs]          # bad specs fail before any work starts
     if len({a.slug for a in agents}) != len(agents):
-        raise ValueError(f"evaluate: agents {specs} are not distinct")
+        raise ValueError(f"agents {specs} are not distinct (file names "
+                         f"{[a.slug for a in agents]})")
     results = [evaluate_agent(s, settings, out, progress) for s in specs]
     q_sums = [settings.q_in + q for q in settings.q_ons]
     header = (f"## Leaderboard\n\nP(B): {settings.runs} realisations per point, T_ob = "

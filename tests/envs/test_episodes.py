@@ -108,3 +108,14 @@ def test_env_kernels_give_the_same_episodes_without_numba():
         assert out.returncode == 0, out.stderr
         runs.append(json.loads(out.stdout))
     assert runs[0] == runs[1]
+
+
+def test_an_ego_on_the_on_ramp_is_found_on_a_fresh_road():
+    env = gym.make(ENV_ID, config={**CFG, "ego_lane": "ramp", "ego_start": 300.0})
+    obs, info = env.reset(seed=0)
+    assert info["ego"]["lane"] == 1 and info["traffic_t"] >= 0
+    for _ in range(30):
+        obs, r, term, trunc, info = env.step(np.array([0.5], np.float32))
+        if term or trunc:
+            break
+    assert info["ego"]["lane"] == 0                      # merged within the episode

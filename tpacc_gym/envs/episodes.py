@@ -103,6 +103,8 @@ class EgoBatch:
                 sim.set_vehicle_type(i, int(eg.vid[i]), int(eg.vtype_orig[i]))
         if fresh.any():
             sim.advance(self.scenario.warmup_steps, fresh)
+        if self.config["ego_lane"] == "ramp":
+            self._wait_for_ramp_vehicles(indices)
         mask = np.zeros(self.n, np.bool_)
         for i in indices:
             eg.vid[i], eg.vtype_orig[i] = self._pick_ego(i)
@@ -114,6 +116,18 @@ class EgoBatch:
             raise RuntimeError(f"the ego of sub-env {missing} is not on the road")
         for i in indices:
             self._track(i)
+
+    def _wait_for_ramp_vehicles(self, indices) -> None:
+        """Advance the realisations in `indices` whose on-ramp is empty (q_on starts with the
+        observation, so a fresh road has none) until a vehicle is on it, at most 1 h."""
+        st = self.sim.state
+        for _ in range(3600):
+            empty = np.zeros(self.n, np.bool_)
+            for i in indices:
+                empty[i] = st.count[i, RAMP] == 0
+            if not empty.any():
+                return
+            self.sim.advance(1, empty)
 
     def _pick_ego(self, i: int) -> tuple[int, int]:
         """(id, type) of the vehicle nearest to ego_start m upstream of the merge."""

@@ -1,0 +1,112 @@
+"""The leaderboard of the baselines (issue "agents/ and the evaluation harness"), and how its
+ACC/TPACC rows compare with the figures under results/.
+
+    python results/leaderboard/make_leaderboard.py              # evaluate (resumable), report
+    python results/leaderboard/make_leaderboard.py --plot-only  # report from the data
+
+Agents: human only, ACC K2 = 0.3 and 0.6, TPACC K_dv = 0.3 and 0.6, IDM, with the harness's
+default settings (`training.eval_runs.Settings`). Writes leaderboard.md / .csv, pb_bars.png,
+gain_vs_frequency.png, agents/*.json, sweeps/, consistency.md and meta.json into --out.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
+from training.eval_runs import Settings  # noqa: E402
+from training.evaluate import evaluate  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+AGENTS = ("human", "acc-k2-0.3", "acc-k2-0.6", "tpacc-kdv-0.3", "tpacc-kdv-0.6", "idm")
+RESULTS = ROOT / "results"
+
+
+def make(args) -> dict:
+    settings = Settings(runs=args.runs, duration=args.duration, workers=args.workers)
+    results = evaluate(list(AGENTS), settings, args.out)
+    return {"runtime_per_agent_s": {r["spec"]: r["runtime_s"]["total"] for r in results}}
+
+
+def _agent(out: Path, slug: str) -> dict:
+    return json.loads((out / "agents" / f"{slug}.json").read_text())
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _logistic(q: float, fit: dict) -> float:
+    return 1.0 / (1.0 + math.exp(-float(fit["beta"]) * (q - float(fit["q_p"]))))
+
+
+def consistency(out: Path) -> str:
+    """consistency.md: the leaderboard's ACC/TPACC figures beside Figs. 1-4."""
+    lines = ["## The leaderboard beside Figs. 1-4", "",
+             "| figure | quantity | leaderboard | figure | agrees |", "|---|---|---|---|---|"]
+    fig1 = json.loads((RESULTS / "fig1_string_instability/string_stability.json").read_text())
+    for slug, key in (("acc-k2-0.3", "acc"), ("tpacc-kdv-0.3", "tpacc")):
+        g = _agent(out, slug)["string_stability"]["gain"]
+        lines.append(f"| 1 | sine-sweep gain, {slug} | {g:.4f} | {fig1[key]['gain']:.4f} | "
+                     f"{'yes' if round(g, 4) == fig1[key]['gain'] else 'NO'} |")
+    fig2 = json.loads((RESULTS / "fig2_bottleneck_disturbances/drops.json").read_text())
+    for slug, key in (("acc-k2-0.6", "acc"), ("tpacc-kdv-0.6", "tpacc")):
+        d = _agent(out, slug)["bottleneck"]["largest_drop_main_mps"]
+        f = fig2[key]["largest_drop_main_mps"]
+        lines.append(f"| 2 | largest merge drop, main road, {slug} (m/s) | {d:.2f} | {f:.2f} | "
+                     f"{'yes' if round(d, 2) == f else 'NO'} |")
+    fig3 = {(r["curve"], float(r["q_sum"])): r for r in
+            _rows(RESULTS / "fig3_breakdown_2pct/sweep/summary.csv")}
+    for slug, curve in (("human", "human"), ("tpacc-kdv-0.6", "tpacc"),
+                        ("acc-k2-0.6", "acc_1.3")):
+        for r in _agent(out, slug)["breakdown"]:
+            ref = fig3.get((curve, r["q_sum"]))
+            if abs(r["share"] - 0.02) > 1e-9 or ref is None:
+                continue
+            same = int(ref["breakdowns"]) == r["breakdowns"]
+            lines.append(f"| 3 | breakdowns / 100 at 2 %, q_sum {r['q_sum']:g}, {slug} | "
+                         f"{r['breakdowns']} | {ref['breakdowns']} (same realisations) | "
+                         f"{'yes' if same else 'NO'} |")
+    fits4 = {r["curve"]: r for r in _rows(RESULTS / "fig4_breakdown_20pct/sweep/fits.csv")}
+    for slug, curve in (("tpacc-kdv-0.6", "tpacc"), ("acc-k2-0.6", "acc")):
+        for r in _agent(out, slug)["breakdown"]:
+            if abs(r["share"] - 0.2) > 1e-9:
+                continue
+            p = _logistic(r["q_sum"], fits4[curve])
+            inside = r["low"] <= p <= r["high"]
+            lines.append(f"| 4 | P(B) at 20 %, q_sum {r['q_sum']:g}, {slug} | {r['p']:.2f} "
+                         f"[{r['low']:.2f}, {r['high']:.2f}] | {p:.2f} (Fig. 4's fit, q_in "
+                         f"varied) | {'yes' if inside else 'NO'} |")
+    lines += ["", "Fig. 3's points at these flows are the very same realisations (same "
+              "scenario, same seed derivation), so the counts must be equal. Fig. 4 varies "
+              "q_in at fixed q_on = 320 veh/h, other scenarios with the same q_sum, so its "
+              "logistic fit is compared with the interval. The human-only row is compared with "
+              "Fig. 3 only: its Fig. 4 curve (q_in varied) is another split of the same q_sum "
+              "and has another q_P (2313.7 vs 2316.4 veh/h)."]
+    text = "\n".join(lines) + "\n"
+    (out / "consistency.md").write_text(text)
+    return text
+
+
+def report(args) -> str:
+    return (args.out / "leaderboard.md").read_text() + "\n" + consistency(args.out)
+
+
+def main(argv=None) -> int:
+    d = Settings()
+    parser = result_parser(__doc__, HERE, runs=(int, d.runs, "realisations per P(B) point"),
+                           duration=(int, d.duration, "T_ob of the P(B) runs, s"),
+                           workers=(int, 2, "worker processes of the sweeps"))
+    return run_script(parser, argv, "results/leaderboard/make_leaderboard.py", make, report)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
