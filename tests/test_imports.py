@@ -37,3 +37,18 @@ def test_env_is_registered_whichever_is_imported_first():
                  "import tpacc_gym.core, sys; assert 'gymnasium' not in sys.modules; "
                  "import gymnasium as gym; assert 'TPACC-OnRamp-v0' in gym.registry"):
         subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
+
+
+def test_the_package_does_not_import_agents_or_training():
+    """agents/ and training/ sit above tpacc_gym; the CLI (the application layer) imports
+    training/ only inside the `evaluate` command and its parser."""
+    from pathlib import Path
+
+    pkg = Path(__file__).parents[1] / "tpacc_gym"
+    for path in pkg.rglob("*.py"):
+        if path.parent.name == "cli":
+            continue
+        text = path.read_text()
+        for upper in ("import agents", "from agents", "import training", "from training"):
+            assert upper not in text, f"{path.relative_to(pkg)} has '{upper}'"
+    assert "agents" not in modules_after_import("tpacc_gym.envs")
