@@ -145,7 +145,11 @@ def breakdown_spec(agent: Agent, s: Settings) -> SweepSpec:
                            **(agent.scenario_kwargs() if share else {}))
         curves.append(Curve(label=f"share={share:g}", base=base, axis="q_on",
                             flows=tuple(s.q_ons), policy=agent.policy_spec() if share else None))
-    return SweepSpec(curves=tuple(curves), runs=s.runs, duration=s.duration, seed=s.seed)
+    # a policy driven externally: one task per point, so that each predict covers all of its
+    # realisations (fewer, larger batches); simulated vehicles: the sweep's default chunks
+    chunk = s.runs if agent.policy_spec() is not None else 25
+    return SweepSpec(curves=tuple(curves), runs=s.runs, duration=s.duration, seed=s.seed,
+                     chunk=chunk)
 
 
 def run_breakdowns(agent: Agent, s: Settings, out: Path, progress) -> list[dict]:

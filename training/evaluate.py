@@ -159,7 +159,10 @@ def run(args) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)
         return 2
-    meta = {"command": "python training/evaluate.py " + " ".join(sys.argv[1:]),
+    argv = sys.argv[1:]
+    command = ("tpacc-gym " if Path(sys.argv[0]).name == "tpacc-gym" else
+               "python training/evaluate.py ") + " ".join(argv)
+    meta = {"command": command,
             "runtime_s": round(time.perf_counter() - t0, 1),
             "runtime_per_agent_s": {r["spec"]: r["runtime_s"] for r in results},
             "commit": git_commit(), "machine": machine_info()}

@@ -57,6 +57,14 @@ def plan(spec: SweepSpec, done: set[tuple[str, int, int]]) -> list[Task]:
     return tasks
 
 
+def one_thread_per_worker() -> None:
+    """Initializer of worker processes: each runs one task on one core, so the math libraries
+    a policy uses (torch, OpenMP, BLAS) get one thread; several threads per worker on a shared
+    core made a learned policy's sweep 20 times slower."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
 def _local(tasks: list[Task], workers: int) -> Iterator[list[dict]]:
     if workers == 1:
         for task in tasks:
@@ -66,7 +74,8 @@ def _local(tasks: list[Task], workers: int) -> Iterator[list[dict]]:
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=one_thread_per_worker)
     try:
         for fut in as_completed([pool.submit(run_task, t) for t in tasks]):
             try:
@@ -111,7 +120,8 @@ def _ray(tasks: list[Task], workers: int, address: str | None) -> Iterator[list[
         kwargs = {"address": address} if address else {"num_cpus": workers}
         ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
     try:
-        remote = ray.remote(max_retries=3)(run_task)
+        remote = ray.remote(max_retries=3, runtime_env={"env_vars": {
+            "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}})(run_task)
         pending = [remote.remote(t) for t in tasks]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
