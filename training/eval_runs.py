@@ -11,6 +11,7 @@ every other agent drives the automated vehicles as external ones, one batched pr
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -167,21 +168,28 @@ def run_breakdowns(agent: Agent, s: Settings, out: Path, progress) -> list[dict]
 
 
 def run_env(agent: Agent, s: Settings) -> dict | None:
-    """One TPACC-OnRamp-v0 episode per seed 0 .. env_seeds-1 with the agent driving the ego:
-    return, reward terms, the ego's min speed at the merge, safety interventions."""
+    """One TPACC-OnRamp-v0 episode per seed 0 .. env_seeds-1 with the agent driving the ego
+    (None for human); see `env_episodes`."""
     if agent.policy is None:
         return None
+    return env_episodes(agent.policy, s.env_seeds, s.env_config)
+
+
+def env_episodes(policy, seeds: int, config: dict) -> dict:
+    """One episode per seed 0 .. seeds-1 of TPACC-OnRamp-v0 (config) with `policy` driving the
+    ego, all in one vector env: mean return (and sd), reward terms summed per episode, the ego's
+    min speed at the merge (mean and lowest), safety interventions per episode."""
     from tpacc_gym.envs import REWARD_TERMS, TPACCOnRampVectorEnv
 
-    n = s.env_seeds
-    venv = TPACCOnRampVectorEnv(num_envs=n, config=s.env_config)
+    n = seeds
+    venv = TPACCOnRampVectorEnv(num_envs=n, config=config)
     obs, _ = venv.reset(seed=list(range(n)))
     done = np.zeros(n, np.bool_)
     ret = np.zeros(n)
     terms = {t: np.zeros(n) for t in REWARD_TERMS}
     min_merge, interventions, steps = np.full(n, np.nan), np.zeros(n, np.int64), np.zeros(n)
     while not done.all():
-        actions, _ = agent.policy.predict(obs, deterministic=True)
+        actions, _ = policy.predict(obs, deterministic=True)
         obs, rewards, te, tr, info = venv.step(np.asarray(actions, np.float32).reshape(n, -1))
         ended = te | tr
         live = ~done
@@ -198,9 +206,11 @@ def run_env(agent: Agent, s: Settings) -> dict | None:
             interventions[i] = fin["safety_interventions_total"]
             steps[i] = fin["t"]
         done |= ended
-    return {"episodes": n, "return_mean": float(ret.mean()), "return_std": float(ret.std()),
-            "terms": {t: float(v.mean()) for t, v in terms.items()},
-            "min_merge_speed_mps": float(np.nanmean(min_merge)),
-            "min_merge_speed_lowest_mps": float(np.nanmin(min_merge)),
-            "interventions_mean": float(interventions.mean()),
-            "episode_steps_mean": float(steps.mean())}
+    with warnings.catch_warnings():                   # no episode reached the merge zone
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return {"episodes": n, "return_mean": float(ret.mean()), "return_std": float(ret.std()),
+                "terms": {t: float(v.mean()) for t, v in terms.items()},
+                "min_merge_speed_mps": float(np.nanmean(min_merge)),
+                "min_merge_speed_lowest_mps": float(np.nanmin(min_merge)),
+                "interventions_mean": float(interventions.mean()),
+                "episode_steps_mean": float(steps.mean())}

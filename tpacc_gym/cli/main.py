@@ -174,6 +174,12 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from training.train import run
+
+    return run(args)
+
+
 def cmd_evaluate(args) -> int:
     # the application layer: training/ sits above tpacc_gym, so it is imported only here
     from training.evaluate import run
@@ -219,6 +225,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("train", help="train PPO/SAC/TD3 on TPACC-OnRamp-v0 "
+                                     "(training/train.py)")
+    from training.train import add_arguments as add_train_arguments
+
+    add_train_arguments(p)
+    p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate agents on the paper's criteria: the "
                                         "leaderboard (training/evaluate.py)")

@@ -1,0 +1,182 @@
+"""Train a car-following agent on TPACC-OnRamp-v0 with stable-baselines3 (PPO, SAC or TD3).
+
+    python training/train.py --algo ppo --out runs/ppo-0 [--steps N] [--seed S]
+        [--hyperparams FILE] [--reward-weights JSON] [--resume]    # also: tpacc-gym train ...
+
+The env runs as the native vector env through the SB3 bridge (one kernel call per step for all
+sub-envs). The run folder holds config.json (the resolved config, hyperparameters, commit,
+seed), tb/ (TensorBoard: SB3's train/ and rollout/ tags plus reward_terms/, safety/, traffic/,
+eval/, time/), checkpoints/ (every --checkpoint-every steps, with the replay buffer for SAC/TD3),
+best_model.zip (by the quick evaluation), final_model.zip and train.json (steps, wall time,
+env throughput). --resume continues from the newest checkpoint (step counter, optimizer state,
+replay buffer). Ctrl-C saves interrupted_model.zip and a checkpoint before exiting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):                     # run as a script: make `training` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from training.config import (  # noqa: E402
+    ALGORITHMS,
+    TrainConfig,
+    algorithm_class,
+    latest_checkpoint,
+    load_hyperparams,
+)
+
+
+def prepare(cfg: TrainConfig) -> dict:
+    """Everything checked and resolved before training: hyperparameters, env config, resume
+    checkpoint. Raises ValueError / FileNotFoundError naming what is wrong."""
+    from tpacc_gym.envs import default_config
+    from tpacc_gym.envs.config import merge_config
+
+    hp = load_hyperparams(cfg.hyperparams_path, cfg.algo)
+    env_config = dict(hp.pop("env_kwargs").get("config", {}) or {})
+    if cfg.reward_weights:
+        env_config["reward_weights"] = {**env_config.get("reward_weights", {}),
+                                        **cfg.reward_weights}
+    merge_config(default_config(), env_config)          # bad env config fails here
+    n_envs = hp.pop("n_envs", 8)
+    total = cfg.total_timesteps or hp.pop("n_timesteps", 100_000)
+    hp.pop("n_timesteps", None)
+    policy = hp.pop("policy", "MlpPolicy")
+    checkpoint = latest_checkpoint(cfg.out) if cfg.resume else None
+    if not cfg.resume and (cfg.out / "config.json").exists():
+        raise FileExistsError(f"{cfg.out} already holds a run; pass --resume to continue it "
+                              f"or choose another --out")
+    return {"algo": cfg.algo, "policy": policy, "hyperparams": hp, "env_config": env_config,
+            "n_envs": int(n_envs), "total_timesteps": int(total), "seed": cfg.seed,
+            "checkpoint": None if checkpoint is None else str(checkpoint)}
+
+
+def _model(cfg: TrainConfig, plan: dict, env):
+    cls = algorithm_class(cfg.algo)
+    tb = str(cfg.out / "tb")
+    if plan["checkpoint"] is None:
+        return cls(plan["policy"], env, seed=cfg.seed, device="cpu", tensorboard_log=tb,
+                   verbose=0, **plan["hyperparams"])
+    model = cls.load(plan["checkpoint"], env=env, device="cpu", tensorboard_log=tb)
+    buffer = Path(plan["checkpoint"].replace("model_", "model_replay_buffer_")).with_suffix(
+        ".pkl")
+    if buffer.exists() and hasattr(model, "load_replay_buffer"):
+        model.load_replay_buffer(buffer)
+    return model
+
+
+def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
+    """Run (or resume) one training; returns train.json's content."""
+    import torch
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from tpacc_gym.bench import git_commit, machine_info
+    from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
+    from training.callbacks import QuickEval, TrafficLogger
+
+    plan = prepare(cfg)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)                       # the env and the nets share one core
+    record = {**plan, "commit": git_commit(), "machine": machine_info(),
+              "out": str(cfg.out), "checkpoint_every": cfg.checkpoint_every,
+              "eval_every": cfg.eval_every, "eval_seeds": cfg.eval_seeds}
+    name = "config.json" if plan["checkpoint"] is None else "config_resume.json"
+    (cfg.out / name).write_text(json.dumps(record, indent=1, default=str) + "\n")
+    env = VecMonitor(TPACCOnRampSB3VecEnv(num_envs=plan["n_envs"], config=plan["env_config"],
+                                          seed=cfg.seed))
+    model = _model(cfg, plan, env)
+    off_policy = cfg.algo in ("sac", "td3")
+    checkpoints = CheckpointCallback(max(1, cfg.checkpoint_every // plan["n_envs"]),
+                                     str(cfg.out / "checkpoints"), name_prefix="model",
+                                     save_replay_buffer=off_policy)
+    quick = QuickEval(cfg.out, cfg.eval_every, cfg.eval_seeds, plan["env_config"])
+    callbacks = CallbackList([checkpoints, TrafficLogger(), quick])
+    remaining = max(0, plan["total_timesteps"] - model.num_timesteps)
+    if progress is None:
+        progress = sys.stderr.isatty()
+    t0, start_steps = time.perf_counter(), model.num_timesteps
+    interrupted = False
+    try:
+        model.learn(remaining, callback=callbacks, progress_bar=bool(progress),
+                    reset_num_timesteps=plan["checkpoint"] is None, tb_log_name=cfg.algo)
+    except KeyboardInterrupt:
+        interrupted = True
+        model.save(cfg.out / "interrupted_model.zip")
+        model.save(cfg.out / "checkpoints" / f"model_{model.num_timesteps}_steps.zip")
+        if off_policy:
+            model.save_replay_buffer(cfg.out / "checkpoints" /
+                                     f"model_replay_buffer_{model.num_timesteps}_steps.pkl")
+        print(f"train: interrupted at {model.num_timesteps} steps; saved "
+              f"{cfg.out / 'interrupted_model.zip'} (resume with --resume)", file=sys.stderr)
+    wall = time.perf_counter() - t0
+    if not interrupted:
+        model.save(cfg.out / "final_model.zip")
+        if not (cfg.out / "best_model.zip").exists():
+            quick.evaluate()
+    result = {"algo": cfg.algo, "timesteps": int(model.num_timesteps), "interrupted": interrupted,
+              "wall_s": round(wall, 1),
+              "steps_per_s": round((model.num_timesteps - start_steps) / max(wall, 1e-9), 1),
+              "best": json.loads((cfg.out / "best.json").read_text())
+              if (cfg.out / "best.json").exists() else None}
+    (cfg.out / "train.json").write_text(json.dumps(result, indent=1) + "\n")
+    env.close()
+    return result
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--algo", required=True, help=f"one of {sorted(ALGORITHMS)}")
+    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--steps", type=int, default=None, help="total env steps (default: file)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hyperparams", type=Path, default=None,
+                   help="rl-zoo3 YAML (default training/hyperparams/<algo>.yml)")
+    p.add_argument("--reward-weights", default=None,
+                   help='JSON overrides of the env reward weights, e.g. \'{"disturbance": 2}\'')
+    p.add_argument("--checkpoint-every", type=int, default=50_000)
+    p.add_argument("--eval-every", type=int, default=50_000)
+    p.add_argument("--eval-seeds", type=int, default=8)
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+
+
+def config_from(args) -> TrainConfig:
+    weights = None
+    if args.reward_weights:
+        try:
+            weights = json.loads(args.reward_weights)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--reward-weights is not valid JSON: {exc}") from exc
+        if not isinstance(weights, dict):
+            raise ValueError("--reward-weights must be a JSON object")
+    return TrainConfig(algo=args.algo, out=args.out, seed=args.seed,
+                       total_timesteps=args.steps, hyperparams_file=args.hyperparams,
+                       checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
+                       eval_seeds=args.eval_seeds, reward_weights=weights, resume=args.resume)
+
+
+def run(args) -> int:
+    try:
+        cfg = config_from(args)
+        prepare(cfg)                                # every check before any training starts
+    except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(train(cfg)))
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
