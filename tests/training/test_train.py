@@ -1,0 +1,120 @@
+"""Training smoke runs (a few hundred steps per algorithm: save, load, evaluate), resume, and
+the errors raised before any training starts."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents import load_policy  # noqa: E402
+from training.config import TrainConfig, load_hyperparams  # noqa: E402
+from training.eval_runs import Settings, make_agent, run_env, run_string_stability  # noqa: E402
+from training.train import prepare, train  # noqa: E402
+
+ROOT = Path(__file__).parents[2]
+SMALL = {"n_envs": 2, "policy_kwargs": "dict(net_arch=[16])"}
+
+
+def small_file(tmp_path, algo, **extra):
+    import yaml
+
+    hp = load_hyperparams(ROOT / "training" / "hyperparams" / f"{algo}.yml", algo)
+    hp.pop("policy_kwargs")
+    hp = {**hp, **SMALL, **extra}
+    if algo == "ppo":
+        hp.update(n_steps=64, batch_size=64, n_epochs=1)
+    else:
+        hp.update(learning_starts=50, buffer_size=2000, batch_size=32)
+    path = tmp_path / f"{algo}.yml"
+    path.write_text(yaml.safe_dump({"TPACC-OnRamp-v0": hp}))
+    return path
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
+    cfg = TrainConfig(algo=algo, out=tmp_path / "run", total_timesteps=256,
+                      hyperparams_file=small_file(tmp_path, algo), checkpoint_every=128,
+                      eval_every=128, eval_seeds=2)
+    result = train(cfg, progress=False)
+    assert result["timesteps"] >= 256 and result["steps_per_s"] > 0
+    for name in ("config.json", "final_model.zip", "best_model.zip", "train.json"):
+        assert (tmp_path / "run" / name).exists(), name
+    assert list((tmp_path / "run" / "tb").rglob("events.out.tfevents*"))
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["commit"] and config["seed"] == 0 and config["env_config"]["q_on"] == 600.0
+    policy = load_policy(tmp_path / "run" / "final_model.zip")
+    agent = make_agent(str(tmp_path / "run" / "final_model.zip"))
+    quick = Settings(env_seeds=2, platoon=2)
+    assert run_env(agent, quick)["episodes"] == 2
+    assert run_string_stability(agent, quick)["gain"] >= 0
+    assert policy.predict(policy.observation_space.sample()[None])[0].shape == (1, 1)
+
+
+def test_resume_continues_the_step_counter(tmp_path):
+    hp = small_file(tmp_path, "sac")
+    out = tmp_path / "run"
+    train(TrainConfig(algo="sac", out=out, total_timesteps=200, hyperparams_file=hp,
+                      checkpoint_every=100, eval_every=10**6), progress=False)
+    ckpts = sorted(p.name for p in (out / "checkpoints").iterdir())
+    assert "model_200_steps.zip" in ckpts and "model_replay_buffer_200_steps.pkl" in ckpts
+    result = train(TrainConfig(algo="sac", out=out, total_timesteps=400, hyperparams_file=hp,
+                               checkpoint_every=100, eval_every=10**6, resume=True),
+                   progress=False)
+    assert result["timesteps"] == 400
+    with pytest.raises(FileExistsError, match="--resume"):
+        prepare(TrainConfig(algo="sac", out=out, hyperparams_file=hp))
+
+
+def test_bad_input_fails_before_training(tmp_path):
+    with pytest.raises(ValueError, match="algo = 'dqn'"):
+        TrainConfig(algo="dqn", out=tmp_path)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        prepare(TrainConfig(algo="ppo", out=tmp_path / "empty", resume=True))
+    bad = tmp_path / "bad.yml"
+    bad.write_text("TPACC-OnRamp-v0:\n  n_envs: [4\n")
+    with pytest.raises(ValueError, match="bad.yml is not valid YAML"):
+        prepare(TrainConfig(algo="ppo", out=tmp_path / "a", hyperparams_file=bad))
+    bad.write_text("TPACC-OnRamp-v0:\n  n_env: 4\n")
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['n_env'\]"):
+        prepare(TrainConfig(algo="ppo", out=tmp_path / "a", hyperparams_file=bad))
+    bad.write_text("CartPole-v1:\n  n_envs: 4\n")
+    with pytest.raises(ValueError, match="must map 'TPACC-OnRamp-v0'"):
+        prepare(TrainConfig(algo="ppo", out=tmp_path / "a", hyperparams_file=bad))
+    with pytest.raises(ValueError, match="reward_weights.*'speedy'"):
+        prepare(TrainConfig(algo="ppo", out=tmp_path / "a", reward_weights={"speedy": 1}))
+    out = subprocess.run([sys.executable, str(ROOT / "training" / "train.py"), "--algo",
+                          "a2c", "--out", str(tmp_path / "b")], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 2 and "'a2c' is not one of" in out.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_ctrl_c_saves_the_model_and_a_checkpoint_to_resume_from(tmp_path):
+    import signal
+    import time
+
+    hp = small_file(tmp_path, "ppo")
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
+           str(out), "--steps", "10000000", "--hyperparams", str(hp), "--eval-every",
+           "100000000"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not list(out.glob("tb/*/events*")) and time.time() < deadline:
+        time.sleep(0.5)
+    time.sleep(3)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert "interrupted at" in err, err
+    assert (out / "interrupted_model.zip").exists()
+    result = json.loads((out / "train.json").read_text())
+    assert result["interrupted"] and result["timesteps"] > 0
+    done = result["timesteps"]
+    resumed = subprocess.run([*cmd[:7], str(done + 128), *cmd[8:], "--resume"],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads((out / "train.json").read_text())["timesteps"] >= done + 128
