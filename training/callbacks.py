@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from tpacc_gym.envs import REWARD_TERMS
 
@@ -82,6 +83,7 @@ class QuickEval(BaseCallback):
         self._next = every
         history = self.out / "eval_history.json"
         self.history: list[dict] = json.loads(history.read_text()) if history.exists() else []
+        self.seconds = 0.0                              # wall time spent evaluating
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
@@ -93,6 +95,7 @@ class QuickEval(BaseCallback):
         from tpacc_gym.metrics.string_stability import string_stability
         from training.eval_runs import env_episodes
 
+        t0 = time.perf_counter()
         gain = string_stability(self.model, n_vehicles=4, omegas=QUICK_OMEGAS).gain
         env = env_episodes(self.model, self.seeds, self.env_config)
         score = env["return_mean"] - GAIN_PENALTY * max(0.0, gain - 1.0 - GAIN_TOLERANCE)
@@ -107,4 +110,29 @@ class QuickEval(BaseCallback):
             self.best = score
             self.model.save(self.out / "best_model.zip")
             (self.out / "best.json").write_text(json.dumps(row, indent=1) + "\n")
+        self.seconds += time.perf_counter() - t0
         return row
+
+
+class EnvTimer(VecEnvWrapper):
+    """Times the env's step and reset calls (s, wall clock) for the share of training time
+    spent in the env."""
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        self.seconds = 0.0
+
+    def reset(self):
+        t = time.perf_counter()
+        obs = self.venv.reset()
+        self.seconds += time.perf_counter() - t
+        return obs
+
+    def step_async(self, actions) -> None:
+        self._t = time.perf_counter()
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        out = self.venv.step_wait()
+        self.seconds += time.perf_counter() - self._t
+        return out

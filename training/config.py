@@ -35,6 +35,7 @@ class TrainConfig:
     eval_every: int = 50_000
     eval_seeds: int = 8
     reward_weights: dict | None = None        # overrides of the env's reward weights
+    env_config: dict | None = None            # overrides of the file's env config
     resume: bool = False                      # continue from the newest checkpoint in out
 
     def __post_init__(self):

@@ -39,7 +39,7 @@ def prepare(cfg: TrainConfig) -> dict:
     from tpacc_gym.envs.config import merge_config
 
     hp = load_hyperparams(cfg.hyperparams_path, cfg.algo)
-    env_config = dict(hp.pop("env_kwargs").get("config", {}) or {})
+    env_config = {**(hp.pop("env_kwargs").get("config", {}) or {}), **(cfg.env_config or {})}
     if cfg.reward_weights:
         env_config["reward_weights"] = {**env_config.get("reward_weights", {}),
                                         **cfg.reward_weights}
@@ -79,7 +79,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
 
     from tpacc_gym.bench import git_commit, machine_info
     from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
-    from training.callbacks import QuickEval, TrafficLogger
+    from training.callbacks import EnvTimer, QuickEval, TrafficLogger
 
     plan = prepare(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
@@ -89,8 +89,9 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
               "eval_every": cfg.eval_every, "eval_seeds": cfg.eval_seeds}
     name = "config.json" if plan["checkpoint"] is None else "config_resume.json"
     (cfg.out / name).write_text(json.dumps(record, indent=1, default=str) + "\n")
-    env = VecMonitor(TPACCOnRampSB3VecEnv(num_envs=plan["n_envs"], config=plan["env_config"],
+    timer = EnvTimer(TPACCOnRampSB3VecEnv(num_envs=plan["n_envs"], config=plan["env_config"],
                                           seed=cfg.seed))
+    env = VecMonitor(timer)
     model = _model(cfg, plan, env)
     off_policy = cfg.algo in ("sac", "td3")
     checkpoints = CheckpointCallback(max(1, cfg.checkpoint_every // plan["n_envs"]),
@@ -123,6 +124,9 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     result = {"algo": cfg.algo, "timesteps": int(model.num_timesteps), "interrupted": interrupted,
               "wall_s": round(wall, 1),
               "steps_per_s": round((model.num_timesteps - start_steps) / max(wall, 1e-9), 1),
+              "env_s": round(timer.seconds, 1),
+              "env_share": round(timer.seconds / max(wall, 1e-9), 3),
+              "quick_eval_s": round(quick.seconds, 1),
               "best": json.loads((cfg.out / "best.json").read_text())
               if (cfg.out / "best.json").exists() else None}
     (cfg.out / "train.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -139,25 +143,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="rl-zoo3 YAML (default training/hyperparams/<algo>.yml)")
     p.add_argument("--reward-weights", default=None,
                    help='JSON overrides of the env reward weights, e.g. \'{"disturbance": 2}\'')
+    p.add_argument("--env-config", default=None,
+                   help='JSON overrides of the env config, e.g. \'{"headway_max": 1.5}\'')
     p.add_argument("--checkpoint-every", type=int, default=50_000)
     p.add_argument("--eval-every", type=int, default=50_000)
     p.add_argument("--eval-seeds", type=int, default=8)
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
 
 
+def _json_object(option: str, text: str | None) -> dict | None:
+    if not text:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{option} is not valid JSON: {exc}") from exc
+    if not isinstance(value, dict):
+        raise ValueError(f"{option} must be a JSON object")
+    return value
+
+
 def config_from(args) -> TrainConfig:
-    weights = None
-    if args.reward_weights:
-        try:
-            weights = json.loads(args.reward_weights)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"--reward-weights is not valid JSON: {exc}") from exc
-        if not isinstance(weights, dict):
-            raise ValueError("--reward-weights must be a JSON object")
+    weights = _json_object("--reward-weights", args.reward_weights)
     return TrainConfig(algo=args.algo, out=args.out, seed=args.seed,
                        total_timesteps=args.steps, hyperparams_file=args.hyperparams,
                        checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
-                       eval_seeds=args.eval_seeds, reward_weights=weights, resume=args.resume)
+                       eval_seeds=args.eval_seeds, reward_weights=weights,
+                       env_config=_json_object("--env-config", args.env_config),
+                       resume=args.resume)
 
 
 def run(args) -> int:

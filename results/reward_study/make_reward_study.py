@@ -1,0 +1,100 @@
+"""Which reward terms and weights lead to string-stable agents with low P(B) and full
+throughput (issue "Training"): train each variant, evaluate its best model with the harness,
+tabulate beside TPACC and human-only.
+
+    python results/reward_study/make_reward_study.py --runs-dir runs/   # trains what is missing
+    python results/reward_study/make_reward_study.py --plot-only        # table from the data
+
+A variant is (algorithm, env-config overrides, reward-weight overrides) on top of the
+hyperparameter files (training/hyperparams); every run uses seed 0 and the file's steps.
+Trained runs in --runs-dir are reused (train.json present). Writes table.md, study.json and
+meta.json into --out; the evaluations live in --out/eval (resumable).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
+from training.config import TrainConfig  # noqa: E402
+from training.eval_runs import Settings  # noqa: E402
+from training.evaluate import evaluate  # noqa: E402
+from training.train import train  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+# name: (algorithm, env config overrides, reward weight overrides, why)
+VARIANTS = {
+    "ppo-default": ("ppo", {}, {}, "the env's defaults (headway_max 2.5 s)"),
+    "ppo-h15": ("ppo", {"headway_max": 1.5}, {"headway": 2.0},
+                "hanging back costs from 1.5 s on, 4x the weight"),
+    "ppo-h15-smooth": ("ppo", {"headway_max": 1.5},
+                       {"headway": 2.0, "comfort": 1.0, "disturbance": 2.0},
+                       "as ppo-h15, and smooth: comfort 10x, disturbance 4x"),
+    "sac-default": ("sac", {}, {}, "the env's defaults, SAC"),
+}
+BASELINES = ("human", "tpacc-kdv-0.6")
+
+
+def train_missing(runs_dir: Path) -> dict:
+    """Train every variant without a finished run in runs_dir; returns their train.json."""
+    out = {}
+    for name, (algo, env_config, weights, _) in VARIANTS.items():
+        run = runs_dir / name
+        if not (run / "train.json").exists():
+            train(TrainConfig(algo=algo, out=run, seed=0, env_config=env_config or None,
+                              reward_weights=weights or None))
+        out[name] = json.loads((run / "train.json").read_text())
+    return out
+
+
+def make(args) -> dict:
+    trained = train_missing(args.runs_dir)
+    agents = list(BASELINES) + [str(args.runs_dir / n / "best_model.zip") for n in VARIANTS]
+    results = evaluate(agents, Settings(workers=args.workers), args.out / "eval")
+    study = {"variants": {n: {"algo": a, "env_config": e, "reward_weights": w, "why": why,
+                              "train": trained[n]} for n, (a, e, w, why) in VARIANTS.items()},
+             "results": results}
+    (args.out / "study.json").write_text(json.dumps(study, indent=1, default=str) + "\n")
+    return {"train_wall_s": {n: t["wall_s"] for n, t in trained.items()}}
+
+
+def _row(res: dict, label: str) -> str:
+    ss, bn = res.get("string_stability"), res["bottleneck"]
+    pb = {(r["share"], r["q_sum"]): r for r in res["breakdown"]}
+    cell = lambda r: f"{r['p']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"    # noqa: E731
+    gain = "—" if ss is None else f"{ss['gain']:.3f} ({'yes' if ss['stable'] else 'no'})"
+    env = res.get("env")
+    return "| " + " | ".join([
+        label, gain, f"{bn['throughput_veh_h']:.0f}", f"{bn['largest_drop_main_mps']:.2f}",
+        cell(pb[(0.02, 2320.0)]), cell(pb[(0.2, 2300.0)]), cell(pb[(0.2, 2320.0)]),
+        "—" if env is None else f"{env['return_mean']:.1f}"]) + " |"
+
+
+def report(args) -> str:
+    study = json.loads((args.out / "study.json").read_text())
+    results = study["results"]
+    lines = ["| agent | gain (stable?) | throughput veh/h (100 %) | merge drop m/s | "
+             "P(B) 2 % @2320 | P(B) 20 % @2300 | P(B) 20 % @2320 | env return |",
+             "|---|---|---|---|---|---|---|---|"]
+    names = list(BASELINES) + list(study["variants"])
+    for name, res in zip(names, results, strict=True):
+        why = study["variants"].get(name, {}).get("why", "baseline")
+        lines.append(_row(res, f"{name} ({why})"))
+    text = "\n".join(lines) + "\n"
+    (args.out / "table.md").write_text(text)
+    return text
+
+
+def main(argv=None) -> int:
+    parser = result_parser(__doc__, HERE, workers=(int, 2, "worker processes of the sweeps"),
+                           runs_dir=(Path, ROOT / "runs", "folder of the training runs"))
+    return run_script(parser, argv, "results/reward_study/make_reward_study.py", make, report)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
