@@ -16,10 +16,12 @@ _ALGORITHMS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3", "ddpg": "DDPG", "a2c": 
 
 
 class SB3Policy:
-    """An SB3 model as a policy (delegates `predict`); `name` is the file's stem."""
+    """An SB3 model as a policy (delegates `predict`); `name` is "<folder>/<file stem>" (run
+    folders hold best_model.zip and final_model.zip)."""
 
     def __init__(self, model, path: Path):
-        self.model, self.path, self.name = model, path, path.stem
+        self.model, self.path = model, path
+        self.name = f"{path.parent.name}/{path.stem}" if path.parent.name else path.stem
         self.observation_space, self.action_space = model.observation_space, model.action_space
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):

@@ -66,8 +66,9 @@ class Agent:
     @property
     def slug(self) -> str:
         """File-name form of the agent: the preset name, or the model file's stem."""
+        path = Path(self.spec)
         name = self.spec if self.spec in PRESETS or self.spec == HUMAN else (
-            Path(self.spec).stem)
+            f"{path.parent.name}_{path.stem}" if path.parent.name else path.stem)
         return "".join(c if c.isalnum() or c in "-._" else "_" for c in name)
 
     def scenario_kwargs(self) -> dict:

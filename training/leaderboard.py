@@ -32,6 +32,7 @@ def flat_row(res: dict, shares, q_sums) -> dict:
     ss, bn, env = res.get("string_stability"), res["bottleneck"], res.get("env")
     row = {"agent": res["agent"], "spec": res["spec"],
            "gain": ss and ss["gain"], "string_stable": ss and ss["stable"],
+           "platoon_safety_caps": ss and ss["interventions"],
            "pulse_head_to_tail": ss and ss["pulse_head_to_tail"],
            "largest_drop_main_mps": bn["largest_drop_main_mps"],
            "largest_drop_mps": bn["largest_drop_mps"], "moving_jams": bn["moving_jams"],
@@ -59,14 +60,16 @@ def write_tables(results: list[dict], out: Path, shares, q_sums, header: str) ->
         w.writerows(rows)
     pb_cols = [(s, q) for s in shares for q in q_sums]
     lines = [header, "", "### Traffic: string stability, bottleneck, breakdown", "",
-             "| agent | gain (stable?) | pulse head/tail | merge drop main (all), m/s | "
+             "| agent | gain (stable?) | safe-speed caps (platoon) | pulse head/tail | "
+             "merge drop main (all), m/s | "
              "moving jams | throughput veh/h | travel time s | "
              + " | ".join(f"P(B) {s:.0%} @{q:g}" for s, q in pb_cols) + " |",
-             "|---" * (7 + len(pb_cols)) + "|"]
+             "|---" * (8 + len(pb_cols)) + "|"]
     for res, row in zip(results, rows, strict=True):
         ss = res.get("string_stability")
         gain = "—" if ss is None else f"{ss['gain']:.3f} ({'yes' if ss['stable'] else 'no'})"
-        cells = [res["agent"], gain, _f(row["pulse_head_to_tail"], 3),
+        caps = "—" if ss is None else str(ss["interventions"])
+        cells = [res["agent"], gain, caps, _f(row["pulse_head_to_tail"], 3),
                  f"{row['largest_drop_main_mps']:.2f} ({row['largest_drop_mps']:.2f})",
                  str(row["moving_jams"]), _f(row["throughput_veh_h"], 0),
                  _f(row["travel_time_s"], 1)]

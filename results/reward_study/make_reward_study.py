@@ -35,7 +35,21 @@ VARIANTS = {
     "ppo-h15-smooth": ("ppo", {"headway_max": 1.5},
                        {"headway": 2.0, "comfort": 1.0, "disturbance": 2.0},
                        "as ppo-h15, and smooth: comfort 10x, disturbance 4x"),
+    "ppo-h15-w05": ("ppo", {"headway_max": 1.5}, {},
+                    "hanging back costs from 1.5 s on, default weight 0.5"),
+    "ppo-h15-safe": ("ppo", {"headway_max": 1.5}, {"safety": 5.0},
+                     "as ppo-h15-w05, and a safety intervention costs 5x"),
+    "ppo-h15-w2-safe5": ("ppo", {"headway_max": 1.5}, {"headway": 2.0, "safety": 5.0},
+                         "hanging back from 1.5 s on at 4x, interventions at 5x"),
+    "ppo-h15-w2-safe5-smooth": ("ppo", {"headway_max": 1.5},
+                                {"headway": 2.0, "safety": 5.0, "comfort": 1.0,
+                                 "disturbance": 2.0},
+                                "as ppo-h15-w2-safe5, and smooth: comfort 10x, disturbance 4x"),
+    "ppo-h15-w1-safe5": ("ppo", {"headway_max": 1.5}, {"headway": 1.0, "safety": 5.0},
+                         "hanging back from 1.5 s on at 2x, interventions at 5x"),
     "sac-default": ("sac", {}, {}, "the env's defaults, SAC"),
+    "sac-h15-w1-safe5": ("sac", {"headway_max": 1.5}, {"headway": 1.0, "safety": 5.0},
+                         "as ppo-h15-w1-safe5, SAC"),
 }
 BASELINES = ("human", "tpacc-kdv-0.6")
 
@@ -63,28 +77,47 @@ def make(args) -> dict:
     return {"train_wall_s": {n: t["wall_s"] for n, t in trained.items()}}
 
 
-def _row(res: dict, label: str) -> str:
-    ss, bn = res.get("string_stability"), res["bottleneck"]
+def meets_criteria(res: dict, human: dict, tpacc: dict) -> bool:
+    """The issue's bar: string-stable, P(B) at 20 % not above human-only at any flow,
+    throughput not below TPACC's, and no reliance on the safety layer (no safe-speed caps in
+    the platoon probe, env interventions not above TPACC's)."""
+    ss, env = res.get("string_stability"), res.get("env")
+    if ss is None or env is None:
+        return False
+    pb = {(r["share"], r["q_sum"]): r["p"] for r in res["breakdown"]}
+    pb_h = {(r["share"], r["q_sum"]): r["p"] for r in human["breakdown"]}
+    return (ss["stable"] and all(pb[k] <= pb_h[k] for k in pb if k[0] == 0.2)
+            and res["bottleneck"]["throughput_veh_h"] >= tpacc["bottleneck"]["throughput_veh_h"]
+            and ss["interventions"] == 0
+            and env["interventions_mean"] <= tpacc["env"]["interventions_mean"])
+
+
+def _row(res: dict, label: str, meets: bool) -> str:
+    ss, bn, env = res.get("string_stability"), res["bottleneck"], res.get("env")
     pb = {(r["share"], r["q_sum"]): r for r in res["breakdown"]}
     cell = lambda r: f"{r['p']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"    # noqa: E731
     gain = "—" if ss is None else f"{ss['gain']:.3f} ({'yes' if ss['stable'] else 'no'})"
-    env = res.get("env")
     return "| " + " | ".join([
-        label, gain, f"{bn['throughput_veh_h']:.0f}", f"{bn['largest_drop_main_mps']:.2f}",
+        label, gain, "—" if ss is None else f"{ss['interventions']}",
+        f"{bn['throughput_veh_h']:.0f}", f"{bn['largest_drop_main_mps']:.2f}",
         cell(pb[(0.02, 2320.0)]), cell(pb[(0.2, 2300.0)]), cell(pb[(0.2, 2320.0)]),
-        "—" if env is None else f"{env['return_mean']:.1f}"]) + " |"
+        "—" if env is None else f"{env['return_mean']:.1f}",
+        "—" if env is None else f"{env['interventions_mean']:.1f}",
+        "yes" if meets else "no"]) + " |"
 
 
 def report(args) -> str:
     study = json.loads((args.out / "study.json").read_text())
     results = study["results"]
-    lines = ["| agent | gain (stable?) | throughput veh/h (100 %) | merge drop m/s | "
-             "P(B) 2 % @2320 | P(B) 20 % @2300 | P(B) 20 % @2320 | env return |",
-             "|---|---|---|---|---|---|---|---|"]
+    human, tpacc = results[0], results[1]
+    lines = ["| agent | gain (stable?) | safe-speed caps in the platoon probe | throughput "
+             "veh/h (100 %) | merge drop m/s | P(B) 2 % @2320 | P(B) 20 % @2300 | "
+             "P(B) 20 % @2320 | env return | env interventions / episode | meets the bar |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     names = list(BASELINES) + list(study["variants"])
     for name, res in zip(names, results, strict=True):
         why = study["variants"].get(name, {}).get("why", "baseline")
-        lines.append(_row(res, f"{name} ({why})"))
+        lines.append(_row(res, f"{name} ({why})", meets_criteria(res, human, tpacc)))
     text = "\n".join(lines) + "\n"
     (args.out / "table.md").write_text(text)
     return text

@@ -43,7 +43,7 @@ def test_a_trained_model_is_evaluated_like_a_preset(tmp_path):
     PPO("MlpPolicy", env, n_steps=16, batch_size=16, n_epochs=1, device="cpu").save(
         tmp_path / "tiny_ppo.zip")
     res = evaluate([str(tmp_path / "tiny_ppo.zip")], TINY, tmp_path / "lb", progress=False)[0]
-    assert res["agent"] == "tiny_ppo" and res["env"]["episodes"] == 2
+    assert res["agent"].endswith("/tiny_ppo") and res["env"]["episodes"] == 2
     assert res["bottleneck"]["vehicles_scored"] > 0
 
 
