@@ -151,25 +151,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
 
 
-def _json_object(option: str, text: str | None) -> dict | None:
-    if not text:
-        return None
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{option} is not valid JSON: {exc}") from exc
-    if not isinstance(value, dict):
-        raise ValueError(f"{option} must be a JSON object")
-    return value
-
-
 def config_from(args) -> TrainConfig:
-    weights = _json_object("--reward-weights", args.reward_weights)
+    from tpacc_gym.cli.main import json_object
+
+    weights = json_object("--reward-weights", args.reward_weights)
     return TrainConfig(algo=args.algo, out=args.out, seed=args.seed,
                        total_timesteps=args.steps, hyperparams_file=args.hyperparams,
                        checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
                        eval_seeds=args.eval_seeds, reward_weights=weights,
-                       env_config=_json_object("--env-config", args.env_config),
+                       env_config=json_object("--env-config", args.env_config),
                        resume=args.resume)
 
 

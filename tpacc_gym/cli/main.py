@@ -142,15 +142,25 @@ def cmd_bench_sweep(args) -> int:
     return 0
 
 
-def _json_object(option: str, text: str) -> dict:
-    """A JSON object given on the command line; SystemExit naming the option otherwise."""
+def json_object(option: str, text: str | None) -> dict | None:
+    """A JSON object given on the command line (None if text is empty); ValueError naming the
+    option otherwise."""
+    if not text:
+        return None
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise SystemExit(f"tpacc-gym: {option} is not valid JSON ({exc}): {text!r}") from exc
+        raise ValueError(f"{option} is not valid JSON ({exc}): {text!r}") from exc
     if not isinstance(value, dict):
-        raise SystemExit(f"tpacc-gym: {option} must be a JSON object, got {text!r}")
+        raise ValueError(f"{option} must be a JSON object, got {text!r}")
     return value
+
+
+def _checked_json(option: str, text: str) -> dict:
+    try:
+        return json_object(option, text) or {}
+    except ValueError as exc:
+        raise SystemExit(f"tpacc-gym: {exc}") from exc
 
 
 def cmd_bench_env(args) -> int:
@@ -158,7 +168,7 @@ def cmd_bench_env(args) -> int:
 
     result = bench_env(steps=args.steps, vector_envs=args.vector_envs,
                        vector_steps=args.vector_steps, repeats=args.repeats,
-                       config=_json_object("--config", args.config))
+                       config=_checked_json("--config", args.config))
     if args.json:
         print(json.dumps(result))
     else:
