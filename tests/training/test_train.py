@@ -102,13 +102,19 @@ def test_ctrl_c_saves_the_model_and_a_checkpoint_to_resume_from(tmp_path):
     cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
            str(out), "--steps", "10000000", "--hyperparams", str(hp), "--eval-every",
            "100000000"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a shell without job control starts background jobs with SIGINT ignored, and the child
+    # would inherit that: give it the default disposition so Python installs its handler
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
     while not list(out.glob("tb/*/events*")) and time.time() < deadline:
         time.sleep(0.5)
     time.sleep(3)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=300)
+    try:
+        _, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
     assert "interrupted at" in err, err
     assert (out / "interrupted_model.zip").exists()
     result = json.loads((out / "train.json").read_text())
