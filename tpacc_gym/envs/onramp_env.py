@@ -45,7 +45,7 @@ episodes share the traffic for `traffic_horizon` s (default 1800 s, the paper's 
 without a seed picks a new ego in the running traffic (the last one, if still on the road,
 drives on as its own type), and after the horizon the road is warmed up afresh with a new
 noise stream. `reset(seed=...)` always starts a fresh road; `traffic_horizon=0` warms up at
-every reset (independent episodes, about 8 ms each on the paper's road). `info["traffic_t"]`
+every reset (independent episodes, 10–15 ms each on the paper's road). `info["traffic_t"]`
 is the traffic's time since its warm-up; the breakdown flag and time refer to that traffic.
 
 ## Rendering
