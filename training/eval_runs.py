@@ -215,3 +215,42 @@ def env_episodes(policy, seeds: int, config: dict) -> dict:
                 "min_merge_speed_lowest_mps": float(np.nanmin(min_merge)),
                 "interventions_mean": float(interventions.mean()),
                 "episode_steps_mean": float(steps.mean())}
+
+
+def run_highway(agent: Agent, seeds: int, config: dict | None = None) -> dict | None:
+    """The agent driving the ego of TPACC-HighwayMerge-v0 (highway-env's IDM/MOBIL world), one
+    episode per seed 0 .. seeds-1: min speed at the merge, largest deceleration, speed drop
+    passed to the 3 followers, time headways, safety caps, collisions (None for human)."""
+    if agent.policy is None:
+        return None
+    from tpacc_gym.envs.highway_merge import TPACCHighwayMergeEnv
+
+    env = TPACCHighwayMergeEnv(config=config)
+    mins, decel, drops, headways, caps, ego_crash, other_crash = [], [], [], [], [], 0, 0
+    for seed in range(seeds):
+        obs, info = env.reset(seed=seed)
+        done, worst, drop = False, 0.0, 0.0
+        while not done:
+            action, _ = agent.policy.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, info = env.step(
+                np.asarray(action, np.float32).reshape(1))
+            done = terminated or truncated
+            worst = min(worst, info["ego"]["acceleration"])
+            drop += info["follower_speed_drop"]
+            other_crash += info["others_crashed"]
+            if info["ego"]["time_headway"] is not None:
+                headways.append(info["ego"]["time_headway"])
+        m = info["ego"]["min_speed_merge"]
+        mins.append(np.nan if m is None else m)
+        decel.append(worst)
+        drops.append(drop)
+        caps.append(info["safety_interventions_total"])
+        ego_crash += info["collisions_total"]
+    h = np.array(headways) if headways else np.array([np.nan])
+    return {"episodes": seeds, "min_merge_speed_mps": float(np.nanmean(mins)),
+            "min_merge_speed_lowest_mps": float(np.nanmin(mins)),
+            "largest_decel_mps2": float(-min(decel)), "follower_drop_mps": float(np.mean(drops)),
+            "headway_mean_s": float(np.mean(h)), "headway_p10_s": float(np.percentile(h, 10)),
+            "headway_p90_s": float(np.percentile(h, 90)),
+            "safety_caps_per_episode": float(np.mean(caps)), "ego_collisions": int(ego_crash),
+            "other_collisions": int(other_crash)}

@@ -48,13 +48,8 @@ class Renderer:
 
     def frame(self, sim, b: int, centre_vid: int) -> np.ndarray:
         """(height, width, 3) uint8 picture centred on vehicle `centre_vid` of realisation b."""
-        from highway_env.road.graphics import RoadGraphics, WorldSurface
-        from highway_env.vehicle.graphics import VehicleGraphics
         from highway_env.vehicle.kinematics import Vehicle
 
-        pg = self.pygame
-        surface = WorldSurface(self.size, 0, pg.Surface(self.size))
-        surface.scaling = self.scaling
         st = sim.state
         centre = None
         vehicles = []
@@ -68,8 +63,23 @@ class Renderer:
                 vehicles.append(v)
                 if int(st.vid[b, lane, k]) == centre_vid:
                     centre = np.array([x, LANE_WIDTH_M / 2.0])
-        surface.move_display_window_to(centre if centre is not None else np.zeros(2))
-        RoadGraphics.display(self.road, surface)
-        for v in vehicles:
-            VehicleGraphics.display(v, surface, offscreen=True)
-        return np.transpose(pg.surfarray.array3d(surface), (1, 0, 2)).copy()
+        return draw_road(self.road, vehicles, centre if centre is not None else np.zeros(2),
+                         self.size, self.scaling)
+
+
+def draw_road(road, vehicles, centre, size=(900, 150), scaling: float = 3.0) -> np.ndarray:
+    """(height, width, 3) uint8 picture of a highway-env road and vehicles (each with .color)
+    centred on `centre` (m), headless."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    import pygame as pg
+    from highway_env.road.graphics import RoadGraphics, WorldSurface
+    from highway_env.vehicle.graphics import VehicleGraphics
+
+    pg.display.init()
+    surface = WorldSurface(size, 0, pg.Surface(size))
+    surface.scaling = scaling
+    surface.move_display_window_to(centre)
+    RoadGraphics.display(road, surface)
+    for v in vehicles:
+        VehicleGraphics.display(v, surface, offscreen=True)
+    return np.transpose(pg.surfarray.array3d(surface), (1, 0, 2)).copy()
