@@ -58,3 +58,12 @@ def test_rgb_array_frames_of_the_ego():
     frame = env.render()
     assert frame.shape == (150, 900, 3) and frame.dtype == np.uint8
     assert (50, 200, 0) in {tuple(c) for c in frame.reshape(-1, 3)[::7]}    # the ego, green
+
+
+def test_highway_traffic_does_not_pile_up_at_the_entrance():
+    from tpacc_gym.envs.highway_merge import TPACCHighwayMergeEnv as Env
+
+    env = Env(config=SMALL)
+    env.reset(seed=0)
+    assert not any(v.crashed for v in env.road.vehicles)      # lane speed limits = v_free
+    assert len(env.road.vehicles) > 10

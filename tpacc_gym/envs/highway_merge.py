@@ -1,11 +1,12 @@
 """TPACC-HighwayMerge-v0: the ego of TPACC-OnRamp-v0 in highway-env's world (issue "highway-env
 bridge"). Imports highway-env lazily (extra `highway`).
 
-Status: in progress, not yet the issue's deliverable. At the defaults highway-env's own vehicles
-collide among themselves (59 collisions in 3 episodes, cause not yet found: the inflow spawns
-and the end of the merging lane are suspects), and the KK safe-speed cap intervenes on a TPACC
-ego about 30 times per episode, because highway-env's IDM keeps gaps that the KK safe speed
-(b = 1 m/s²) deems too short. `training.eval_runs.run_highway` measures both.
+Status: in progress, not yet the issue's deliverable (no evaluation table, frames or video yet).
+Lanes carry speed limits v_free / v_ramp: with highway-env's default limit (20 m/s) the IDM
+vehicles spawned at 30 m/s braked into pile-ups at the entrance (59 collisions in 3 episodes;
+0 with the limits). The KK safe-speed cap still intervenes on a TPACC ego about 13 times per
+episode: highway-env's IDM keeps gaps that the KK safe speed (b = 1 m/s²) deems too short.
+`training.eval_runs.run_highway` measures both.
 
 One main lane and an on-ramp whose last `merge_length` m run beside the main lane, built with
 highway-env's `RoadNetwork` and `StraightLane`; the other traffic is highway-env's IDM/MOBIL
@@ -102,18 +103,19 @@ class TPACCHighwayMergeEnv(gym.Env):
         x_on, end_m = c["x_on"], c["x_on"] + c["merge_length"]
         cl, st, no = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
         net = RoadNetwork()
+        vf, vr = c["v_free"], c["v_ramp"]       # lane speed limits (highway-env's default: 20)
         net.add_lane("a", "b", StraightLane([0, 0], [x_on, 0], line_types=(cl, cl),
-                                            width=LANE_W))
+                                            width=LANE_W, speed_limit=vf))
         net.add_lane("b", "c", StraightLane([x_on, 0], [end_m, 0], line_types=(cl, st),
-                                            width=LANE_W))
+                                            width=LANE_W, speed_limit=vf))
         net.add_lane("c", "d", StraightLane([end_m, 0], [c["length"], 0],
-                                            line_types=(cl, cl), width=LANE_W))
+                                            line_types=(cl, cl), width=LANE_W, speed_limit=vf))
         net.add_lane("j", "b", StraightLane([x_on - c["ramp_length"], LANE_W], [x_on, LANE_W],
                                             line_types=(cl, cl), width=LANE_W,
-                                            forbidden=True))
+                                            forbidden=True, speed_limit=vr))
         net.add_lane("b", "c", StraightLane([x_on, LANE_W], [end_m, LANE_W],
                                             line_types=(no, cl), width=LANE_W,
-                                            forbidden=True))
+                                            forbidden=True, speed_limit=vr))
         road = Road(network=net, np_random=self.np_random, record_history=False)
         road.objects.append(Obstacle(road, [end_m, LANE_W]))
         return road
