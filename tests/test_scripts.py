@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -84,3 +86,14 @@ def test_leaderboard_script(tmp_path):
     text = (tmp_path / "consistency.md").read_text()
     assert "| 1 | sine-sweep gain, acc-k2-0.3 | 1.0345 | 1.0345 | yes |" in text
     assert "--runs 2" in json.loads((tmp_path / "meta.json").read_text())["command"]
+
+
+def test_highway_frames_and_video_script(tmp_path):
+    pytest.importorskip("moviepy")
+    script = ROOT / "results" / "highway" / "make_highway.py"
+    run = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr
+    for f in ("acc-k2-0.6_frames.png", "tpacc-kdv-0.6_frames.png", "acc-k2-0.6.mp4",
+              "tpacc-kdv-0.6.mp4", "meta.json"):
+        assert (tmp_path / f).stat().st_size > 1000 or f == "meta.json", f

@@ -29,6 +29,7 @@ from training.eval_runs import (  # noqa: E402
     run_bottleneck,
     run_breakdowns,
     run_env,
+    run_highway,
     run_string_stability,
 )
 from training.leaderboard import plot_all, write_tables  # noqa: E402
@@ -120,6 +121,54 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
     return results
 
 
+def evaluate_highway(specs: list[str], seeds: int, out, progress=None) -> str:
+    """The agents as the ego of TPACC-HighwayMerge-v0 (highway-env's world), `seeds` episodes
+    each, cached in out/highway/<agent>.json; writes out/highway.md beside the KK results of
+    out/agents/ when they exist; returns the markdown."""
+    out = Path(out)
+    agents = [make_agent(s) for s in specs]
+    rows = []
+    for agent in agents:
+        if agent.policy is None:
+            continue
+        path = out / "highway" / f"{agent.slug}.json"
+        if path.exists() and json.loads(path.read_text()).get("episodes") == seeds:
+            res = json.loads(path.read_text())
+        else:
+            res = run_highway(agent, seeds)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(res, indent=1) + "\n")
+        kk_path = out / "agents" / f"{agent.slug}.json"
+        kk = json.loads(kk_path.read_text()) if kk_path.exists() else None
+        rows.append((agent, res, kk))
+    lines = ["## The same agents in highway-env's merge world (TPACC-HighwayMerge-v0)", "",
+             f"{seeds} episodes per agent (seeds 0 .. {seeds - 1}); highway-env IDM/MOBIL "
+             "traffic, q_in / q_on inflows; KK columns from this folder's KK evaluation.", "",
+             "| agent | min speed at merge m/s (lowest) | largest decel m/s² | follower drop m/s "
+             "| headway s mean (p10-p90) | safe-speed caps / episode | ego collisions | other "
+             "collisions | KK: gain | KK: env min merge speed | KK: P(B) 20 % @2320 |",
+             "|---" * 11 + "|"]
+    for agent, r, kk in rows:
+        kk_gain = kk_min = kk_pb = "—"
+        if kk is not None:
+            if kk.get("string_stability"):
+                kk_gain = f"{kk['string_stability']['gain']:.3f}"
+            if kk.get("env"):
+                kk_min = f"{kk['env']['min_merge_speed_mps']:.2f}"
+            pb = [b for b in kk["breakdown"] if b["share"] == 0.2 and b["q_sum"] == 2320.0]
+            kk_pb = f"{pb[0]['p']:.2f}" if pb else "—"
+        lines.append("| " + " | ".join([
+            agent.name, f"{r['min_merge_speed_mps']:.2f} ({r['min_merge_speed_lowest_mps']:.2f})",
+            f"{r['largest_decel_mps2']:.2f}", f"{r['follower_drop_mps']:.2f}",
+            f"{r['headway_mean_s']:.2f} ({r['headway_p10_s']:.2f}-{r['headway_p90_s']:.2f})",
+            f"{r['safety_caps_per_episode']:.1f}", str(r["ego_collisions"]),
+            str(r["other_collisions"]), kk_gain, kk_min, kk_pb]) + " |")
+    text = "\n".join(lines) + "\n"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "highway.md").write_text(text)
+    return text
+
+
 def build_parser(prog: str = "evaluate") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -141,6 +190,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--platoon", type=int, default=d.platoon)
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--world", choices=["kk", "highway"], default="kk",
+                   help="kk: the full evaluation; highway: the agents as the ego of "
+                        "TPACC-HighwayMerge-v0 (highway.md)")
 
 
 def settings_from(args) -> Settings:
@@ -154,6 +206,13 @@ def run(args) -> int:
     from tpacc_gym.bench import git_commit, machine_info
 
     t0 = time.perf_counter()
+    if args.world == "highway":
+        try:
+            print(evaluate_highway(args.agents, args.env_seeds, args.out))
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"evaluate: {exc}", file=sys.stderr)
+            return 2
+        return 0
     try:
         results = evaluate(args.agents, settings_from(args), args.out)
     except (ValueError, FileNotFoundError) as exc:

@@ -70,3 +70,15 @@ def test_acc_and_tpacc_rows_agree_with_figures_1_and_2():
     for preset, key in (("acc-k2-0.6", "acc"), ("tpacc-kdv-0.6", "tpacc")):
         bn = run_bottleneck(make_agent(preset), s)
         assert round(bn["largest_drop_main_mps"], 2) == fig2[key]["largest_drop_main_mps"]
+
+
+def test_highway_world_table(tmp_path):
+    pytest.importorskip("highway_env")
+    from training.evaluate import evaluate_highway
+
+    text = evaluate_highway(["human", "acc-k2-0.6"], 2, tmp_path)
+    assert (tmp_path / "highway.md").read_text() == text
+    row = [line for line in text.splitlines() if line.startswith("| ACC K2=0.6 |")][0]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[6] == "0"                                 # the ego never collides
+    assert json.loads((tmp_path / "highway" / "acc-k2-0.6.json").read_text())["episodes"] == 2

@@ -1,12 +1,12 @@
 """TPACC-HighwayMerge-v0: the ego of TPACC-OnRamp-v0 in highway-env's world (issue "highway-env
 bridge"). Imports highway-env lazily (extra `highway`).
 
-Status: in progress, not yet the issue's deliverable (no evaluation table, frames or video yet).
 Lanes carry speed limits v_free / v_ramp: with highway-env's default limit (20 m/s) the IDM
 vehicles spawned at 30 m/s braked into pile-ups at the entrance (59 collisions in 3 episodes;
-0 with the limits). The KK safe-speed cap still intervenes on a TPACC ego about 13 times per
-episode: highway-env's IDM keeps gaps that the KK safe speed (b = 1 m/s²) deems too short.
-`training.eval_runs.run_highway` measures both.
+none with the limits). The ego enters at no more than the safe speed of its gap. The KK
+safe-speed cap intervenes on a TPACC ego about 13 times per episode: highway-env's IDM keeps
+gaps that the KK safe speed (b = 1 m/s²) deems too short. `training.eval_runs.run_highway`
+counts caps and collisions.
 
 One main lane and an on-ramp whose last `merge_length` m run beside the main lane, built with
 highway-env's `RoadNetwork` and `StraightLane`; the other traffic is highway-env's IDM/MOBIL
@@ -187,6 +187,7 @@ class TPACCHighwayMergeEnv(gym.Env):
         speed = float(np.mean([v.speed for v in near])) if near else self.config["v_free"]
         self.ego = Vehicle(self.road, lane.position(x0, 0.0), heading=0.0, speed=speed)
         self.road.vehicles.append(self.ego)
+        self.ego.speed = speed = min(speed, float(self._row()[3]))  # enter at a safe speed (A8)
         self._hist[id(self.ego)] = deque([speed], maxlen=HISTORY_STEPS)
         self.min_merge_speed = np.inf
         self.collisions = 0
