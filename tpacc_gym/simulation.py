@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from collections.abc import Sequence
 
 import numpy as np
@@ -21,6 +20,7 @@ from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_series, speed_map
 from tpacc_gym.metrics.probability import wilson_interval
+from tpacc_gym.progress import progress_bar
 
 MAX_DURATION_S = 7 * 24 * 3600
 MAX_RUNS = 100_000
@@ -167,19 +167,8 @@ def _detectors_with_criterion(scenario: Scenario, detectors, criterion) -> list[
     return sorted(positions)
 
 
-def _progress_bar(total: int, progress, desc: str):
-    """A tqdm bar over simulated seconds, or None. progress=None: only on a terminal."""
-    if progress is None:
-        progress = sys.stderr.isatty()
-    if not progress:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, unit="s", unit_scale=True, leave=False)
-
-
 def _run(sim: BatchSimulator, progress, desc: str, controller=None) -> None:
-    bar = _progress_bar(sim.total_steps, progress, desc)
+    bar = progress_bar(sim.total_steps, progress, desc, "s", unit_scale=True, leave=False)
     try:
         sim.run(bar.update if bar is not None else None, controller=controller)
     finally:

@@ -23,6 +23,7 @@ from pathlib import Path
 if __package__ in (None, ""):                     # run as a script: make `training` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tpacc_gym.progress import progress_bar  # noqa: E402
 from training.eval_runs import (  # noqa: E402
     Settings,
     make_agent,
@@ -51,7 +52,7 @@ def evaluate_agent(spec: str, settings: Settings, out: Path, progress=None) -> d
         if cached.get("settings") == key:
             return cached
     t0 = time.perf_counter()
-    bar = _bar(len(PARTS), progress, agent.name)
+    bar = progress_bar(len(PARTS), progress, agent.name, "part")
     res: dict = {"agent": agent.name, "spec": spec, "settings": key, "runtime_s": {}}
     for part, run in (("string_stability", lambda: run_string_stability(agent, settings)),
                       ("bottleneck", lambda: run_bottleneck(agent, settings)),
@@ -84,16 +85,6 @@ def _settings_key(s: Settings) -> dict:
     for k in ("workers", "backend"):                    # how, not what
         d.pop(k)
     return json.loads(json.dumps(d))
-
-
-def _bar(total: int, progress, desc: str):
-    if progress is None:
-        progress = sys.stderr.isatty()
-    if not progress:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=desc, unit="part")
 
 
 def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[dict]:

@@ -79,6 +79,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
 
     from tpacc_gym.bench import git_commit, machine_info
     from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
+    from tpacc_gym.progress import wanted
     from training.callbacks import EnvTimer, QuickEval, TrafficLogger
 
     plan = prepare(cfg)
@@ -100,12 +101,10 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     quick = QuickEval(cfg.out, cfg.eval_every, cfg.eval_seeds, plan["env_config"])
     callbacks = CallbackList([checkpoints, TrafficLogger(), quick])
     remaining = max(0, plan["total_timesteps"] - model.num_timesteps)
-    if progress is None:
-        progress = sys.stderr.isatty()
     t0, start_steps = time.perf_counter(), model.num_timesteps
     interrupted = False
     try:
-        model.learn(remaining, callback=callbacks, progress_bar=bool(progress),
+        model.learn(remaining, callback=callbacks, progress_bar=wanted(progress),
                     reset_num_timesteps=plan["checkpoint"] is None, tb_log_name=cfg.algo)
     except KeyboardInterrupt:
         interrupted = True

@@ -253,7 +253,8 @@ def ego_step(st, kp, noise, rec, active, accel, eg, ep):
             eg.truncated[b] = eg.steps[b] >= ep.max_steps
             measure_terms(st, eg, ep, b, v_before[b], capped)
             size = eg.obs.shape[1]
-            eg.obs[b, : size - width] = eg.obs[b, width:].copy()
+            for k in range(size - width):                # drop the oldest frame, in place
+                eg.obs[b, k] = eg.obs[b, k + width]
             write_frame(st, kp, eg, ep, b, eg.obs[b, size - width:])
             remember_followers(st, eg, ep, b)
         else:

@@ -4,7 +4,7 @@ bridge"). Imports highway-env lazily (extra `highway`).
 Lanes carry speed limits v_free / v_ramp: with highway-env's default limit (20 m/s) the IDM
 vehicles spawned at 30 m/s braked into pile-ups at the entrance (59 collisions in 3 episodes;
 none with the limits). The ego enters at no more than the safe speed of its gap. The KK
-safe-speed cap intervenes on a TPACC ego about 13 times per episode: highway-env's IDM keeps
+safe-speed cap intervenes on a TPACC ego about 12 times per episode: highway-env's IDM keeps
 gaps that the KK safe speed (b = 1 m/s²) deems too short. `training.eval_runs.run_highway`
 counts caps and collisions.
 
@@ -35,10 +35,12 @@ import numpy as np
 
 from tpacc_gym.core.control import NO_LEADER_GAP_M, OBS_FIELDS
 from tpacc_gym.core.kk import safe_speed
-from tpacc_gym.core.observation import bounds, feature_names
 from tpacc_gym.core.params import KKParams, check_number, to_grid
-from tpacc_gym.core.policy import DEFAULT_LAYOUT, action_to_accel, observations_from_rows
+from tpacc_gym.core.policy import observations_from_rows
 from tpacc_gym.core.state import HISTORY_STEPS
+from tpacc_gym.envs.actions import parse_action
+from tpacc_gym.envs.config import default_config as onramp_defaults
+from tpacc_gym.envs.onramp_env import spaces
 
 D_M = KKParams().d                      # m, the KK vehicle length incl. mean standing gap
 LANE_W = 4.0                            # m
@@ -85,10 +87,9 @@ class TPACCHighwayMergeEnv(gym.Env):
             raise ValueError(f"render_mode = {render_mode!r} is not one of [None, 'rgb_array']")
         self.render_mode = render_mode
         self.config = merge_config(config)
-        low, high = bounds(*DEFAULT_LAYOUT)
-        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-        self.observation_names = feature_names(*DEFAULT_LAYOUT)
+        # the spaces of TPACC-OnRamp-v0 with its default (continuous, one-frame) layout
+        self.observation_space, self.action_space, self.observation_names = spaces(
+            onramp_defaults())
         self.road = None
         self._b_grid = to_grid(KKParams().b)
 
@@ -199,11 +200,9 @@ class TPACCHighwayMergeEnv(gym.Env):
     def step(self, action):
         if self.road is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, np.float64).reshape(-1)
-        if a.size != 1 or not np.isfinite(a[0]):
-            raise ValueError(f"action = {action!r} must be one finite number in [-1, 1]")
         c = self.config
-        accel = float(action_to_accel(float(np.clip(a[0], -1.0, 1.0)), c["a_max"], c["b_max"]))
+        accel = parse_action(action, {"action": "continuous", "a_max": c["a_max"],
+                                      "b_max": c["b_max"]}, self.action_space)
         v_before = self.ego.speed
         v_safe = float(self._row()[3])                  # (A8) of the current gap, m/s
         capped = v_before + accel > v_safe

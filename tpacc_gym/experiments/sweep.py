@@ -12,7 +12,6 @@ import dataclasses
 import math
 import os
 import socket
-import sys
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,6 +22,7 @@ from tpacc_gym.experiments import storage
 from tpacc_gym.experiments.spec import SweepSpec, scenario_seed
 from tpacc_gym.experiments.tasks import ROW_FIELDS, Task, run_task
 from tpacc_gym.metrics.probability import fit_logistic, wilson_interval
+from tpacc_gym.progress import progress_bar
 
 BACKENDS = ("local", "ray")
 SUMMARY_FIELDS = ("curve", "flow_index", "q_in", "q_on", "q_sum", "av_share_in", "av_share_on",
@@ -131,16 +131,6 @@ def _ray(tasks: list[Task], workers: int, address: str | None) -> Iterator[list[
             ray.shutdown()
 
 
-def _progress(total: int, progress):
-    if progress is None:
-        progress = sys.stderr.isatty()
-    if not progress or total == 0:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc="sweep", unit="run", smoothing=0.1)
-
-
 def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | None = None,
               address: str | None = None, progress: bool | None = None) -> SweepResult:
     """Run (or resume) `spec` into folder `out`; returns the sorted tables.
@@ -165,7 +155,7 @@ def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | No
     done = {(r["curve"], r["flow_index"], r["run"]) for r in done_rows}
     tasks = plan(spec, done)
     todo = sum(len(t.runs) for t in tasks)
-    bar = _progress(todo, progress)
+    bar = progress_bar(todo, progress, "sweep", "run", smoothing=0.1)
     journal = storage.Journal(out)
     try:
         results = _local(tasks, workers) if backend == "local" else _ray(tasks, workers,
