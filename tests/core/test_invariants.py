@@ -130,3 +130,30 @@ def test_invariants_hold_in_a_long_congested_run():
     assert sim.state.merges[0] > 300
     kp = sim.kp
     assert vehicles_due(kp.q_on, int(sim.state.t[0]) - kp.n_warm) > sim.state.entered[0, RAMP]
+
+
+def test_count_violations_finds_each_kind_on_a_hand_made_road():
+    from tpacc_gym.core.invariants import KINDS, count_violations, describe
+
+    sim = BatchSimulator(Scenario(q_in=3600, q_on=0, warmup=0), [realisation_rng(0, 0)] * 2,
+                         duration=60)
+    kp, st = sim.kp, sim.state
+    for x in (5000.0, 4000.0, 3000.0):
+        sim.place_vehicle(0, MAIN, x, 20.0, 0)
+    sim.place_vehicle(1, MAIN, 5000.0, 20.0, 0)
+    st.t[:] = 10                                  # 10 vehicles due on the main road
+    st.entered[:, MAIN] = (3, 1)                  # count the placed ones as entered
+    assert not count_violations(st, kp).any()
+    lo = int(st.head[0, MAIN])
+    st.x[0, MAIN, lo + 1] = st.x[0, MAIN, lo] - kp.d + 1        # 1 cm into its leader
+    st.v[0, MAIN, lo + 2] = kp.v_free + 1
+    st.x[1, MAIN, int(st.head[1, MAIN])] = kp.length + 1
+    st.entered[1, MAIN] = 11                                     # one more than due, vanished
+    counts = count_violations(st, kp)
+    expected = {"collision": (1, 0), "speed": (1, 0), "bounds": (0, 1),
+                "conservation": (0, 1), "overdue": (0, 1), "order": (0, 0)}
+    for kind, (b0, b1) in expected.items():
+        assert counts[:, KINDS.index(kind)].tolist() == [b0, b1], kind
+    assert "collision: 1 in realisations [0]" in describe(counts)
+    st.x[0, MAIN, lo + 1] = st.x[0, MAIN, lo]                    # side by side
+    assert count_violations(st, kp)[0, KINDS.index("order")] == 1

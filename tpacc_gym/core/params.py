@@ -16,6 +16,13 @@ import numpy as np
 
 # Largest inflow of one lane with τ = 1 s: one vehicle per step (docs/model.md, "Entrances").
 MAX_FLOW_VEH_H = 3600.0
+# One unit of the kernels' grid (0.01 m, m/s, m/s²): the smallest positive length, speed or
+# acceleration (below it a value rounds to 0 and divides by zero in the kernels).
+GRID = 0.01
+# Smallest vehicle length d, m: lanes get L/d slots, so d -> 0 would need unbounded memory.
+MIN_LENGTH_M = 1.0
+# Smallest free speed, m/s: the default warm-up lasts L/v_free, unbounded as v_free -> 0.
+MIN_FREE_SPEED_MPS = 1.0
 
 
 def strict_fields(cls):
@@ -86,15 +93,21 @@ class KKParams:
 
     def __post_init__(self):
         own = "KKParams"
-        check_number(own, "d", self.d, 0.0, 50.0, low_open=True)
-        check_number(own, "v_free", self.v_free, 0.0, 60.0, low_open=True)
-        for name in ("a", "b", "a_accel", "a_decel", "a_zero"):
-            check_number(own, name, getattr(self, name), 0.0, 10.0, low_open=name in ("a", "b"))
+        check_number(own, "d", self.d, MIN_LENGTH_M, 50.0)
+        check_number(own, "v_free", self.v_free, MIN_FREE_SPEED_MPS, 60.0)
+        for name in ("a", "b", "a_accel"):
+            check_number(own, name, getattr(self, name), GRID if name in ("a", "b") else 0.0,
+                         10.0)
+        # The anticipation (A11) expects a leader to slow by at most aτ besides its safe speed:
+        # random decelerations a^(b), a^(0) above a let vehicles collide (found by fuzzing,
+        # tests/reliability/test_fuzz.py), so they are limited to a.
+        for name in ("a_decel", "a_zero"):
+            check_number(own, name, getattr(self, name), 0.0, self.a)
         check_number(own, "k", self.k, 0, 20, integer=True)
         for name in ("p1", "p0_low", "p0_high", "p2_low", "p2_high", "pa", "pb"):
             check_number(own, name, getattr(self, name), 0.0, 1.0)
         check_number(own, "p_zero", self.p_zero, 0.0, 0.5)
-        check_number(own, "v01", self.v01, 0.0, 60.0, low_open=True)
+        check_number(own, "v01", self.v01, GRID, 60.0)
         check_number(own, "v21", self.v21, 0.0, 60.0)
 
 
@@ -115,24 +128,24 @@ class RoadParams:
     def __post_init__(self):
         own = "RoadParams"
         check_number(own, "length", self.length, 100.0, 100000.0)
-        check_number(own, "merge_length", self.merge_length, 0.0, self.length, low_open=True)
+        check_number(own, "merge_length", self.merge_length, GRID, self.length)
         check_number(own, "ramp_length", self.ramp_length, 0.0, self.length)
         check_number(own, "x_on", self.x_on, self.ramp_length,
                      self.length - self.merge_length)
-        check_number(own, "v_free_on", self.v_free_on, 0.0, 60.0, low_open=True)
+        check_number(own, "v_free_on", self.v_free_on, GRID, 60.0)
         check_number(own, "lambda_b", self.lambda_b, 0.0, 10.0)
         check_number(own, "dv_r1", self.dv_r1, 0.0, 60.0)
         check_number(own, "dv_r2", self.dv_r2, 0.0, 60.0)
 
 
 def _check_controller(own: str, obj, gains: tuple[str, ...], times: tuple[str, ...]) -> None:
-    """Gains >= 0 (s⁻¹ or s⁻²), time constants >= 0 s, a_max and b_max in (0, 10] m/s²."""
+    """Gains >= 0 (s⁻¹ or s⁻²), time constants >= 0 s, a_max and b_max in [0.01, 10] m/s²."""
     for name in gains:
         check_number(own, name, getattr(obj, name), 0.0, 10.0)
     for name in times:
         check_number(own, name, getattr(obj, name), 0.0, 10.0)
-    check_number(own, "a_max", obj.a_max, 0.0, 10.0, low_open=True)
-    check_number(own, "b_max", obj.b_max, 0.0, 10.0, low_open=True)
+    check_number(own, "a_max", obj.a_max, GRID, 10.0)
+    check_number(own, "b_max", obj.b_max, GRID, 10.0)
 
 
 @strict_fields

@@ -11,6 +11,7 @@ import dataclasses
 
 from tpacc_gym.core.ego import MAX_FOLLOWERS, REWARD_TERMS
 from tpacc_gym.core.params import (
+    GRID,
     ACCParams,
     ExternalParams,
     KKParams,
@@ -21,6 +22,8 @@ from tpacc_gym.core.params import (
 from tpacc_gym.core.scenario import Scenario
 
 __all__ = ["REWARD_TERMS", "default_config", "merge_config", "scenario", "validate"]
+# Smallest inflow of the ego's lane, veh/h: a vehicle to become the ego arrives within 1 h.
+MIN_EGO_LANE_FLOW = 1.0
 GROUPS = {"acc": ACCParams, "tpacc": TPACCParams, "kk": KKParams, "road": RoadParams}
 
 
@@ -86,7 +89,7 @@ def validate(config: dict) -> None:
                          f"['main', 'ramp']")
     check_number("config", "ego_start", config["ego_start"], 0.0, 100000.0)
     for key in ("a_max", "b_max"):
-        check_number("config", key, config[key], 0.0, 10.0, low_open=True)
+        check_number("config", key, config[key], GRID, 10.0)
     check_number("config", "max_steps", config["max_steps"], 1, 10**7, integer=True)
     check_number("config", "traffic_horizon", config["traffic_horizon"], 0.0, 86400.0)
     if not isinstance(config["record_episode"], bool):
@@ -108,9 +111,24 @@ def validate(config: dict) -> None:
     check_number("config", "headway_max", config["headway_max"], 0.0, 100.0, low_open=True)
     check_number("config", "disturbance_followers", config["disturbance_followers"], 0,
                  MAX_FOLLOWERS, integer=True)
+    lane_flow = "q_in" if config["ego_lane"] == "main" else "q_on"
+    if config[lane_flow] < MIN_EGO_LANE_FLOW:
+        raise ValueError(f"config['{lane_flow}'] = {config[lane_flow]!r}: the ego lane "
+                         f"(ego_lane = {config['ego_lane']!r}) needs an inflow of at least "
+                         f"{MIN_EGO_LANE_FLOW:g} veh/h so that a vehicle can become the ego")
     if config["ego_lane"] == "main":
         road = scenario(config).road
+        if road.x_on < 1.0:
+            raise ValueError(f"config['road']['x_on'] = {road.x_on!r}: ego_lane = 'main' needs "
+                             f"x_on >= 1 m (the ego starts upstream of the merge)")
         check_number("config", "ego_start", config["ego_start"], 0.0, road.x_on - 1.0)
+    else:
+        road = scenario(config).road
+        if road.ramp_length < road.v_free_on * 1.0:
+            raise ValueError(f"config['road']['ramp_length'] = {road.ramp_length!r} m: "
+                             f"ego_lane = 'ramp' needs an on-ramp of at least v_free_on · 1 s = "
+                             f"{road.v_free_on:g} m, so that an entering vehicle is on it for a "
+                             f"step before it can merge (and can become the ego)")
 
 
 def scenario(config: dict) -> Scenario:

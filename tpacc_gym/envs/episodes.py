@@ -103,8 +103,7 @@ class EgoBatch:
                 sim.set_vehicle_type(i, int(eg.vid[i]), int(eg.vtype_orig[i]))
         if fresh.any():
             sim.advance(self.scenario.warmup_steps, fresh)
-        if self.config["ego_lane"] == "ramp":
-            self._wait_for_ramp_vehicles(indices)
+        self._wait_for_vehicles(indices, MAIN if self.config["ego_lane"] == "main" else RAMP)
         mask = np.zeros(self.n, np.bool_)
         for i in indices:
             eg.vid[i], eg.vtype_orig[i] = self._pick_ego(i)
@@ -117,14 +116,16 @@ class EgoBatch:
         for i in indices:
             self._track(i)
 
-    def _wait_for_ramp_vehicles(self, indices) -> None:
-        """Advance the realisations in `indices` whose on-ramp is empty (q_on starts with the
-        observation, so a fresh road has none) until a vehicle is on it, at most 1 h."""
+    def _wait_for_vehicles(self, indices, lane: int) -> None:
+        """Advance the realisations in `indices` whose ego lane is empty until a vehicle is on
+        it: at most 1 h, as the lane's inflow is at least 1 veh/h (`config.validate`). A fresh
+        road has no on-ramp vehicle (q_on starts with the observation), and a thin inflow on a
+        short road leaves the lane empty between vehicles."""
         st = self.sim.state
-        for _ in range(3600):
+        for _ in range(3601):
             empty = np.zeros(self.n, np.bool_)
             for i in indices:
-                empty[i] = st.count[i, RAMP] == 0
+                empty[i] = st.count[i, lane] == 0
             if not empty.any():
                 return
             self.sim.advance(1, empty)
