@@ -65,27 +65,62 @@ def one_thread_per_worker() -> None:
         os.environ[var] = "1"
 
 
+# Process pools in a row that may break (a worker killed, out of memory) without finishing a
+# task before the sweep gives up (the Ray backend retries each task as often).
+MAX_RETRIES = 3
+
+
 def _local(tasks: list[Task], workers: int) -> Iterator[list[dict]]:
+    """Run tasks in `workers` spawned processes, yielding each task's rows as it finishes.
+
+    A worker that dies breaks the whole process pool: the tasks not finished are run again in a
+    fresh pool, so a killed worker costs only the time of the tasks in flight. After MAX_RETRIES
+    broken pools in a row with no task finished, the sweep stops with an error (finished tasks
+    are in the journal).
+    """
     if workers == 1:
         for task in tasks:
             yield run_task(task)
         return
+    todo, failures = list(range(len(tasks))), 0
+    while todo:
+        left = yield from _local_pool(tasks, todo, workers)
+        failures = 0 if len(left) < len(todo) else failures + 1
+        if left and failures >= MAX_RETRIES:
+            raise RuntimeError(
+                f"sweep worker processes died {failures} times in a row before finishing any "
+                f"of the {len(left)} remaining tasks (finished tasks are kept: run the sweep "
+                f"again to resume). If run_sweep is called from a script, guard the call with "
+                f"`if __name__ == '__main__':` (workers are spawned and import the script)")
+        todo = left
+
+
+def _local_pool(tasks: list[Task], todo: list[int], workers: int) -> Iterator[list[dict]]:
+    """One process pool over tasks[todo], yielding rows; returns the indices of the tasks left
+    unfinished when the pool broke ([] if it did not)."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=one_thread_per_worker)
     try:
-        for fut in as_completed([pool.submit(run_task, t) for t in tasks]):
-            try:
-                yield fut.result()
-            except BrokenProcessPool as exc:
-                raise RuntimeError(
-                    "a sweep worker process died (finished tasks are kept: run the sweep "
-                    "again to resume). If run_sweep is called from a script, guard the call "
-                    "with `if __name__ == '__main__':` (workers are spawned and import the "
-                    "script)") from exc
+        pending = {pool.submit(run_task, tasks[i]): i for i in todo}
+        left: list[int] = []
+        while pending and not left:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = pending.pop(fut)
+                try:
+                    rows = fut.result()
+                except BrokenProcessPool:
+                    left.append(i)
+                    continue
+                yield rows
+        for fut in [f for f in pending if left and f.done() and f.exception() is None]:
+            pending.pop(fut)                  # finished just before the pool broke
+            yield fut.result()
+        return sorted(left + list(pending.values())) if left else []
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

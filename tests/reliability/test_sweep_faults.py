@@ -1,0 +1,139 @@
+"""Faults in sweeps: a killed worker process (local pool and Ray) and a killed sweep process with
+its workers; every case ends with the tables of an uninterrupted run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+import tpacc_gym as tg
+from tpacc_gym.experiments import Curve, SweepSpec, run_sweep, storage
+
+ROAD = tg.RoadParams(length=4000.0, x_on=3000.0)
+SPEC = SweepSpec(curves=(Curve("human", tg.Scenario(q_in=2000, road=ROAD, warmup=100), "q_on",
+                               (300.0, 900.0)),
+                         Curve("tpacc", tg.Scenario(q_in=2000, road=ROAD, warmup=100,
+                                                    av_share=0.3, av_model="tpacc"),
+                               "q_on", (600.0,))),
+                 runs=8, duration=1800, chunk=1)
+TABLES = ("runs.csv", "summary.csv", "fits.csv")
+
+
+def tables(out: Path) -> dict:
+    return {name: (out / name).read_text() for name in TABLES}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("uninterrupted")
+    run_sweep(SPEC, out, workers=1, progress=False)
+    return tables(out)
+
+
+def journal_rows(out: Path) -> int:
+    path = out / storage.JOURNAL_FILE
+    return max(0, len(path.read_text().splitlines()) - 1) if path.exists() else 0
+
+
+def cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def pool_workers() -> list[int]:
+    """Spawned multiprocessing workers among this process's children (not the resource
+    tracker)."""
+    pids = []
+    for task in Path("/proc/self/task").iterdir():
+        pids += [int(p) for p in (task / "children").read_text().split()]
+    return [p for p in pids if b"spawn_main" in cmdline(p)]
+
+
+def ray_task_workers() -> list[int]:
+    """Ray worker processes busy with a sweep task (their title is ray::run_task)."""
+    return [int(p.name) for p in Path("/proc").iterdir()
+            if p.name.isdigit() and cmdline(int(p.name)).startswith(b"ray::run_task")]
+
+
+class Killer(threading.Thread):
+    """SIGKILLs one process found by `find` once `ready()` holds; `killed` holds its pid."""
+
+    def __init__(self, find: Callable[[], list[int]], ready: Callable[[], bool]):
+        super().__init__(daemon=True)
+        self.find, self.ready, self.killed, self.stop = find, ready, None, threading.Event()
+
+    def run(self):
+        while not self.stop.is_set():
+            pids = self.find() if self.ready() else []
+            if pids:
+                os.kill(pids[0], signal.SIGKILL)
+                self.killed = pids[0]
+                return
+            time.sleep(0.02)
+
+
+def run_with_killer(out: Path, find, **kwargs) -> Killer:
+    killer = Killer(find, lambda: journal_rows(out) >= 2)
+    killer.start()
+    try:
+        run_sweep(SPEC, out, progress=False, **kwargs)
+    finally:
+        killer.stop.set()
+        killer.join()
+    return killer
+
+
+def test_a_killed_local_worker_is_replaced_and_the_tables_are_exact(tmp_path, reference):
+    killer = run_with_killer(tmp_path, pool_workers, workers=2)
+    assert killer.killed is not None, "no worker was killed: the sweep ended too soon"
+    assert tables(tmp_path) == reference
+    assert journal_rows(tmp_path) == 24                  # no realisation run twice
+
+
+def test_a_killed_ray_worker_task_is_retried_and_the_tables_are_exact(tmp_path, reference):
+    pytest.importorskip("ray")
+    killer = run_with_killer(tmp_path, ray_task_workers, backend="ray", workers=2)
+    assert killer.killed is not None, "no Ray worker was killed: the sweep ended too soon"
+    assert tables(tmp_path) == reference
+    assert journal_rows(tmp_path) == 24
+
+
+def test_a_killed_sweep_with_its_workers_resumes_to_the_same_tables(tmp_path, reference):
+    spec_file, out = tmp_path / "spec.json", tmp_path / "sweep"
+    spec_file.write_text(SPEC.to_json())
+    proc = subprocess.Popen([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--spec",
+                             str(spec_file), "--out", str(out), "--workers", "2", "--json"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    deadline = time.time() + 300
+    while journal_rows(out) < 4:
+        if proc.poll() is not None or time.time() > deadline:
+            pytest.fail(f"the sweep ended before it could be killed: {proc.stderr.read()}")
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)                  # the sweep and both workers
+    proc.wait()
+    before = journal_rows(out)
+    assert before < 24
+    resumed = run_sweep(SPEC, out, workers=2, progress=False)
+    assert resumed.ran == 24 - before
+    assert tables(out) == reference
+
+
+def test_a_task_that_keeps_killing_its_worker_stops_the_sweep_with_a_clear_error(tmp_path):
+    spec = SweepSpec(curves=(Curve("x", tg.Scenario(q_in=2000, road=ROAD, warmup=100,
+                                                     av_share=0.5, av_model="external"),
+                                   "q_on", (300.0,), policy="os:system:kill -9 $PPID"),),
+                     runs=2, duration=120, chunk=1)
+    with pytest.raises(RuntimeError, match="died 3 times in a row"):
+        run_sweep(spec, tmp_path, workers=2, progress=False)
+    assert journal_rows(tmp_path) == 0
