@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from tpacc_gym.core.params import KKParams, RoadParams
 from tpacc_gym.core.scenario import Scenario
@@ -184,6 +185,35 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def cmd_soak(args) -> int:
+    from tpacc_gym.soak import plot_soak, soak
+
+    config = _checked_json("--config", args.config)
+    results = []
+    for n in args.vector_envs:
+        res = soak(steps=args.steps, window=args.window, vector_envs=n, config=config,
+                   seed=args.seed, reseed_every=args.reseed_every)
+        results.append(res)
+        s = res["summary"]
+        print(f"soak {res['env']}: {res['steps']:,} env steps, {s['episodes']:,} episodes; RSS "
+              f"{s['rss_start_mib']} -> {s['rss_end_mib']} MiB (max {s['rss_max_mib']}); "
+              f"live objects {s['objects_start']:,} -> {s['objects_end']:,}; median rate "
+              f"{s['rate_first_quarter']:,} -> {s['rate_last_quarter']:,} env steps/s "
+              f"(x{s['rate_ratio_last_to_first']})", file=sys.stderr)
+    from tpacc_gym.bench import git_commit, machine_info
+
+    record = {"runs": results, "commit": git_commit(), "machine": machine_info()}
+    if args.out is not None:
+        from tpacc_gym.files import write_json_atomic
+
+        write_json_atomic(args.out, record, indent=1)
+    if args.plot is not None:
+        plot_soak(results, args.plot)
+    if args.json:
+        print(json.dumps(record))
+    return 0
+
+
 def cmd_train(args) -> int:
     from training.train import run
 
@@ -250,6 +280,21 @@ def build_parser() -> argparse.ArgumentParser:
     add_arguments(p)
     p.set_defaults(func=cmd_evaluate)
 
+    p = sub.add_parser("soak", help="millions of env steps with resets: resident memory "
+                                    "and step rate per window")
+    p.add_argument("--steps", type=int, default=1_000_000, help="env steps per run")
+    p.add_argument("--window", type=int, default=50_000, help="env steps per record")
+    p.add_argument("--vector-envs", type=int, nargs="+", default=[0],
+                   help="0: the single env (gym.make); N: the native vector env with N "
+                        "sub-envs; several values run one after the other (default 0)")
+    p.add_argument("--config", default="{}", help="env config as JSON")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reseed-every", type=int, default=50,
+                   help="single env: a reset with a new seed (fresh road) every N episodes")
+    p.add_argument("--out", type=Path, default=None, help="write the records as JSON")
+    p.add_argument("--plot", type=Path, default=None, help="plot memory and rate (PNG)")
+    p.add_argument("--json", action="store_true", help="print the records as JSON")
+    p.set_defaults(func=cmd_soak)
     p = sub.add_parser("bench", help="benchmarks (print figures; record them in "
                                      "results/benchmarks.md)")
     bsub = p.add_subparsers(dest="target", required=True)

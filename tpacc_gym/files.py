@@ -1,0 +1,87 @@
+"""Files that survive a kill: atomic writes, and reads that name the damaged file.
+
+A writer killed mid-write (SIGKILL, out of memory, power loss) must leave the old content or
+the new one, never a part: every result, cache, config and model file is written to a
+temporary name beside its final one, synced, then moved over it (`os.replace` is atomic on
+POSIX and Windows). A reader of a file that is nevertheless damaged (cut short, empty, garbage)
+gets a ValueError naming the file and what it holds, not a bare JSONDecodeError.
+
+Only the standard library: importable from anywhere without pulling in numpy or torch.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+TMP_SUFFIX = ".tmp"
+
+
+def tmp_name(path: Path) -> Path:
+    """The temporary name `path` is written under before it is moved into place."""
+    path = Path(path)
+    return path.with_name(path.name + TMP_SUFFIX)
+
+
+@contextlib.contextmanager
+def atomic_path(path) -> Iterator[Path]:
+    """A temporary path beside `path` to write to; moved onto `path` when the block ends
+    normally, removed when it raises. For writers that take a file name (SB3's model.save):
+
+        with atomic_path(out / "best_model.zip") as tmp:
+            model.save(tmp)
+
+    The temporary name ends in ".tmp", so SB3 does not append ".zip" to it."""
+    path = Path(path)
+    tmp = tmp_name(path)
+    try:
+        yield tmp
+        if not tmp.exists():
+            raise FileNotFoundError(f"atomic_path: the writer did not create {tmp}")
+        _fsync(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _fsync(path: Path) -> None:
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
+
+
+def write_atomic(path, text: str) -> None:
+    """Write a text file (UTF-8, line ends as given) so that readers see the old or the new
+    content, never a part."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as f:
+        f.write(text)
+
+
+def write_json_atomic(path, obj, **dumps_kwargs) -> None:
+    """`obj` as JSON (json.dumps with `dumps_kwargs`, then a newline), atomically."""
+    write_atomic(path, json.dumps(obj, **dumps_kwargs) + "\n")
+
+
+def read_json(path, what: str, advice: str = ""):
+    """The JSON content of `path`, which holds `what` (e.g. "cached agent results").
+
+    FileNotFoundError naming the path if it is missing; ValueError naming the path and `what`
+    if it is not valid JSON (cut short, empty, garbage bytes), followed by `advice` (e.g.
+    "delete it to evaluate idm again") when given."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path} ({what}) does not exist") from None
+    try:
+        return json.loads(raw)
+    except ValueError as exc:                  # JSONDecodeError and UnicodeDecodeError
+        reason = "the file is empty" if not raw.strip() else str(exc)
+        raise ValueError(damaged(path, what, f"is not valid JSON ({reason})", advice)) from exc
+
+
+def damaged(path, what: str, problem: str, advice: str = "") -> str:
+    """The message for a damaged file: "<path> (<what>) <problem>[; <advice>]"."""
+    return f"{path} ({what}) {problem}" + (f"; {advice}" if advice else "")
