@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from pathlib import Path
 
 from tpacc_gym.core.policy import check_policy
@@ -35,15 +36,16 @@ class SB3Policy:
 def algorithm_of(path: Path) -> str:
     """The SB3 algorithm class name of a model file; ValueError if it is not an SB3 model."""
     if not zipfile.is_zipfile(path):
-        raise ValueError(f"load_policy: {path} is not a stable-baselines3 model (not a zip "
-                         f"archive)")
+        raise ValueError(f"load_policy: {path} is not a stable-baselines3 model (not a whole "
+                         f"zip archive: another kind of file, or one cut short)")
     try:
         with zipfile.ZipFile(path) as z:
             data = json.loads(z.read("data"))
         module = data["policy_class"]["__module__"]
-    except (KeyError, ValueError, TypeError) as exc:
+    except (KeyError, ValueError, TypeError, zipfile.BadZipFile, zlib.error, EOFError,
+            OSError) as exc:                   # BadZipFile, zlib.error: a corrupt entry
         raise ValueError(f"load_policy: {path} is not a stable-baselines3 model (no readable "
-                         f"'data' entry with a policy class)") from exc
+                         f"'data' entry with a policy class: {exc})") from exc
     parts = module.split(".")
     if len(parts) < 2 or parts[0] != "stable_baselines3" or parts[1] not in _ALGORITHMS:
         raise ValueError(f"load_policy: {path}: unknown policy module {module!r}")

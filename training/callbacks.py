@@ -1,17 +1,23 @@
 """stable-baselines3 callbacks of a training run: reward terms, safety and traffic in TensorBoard
-(namespaced tags), the harness's quick metrics with best-model keeping, env throughput."""
+(namespaced tags), the harness's quick metrics with best-model keeping, env throughput, and
+checkpoints that a kill cannot leave half-written."""
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from tpacc_gym.envs import REWARD_TERMS
+from tpacc_gym.files import atomic_path, damaged, read_json, write_json_atomic
+from training.config import checkpoint_path, replay_buffer_path
+
+BEST_FILE = "best.json"
+BEST_MODEL_FILE = "best_model.zip"
+HISTORY_FILE = "eval_history.json"
 
 # Quick string-stability probe of the evaluation callback: few frequencies, short platoon.
 QUICK_OMEGAS = (0.1, 0.2, 0.4)
@@ -38,6 +44,9 @@ class TrafficLogger(BaseCallback):
         self.n = 0
         self.t0 = time.perf_counter()
         self.steps0 = self.num_timesteps
+
+    def _on_training_start(self) -> None:
+        self._reset()                    # a resumed run's throughput counts from its start
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", []):
@@ -78,12 +87,15 @@ class QuickEval(BaseCallback):
     def __init__(self, out: Path, every: int, seeds: int, env_config: dict):
         super().__init__()
         self.out, self.every, self.seeds, self.env_config = Path(out), every, seeds, env_config
-        best = self.out / "best.json"                  # a resumed run keeps its best model
-        self.best = json.loads(best.read_text())["score"] if best.exists() else -np.inf
+        self.best = read_best_score(self.out)          # a resumed run keeps its best model
         self._next = every
-        history = self.out / "eval_history.json"
-        self.history: list[dict] = json.loads(history.read_text()) if history.exists() else []
+        self.history: list[dict] = read_eval_history(self.out)
         self.seconds = 0.0                              # wall time spent evaluating
+
+    def _on_training_start(self) -> None:
+        # a resumed run starts at the checkpoint's step count: the next evaluation is the next
+        # multiple of `every`, not one per step until a counter from 0 catches up
+        self._next = (self.num_timesteps // self.every + 1) * self.every
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
@@ -105,13 +117,77 @@ class QuickEval(BaseCallback):
         for k in ("gain", "return", "min_merge_speed", "interventions", "score"):
             self.logger.record(f"eval/{k}", row[k])
         self.history.append(row)
-        (self.out / "eval_history.json").write_text(json.dumps(self.history, indent=1))
+        write_json_atomic(self.out / HISTORY_FILE, self.history, indent=1)
         if score > self.best:
             self.best = score
-            self.model.save(self.out / "best_model.zip")
-            (self.out / "best.json").write_text(json.dumps(row, indent=1) + "\n")
+            save_model_atomic(self.model, self.out / BEST_MODEL_FILE)   # model first: best.json
+            write_json_atomic(self.out / BEST_FILE, row, indent=1)      # never names a missing one
         self.seconds += time.perf_counter() - t0
         return row
+
+
+def read_best_score(out: Path) -> float:
+    """The score in out/best.json (-inf if there is none yet); ValueError naming the file if it
+    is damaged: a resumed run would otherwise forget or misjudge its best model."""
+    path = Path(out) / BEST_FILE
+    if not path.exists():
+        return -np.inf
+    advice = (f"restore it, or delete it and {BEST_MODEL_FILE} to let the resumed run pick a "
+              f"new best model")
+    best = read_json(path, "record of the best model", advice)
+    if not isinstance(best, dict) or not isinstance(best.get("score"), int | float):
+        raise ValueError(damaged(path, "record of the best model", "holds no numeric 'score'",
+                                 advice))
+    return float(best["score"])
+
+
+def read_eval_history(out: Path) -> list[dict]:
+    """The rows of out/eval_history.json ([] if there is none yet); ValueError naming the file
+    if it is damaged (a resumed run appends to it)."""
+    path = Path(out) / HISTORY_FILE
+    if not path.exists():
+        return []
+    advice = "restore it, or delete it to start a new history"
+    history = read_json(path, "quick-evaluation history", advice)
+    if not isinstance(history, list) or not all(isinstance(r, dict) for r in history):
+        raise ValueError(damaged(path, "quick-evaluation history", "is not a list of rows",
+                                 advice))
+    return history
+
+
+def save_model_atomic(model, path: Path) -> None:
+    """model.save to a temporary name beside `path`, then moved onto it: a kill mid-save
+    leaves the previous file (or none), never a truncated zip under the final name."""
+    with atomic_path(path) as tmp:
+        model.save(tmp)
+
+
+def save_checkpoint(model, folder: Path, replay_buffer: bool) -> Path:
+    """The checkpoint of `model` at its step count in `folder`: model_replay_buffer_<N>_steps.pkl
+    (if `replay_buffer` and the model has one) first, then model_<N>_steps.zip, each written
+    atomically. So a model zip present means a complete checkpoint (what latest_checkpoint
+    relies on). Returns the model zip's path."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = checkpoint_path(folder, model.num_timesteps)
+    if replay_buffer and getattr(model, "replay_buffer", None) is not None:
+        with atomic_path(replay_buffer_path(path)) as tmp:
+            model.save_replay_buffer(tmp)
+    save_model_atomic(model, path)
+    return path
+
+
+class AtomicCheckpoint(CheckpointCallback):
+    """SB3's CheckpointCallback (same file names, same frequency: every `save_freq` calls),
+    written by save_checkpoint: replay buffer, then model, each atomically. SB3's own writes
+    the model first and in place, so a kill during a save leaves a truncated zip under the
+    final name, or a model whose replay buffer is missing. (VecNormalize statistics are not
+    saved: the runs here do not normalize.)"""
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            save_checkpoint(self.model, Path(self.save_path), self.save_replay_buffer)
+        return True
 
 
 class EnvTimer(VecEnvWrapper):

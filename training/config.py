@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import json
+import re
+import zipfile
+import zlib
 from pathlib import Path
 
 import yaml
@@ -18,6 +22,8 @@ from tpacc_gym.core.params import check_number
 
 ENV_ID = "TPACC-OnRamp-v0"
 ALGORITHMS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
+OFF_POLICY = ("sac", "td3")                   # checkpoints include the replay buffer
+CHECKPOINT_NAME = re.compile(r"model_(\d+)_steps\.zip")
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
 ZOO_KEYS = {"n_envs", "n_timesteps", "policy", "policy_kwargs", "env_kwargs", "normalize"}
 
@@ -69,13 +75,10 @@ def load_hyperparams(path: Path, algo: str) -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"hyperparameter file {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"hyperparameter file {path} is not valid YAML: {exc}") from exc
+    data = _read_yaml(path)
     if not isinstance(data, dict) or not isinstance(data.get(ENV_ID), dict):
         raise ValueError(f"hyperparameter file {path} must map {ENV_ID!r} to its "
-                         f"hyperparameters (rl-zoo3 format)")
+                         f"hyperparameters (rl-zoo3 format); {_what_it_holds(data)}")
     hp = dict(data[ENV_ID])
     allowed = set(inspect.signature(algorithm_class(algo).__init__).parameters) - {
         "self", "env", "policy", "seed", "device", "tensorboard_log", "verbose"}
@@ -100,6 +103,38 @@ def load_hyperparams(path: Path, algo: str) -> dict:
     return hp
 
 
+def _read_yaml(path: Path):
+    """The YAML content of a hyperparameter file. A file cut short in the middle of a line
+    (a copy or write that was killed) is refused: it could still parse, with a number cut to
+    its first digits or keys missing. (A file cut exactly at a line end cannot be told from a
+    shorter file.)"""
+    raw = path.read_bytes()
+    if not raw.strip():
+        raise ValueError(f"hyperparameter file {path} is empty")
+    if not raw.endswith(b"\n"):
+        last = raw.rsplit(b"\n", 1)[-1][-40:].decode(errors="replace")
+        raise ValueError(f"hyperparameter file {path} does not end with a newline: it looks "
+                         f"cut short (last line {last!r}); restore it, or end it with a "
+                         f"newline if it is complete")
+    try:
+        return yaml.safe_load(raw.decode())
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"hyperparameter file {path} is not text (UTF-8): {exc}") from exc
+    except (yaml.YAMLError, ValueError) as exc:     # ValueError: e.g. "!!float 3e" cut short
+        raise ValueError(f"hyperparameter file {path} is not valid YAML: {exc}") from exc
+
+
+def _what_it_holds(data) -> str:
+    """What a hyperparameter file that is not in rl-zoo3 format holds instead."""
+    if data is None:
+        return "it holds nothing but comments"
+    if not isinstance(data, dict):
+        return f"its top level is a {type(data).__name__}"
+    if ENV_ID in data:
+        return f"{ENV_ID!r} holds {data[ENV_ID]!r}"
+    return f"its keys are {sorted(map(str, data))}"
+
+
 def _policy_kwargs(text: str, path: Path) -> dict:
     """rl-zoo3's "dict(...)" string, evaluated with only dict and torch.nn in scope."""
     import torch.nn as nn
@@ -114,11 +149,61 @@ def _policy_kwargs(text: str, path: Path) -> dict:
     return value
 
 
-def latest_checkpoint(out: Path) -> Path:
-    """The newest checkpoint (most steps) of a run folder; FileNotFoundError if none."""
-    ckpts = sorted(Path(out).glob("checkpoints/model_*_steps.zip"),
-                   key=lambda p: int(p.stem.split("_")[-2]))
-    if not ckpts:
-        raise FileNotFoundError(f"resume: no checkpoint in {Path(out) / 'checkpoints'} "
+def checkpoint_path(folder: Path, steps: int) -> Path:
+    """The model file of the checkpoint after `steps` env steps (SB3 CheckpointCallback's
+    name with prefix "model")."""
+    return Path(folder) / f"model_{steps}_steps.zip"
+
+
+def replay_buffer_path(checkpoint: Path) -> Path:
+    """The replay buffer file that belongs to a checkpoint's model file (SAC, TD3)."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(checkpoint.name.replace("model_", "model_replay_buffer_", 1)
+                                ).with_suffix(".pkl")
+
+
+def checkpoint_problem(path: Path, off_policy: bool) -> str | None:
+    """What is wrong with a checkpoint's files (None if nothing): the model zip must be a
+    whole zip archive whose entries all pass their CRC check, with SB3's "data" entry in JSON;
+    an off-policy checkpoint also needs its replay buffer."""
+    if not zipfile.is_zipfile(path):
+        return "not a whole zip archive: cut short or overwritten"
+    try:
+        with zipfile.ZipFile(path) as z:
+            if "data" not in z.namelist():
+                return "no 'data' entry: cut short, or not a stable-baselines3 model"
+            bad = z.testzip()
+            if bad is None:
+                json.loads(z.read("data"))
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as exc:
+        return f"unreadable zip archive ({exc})"
+    except ValueError as exc:
+        return f"its 'data' entry is not JSON ({exc})"
+    if bad is not None:
+        return f"entry {bad!r} is corrupt (CRC mismatch)"
+    if off_policy and not replay_buffer_path(path).is_file():
+        return f"its replay buffer {replay_buffer_path(path).name} is missing"
+    return None
+
+
+def latest_checkpoint(out: Path, off_policy: bool = False) -> Path:
+    """The newest checkpoint (most steps) of a run folder. FileNotFoundError if there is none;
+    ValueError naming the file if the newest one is damaged (a run killed while saving it with
+    an SB3 that does not write atomically, or a disk problem): resuming from it would fail
+    deep inside SB3 or silently lose the replay buffer. Leftover *.tmp files of a killed save
+    are ignored."""
+    folder = Path(out) / "checkpoints"
+    found = sorted((int(m.group(1)), p) for p in folder.glob("model_*_steps.zip")
+                   if (m := CHECKPOINT_NAME.fullmatch(p.name)))
+    if not found:
+        raise FileNotFoundError(f"resume: no checkpoint in {folder} "
                                 f"(expected model_<steps>_steps.zip)")
-    return ckpts[-1]
+    newest = found[-1][1]
+    problem = checkpoint_problem(newest, off_policy)
+    if problem is None:
+        return newest
+    if len(found) > 1:
+        raise ValueError(f"resume: checkpoint {newest} is damaged ({problem}); delete it to "
+                         f"resume from the previous checkpoint, {found[-2][1].name}")
+    raise ValueError(f"resume: checkpoint {newest} is damaged ({problem}) and there is no "
+                     f"earlier one; delete it and start the run again in another --out")

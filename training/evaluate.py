@@ -9,6 +9,8 @@ share and flow (resumable sweeps under out/sweeps/<agent>, local processes or Ra
 and travel time, and TPACC-OnRamp-v0 episodes. Each agent's results are written to
 out/agents/<agent>.json as soon as it is done (reused when the settings match: a rerun only does
 what is missing); then leaderboard.md / .csv, pb_bars.png, gain_vs_frequency.png, meta.json.
+Files are written atomically; a damaged cache (cut short, not JSON, a part missing) is an error
+naming the file, never reused nor silently replaced.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pathlib import Path
 if __package__ in (None, ""):                     # run as a script: make `training` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tpacc_gym.files import damaged, read_json, write_atomic, write_json_atomic  # noqa: E402
 from tpacc_gym.progress import progress_bar  # noqa: E402
 from training.eval_runs import (  # noqa: E402
     Settings,
@@ -36,6 +39,10 @@ from training.eval_runs import (  # noqa: E402
 from training.leaderboard import plot_all, write_tables  # noqa: E402
 
 PARTS = ("string_stability", "bottleneck", "breakdown", "env")
+AGENT_KEYS = ("agent", "spec", "settings", "runtime_s", *PARTS)   # what the leaderboard reads
+HIGHWAY_KEYS = ("episodes", "min_merge_speed_mps", "min_merge_speed_lowest_mps",
+                "largest_decel_mps2", "follower_drop_mps", "headway_mean_s", "headway_p10_s",
+                "headway_p90_s", "safety_caps_per_episode", "ego_collisions", "other_collisions")
 
 
 def evaluate_agent(spec: str, settings: Settings, out: Path, progress=None) -> dict:
@@ -44,13 +51,10 @@ def evaluate_agent(spec: str, settings: Settings, out: Path, progress=None) -> d
     path = out / "agents" / f"{agent.slug}.json"
     key = _settings_key(settings)
     if path.exists():
-        try:
-            cached = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"evaluate: {path} is not valid JSON ({exc}); delete it to "
-                             f"evaluate {spec} again") from exc
-        if cached.get("settings") == key:
-            return cached
+        advice = f"delete it to evaluate {spec} again"
+        cached = read_cached(path, "cached agent results", ("settings",), advice)
+        if cached["settings"] == key:          # other settings: measured again, replaced
+            return require_keys(cached, path, "cached agent results", AGENT_KEYS, advice)
     t0 = time.perf_counter()
     bar = progress_bar(len(PARTS), progress, agent.name, "part")
     res: dict = {"agent": agent.name, "spec": spec, "settings": key, "runtime_s": {}}
@@ -68,10 +72,26 @@ def evaluate_agent(spec: str, settings: Settings, out: Path, progress=None) -> d
         bar.close()
     res["runtime_s"]["total"] = round(time.perf_counter() - t0, 1)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(res, indent=1, default=_jsonable) + "\n")
-    tmp.replace(path)                                  # never a half-written result
-    return json.loads(path.read_text())
+    write_json_atomic(path, res, indent=1, default=_jsonable)   # never a half-written result
+    return read_json(path, "agent results")
+
+
+def read_cached(path: Path, what: str, keys, advice: str) -> dict:
+    """A cached JSON object that must hold `keys`; ValueError naming the file, what it is and
+    what is wrong otherwise (a damaged cache is never reused nor silently replaced)."""
+    cached = read_json(path, what, advice)
+    if not isinstance(cached, dict):
+        raise ValueError(damaged(path, what, f"holds a JSON {type(cached).__name__}, not an "
+                                 f"object", advice))
+    return require_keys(cached, path, what, keys, advice)
+
+
+def require_keys(cached: dict, path: Path, what: str, keys, advice: str) -> dict:
+    """`cached` if it holds all `keys`; ValueError naming the file and the missing ones."""
+    missing = [k for k in keys if k not in cached]
+    if missing:
+        raise ValueError(damaged(path, what, f"misses {', '.join(map(repr, missing))}", advice))
+    return cached
 
 
 def _jsonable(x):
@@ -123,14 +143,19 @@ def evaluate_highway(specs: list[str], seeds: int, out, progress=None) -> str:
         if agent.policy is None:
             continue
         path = out / "highway" / f"{agent.slug}.json"
-        if path.exists() and json.loads(path.read_text()).get("episodes") == seeds:
-            res = json.loads(path.read_text())
-        else:
+        advice = f"delete it to run {agent.name} in the highway world again"
+        res = (read_cached(path, "cached highway results", ("episodes",), advice)
+               if path.exists() else None)
+        if res is not None and res["episodes"] == seeds:
+            require_keys(res, path, "cached highway results", HIGHWAY_KEYS, advice)
+        else:                                    # none yet, or another number of episodes
             res = run_highway(agent, seeds)
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(res, indent=1) + "\n")
+            write_json_atomic(path, res, indent=1)
         kk_path = out / "agents" / f"{agent.slug}.json"
-        kk = json.loads(kk_path.read_text()) if kk_path.exists() else None
+        kk = (read_cached(kk_path, "agent results", AGENT_KEYS,
+                          "delete it, or run evaluate --world kk again, for the KK columns")
+              if kk_path.exists() else None)
         rows.append((agent, res, kk))
     lines = ["## The same agents in highway-env's merge world (TPACC-HighwayMerge-v0)", "",
              f"{seeds} episodes per agent (seeds 0 .. {seeds - 1}); highway-env IDM/MOBIL "
@@ -156,7 +181,7 @@ def evaluate_highway(specs: list[str], seeds: int, out, progress=None) -> str:
             str(r["other_collisions"]), kk_gain, kk_min, kk_pb]) + " |")
     text = "\n".join(lines) + "\n"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "highway.md").write_text(text)
+    write_atomic(out / "highway.md", text)
     return text
 
 
@@ -216,7 +241,7 @@ def run(args) -> int:
             "runtime_s": round(time.perf_counter() - t0, 1),
             "runtime_per_agent_s": {r["spec"]: r["runtime_s"] for r in results},
             "commit": git_commit(), "machine": machine_info()}
-    (Path(args.out) / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    write_json_atomic(Path(args.out) / "meta.json", meta, indent=2)
     print((Path(args.out) / "leaderboard.md").read_text())
     return 0
 

@@ -4,8 +4,11 @@ brackets), leaderboard.csv, pb_bars.png (P(B) with Wilson intervals) and gain_vs
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
+
+from tpacc_gym.files import write_atomic
 
 
 def _f(x, digits=2) -> str:
@@ -54,10 +57,11 @@ def flat_row(res: dict, shares, q_sums) -> dict:
 def write_tables(results: list[dict], out: Path, shares, q_sums, header: str) -> str:
     """Write leaderboard.md and leaderboard.csv; returns the markdown."""
     rows = [flat_row(r, shares, q_sums) for r in results]
-    with open(out / "leaderboard.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    write_atomic(out / "leaderboard.csv", buf.getvalue())
     pb_cols = [(s, q) for s in shares for q in q_sums]
     lines = [header, "", "### Traffic: string stability, bottleneck, breakdown", "",
              "| agent | gain (stable?) | safe-speed caps (platoon) | pulse head/tail | "
@@ -93,7 +97,7 @@ def write_tables(results: list[dict], out: Path, shares, q_sums, header: str) ->
             f"{env['min_merge_speed_mps']:.2f} ({env['min_merge_speed_lowest_mps']:.2f})",
             f"{env['interventions_mean']:.2f}"]) + " |")
     text = "\n".join(lines) + "\n"
-    (out / "leaderboard.md").write_text(text)
+    write_atomic(out / "leaderboard.md", text)
     return text
 
 

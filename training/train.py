@@ -9,7 +9,10 @@ seed), tb/ (TensorBoard: SB3's train/ and rollout/ tags plus reward_terms/, safe
 eval/, time/), checkpoints/ (every --checkpoint-every steps, with the replay buffer for SAC/TD3),
 best_model.zip (by the quick evaluation), final_model.zip and train.json (steps, wall time,
 env throughput). --resume continues from the newest checkpoint (step counter, optimizer state,
-replay buffer). Ctrl-C saves interrupted_model.zip and a checkpoint before exiting.
+replay buffer). Ctrl-C saves interrupted_model.zip and a checkpoint before exiting. Every file
+is written under a temporary name and then moved into place, so a run killed at any moment
+leaves complete files (checkpoints: replay buffer first, model zip last); a damaged newest
+checkpoint or run record is reported by --resume, naming the file.
 """
 
 from __future__ import annotations
@@ -23,12 +26,15 @@ from pathlib import Path
 if __package__ in (None, ""):                     # run as a script: make `training` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tpacc_gym.files import read_json, write_json_atomic  # noqa: E402
 from training.config import (  # noqa: E402
     ALGORITHMS,
+    OFF_POLICY,
     TrainConfig,
     algorithm_class,
     latest_checkpoint,
     load_hyperparams,
+    replay_buffer_path,
 )
 
 
@@ -48,10 +54,16 @@ def prepare(cfg: TrainConfig) -> dict:
     total = cfg.total_timesteps or hp.pop("n_timesteps", 100_000)
     hp.pop("n_timesteps", None)
     policy = hp.pop("policy", "MlpPolicy")
-    checkpoint = latest_checkpoint(cfg.out) if cfg.resume else None
+    checkpoint = (latest_checkpoint(cfg.out, off_policy=cfg.algo in OFF_POLICY)
+                  if cfg.resume else None)
     if not cfg.resume and (cfg.out / "config.json").exists():
         raise FileExistsError(f"{cfg.out} already holds a run; pass --resume to continue it "
                               f"or choose another --out")
+    if cfg.resume:
+        from training.callbacks import read_best_score, read_eval_history
+
+        read_best_score(cfg.out)                    # damaged run records fail here, not
+        read_eval_history(cfg.out)                  # after the env and model are built
     return {"algo": cfg.algo, "policy": policy, "hyperparams": hp, "env_config": env_config,
             "n_envs": int(n_envs), "total_timesteps": int(total), "seed": cfg.seed,
             "checkpoint": None if checkpoint is None else str(checkpoint)}
@@ -64,23 +76,30 @@ def _model(cfg: TrainConfig, plan: dict, env):
         return cls(plan["policy"], env, seed=cfg.seed, device="cpu", tensorboard_log=tb,
                    verbose=0, **plan["hyperparams"])
     model = cls.load(plan["checkpoint"], env=env, device="cpu", tensorboard_log=tb)
-    buffer = Path(plan["checkpoint"].replace("model_", "model_replay_buffer_")).with_suffix(
-        ".pkl")
-    if buffer.exists() and hasattr(model, "load_replay_buffer"):
-        model.load_replay_buffer(buffer)
+    if cfg.algo in OFF_POLICY:                  # latest_checkpoint checked that it exists
+        model.load_replay_buffer(replay_buffer_path(Path(plan["checkpoint"])))
     return model
 
 
 def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     """Run (or resume) one training; returns train.json's content."""
     import torch
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.vec_env import VecMonitor
 
     from tpacc_gym.bench import git_commit, machine_info
     from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
     from tpacc_gym.progress import wanted
-    from training.callbacks import EnvTimer, QuickEval, TrafficLogger
+    from training.callbacks import (
+        BEST_FILE,
+        BEST_MODEL_FILE,
+        AtomicCheckpoint,
+        EnvTimer,
+        QuickEval,
+        TrafficLogger,
+        save_checkpoint,
+        save_model_atomic,
+    )
 
     plan = prepare(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
@@ -89,15 +108,15 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
               "out": str(cfg.out), "checkpoint_every": cfg.checkpoint_every,
               "eval_every": cfg.eval_every, "eval_seeds": cfg.eval_seeds}
     name = "config.json" if plan["checkpoint"] is None else "config_resume.json"
-    (cfg.out / name).write_text(json.dumps(record, indent=1, default=str) + "\n")
+    write_json_atomic(cfg.out / name, record, indent=1, default=str)
     timer = EnvTimer(TPACCOnRampSB3VecEnv(num_envs=plan["n_envs"], config=plan["env_config"],
                                           seed=cfg.seed))
     env = VecMonitor(timer)
     model = _model(cfg, plan, env)
-    off_policy = cfg.algo in ("sac", "td3")
-    checkpoints = CheckpointCallback(max(1, cfg.checkpoint_every // plan["n_envs"]),
-                                     str(cfg.out / "checkpoints"), name_prefix="model",
-                                     save_replay_buffer=off_policy)
+    off_policy = cfg.algo in OFF_POLICY
+    checkpoints = AtomicCheckpoint(max(1, cfg.checkpoint_every // plan["n_envs"]),
+                                   str(cfg.out / "checkpoints"), name_prefix="model",
+                                   save_replay_buffer=off_policy)
     quick = QuickEval(cfg.out, cfg.eval_every, cfg.eval_seeds, plan["env_config"])
     callbacks = CallbackList([checkpoints, TrafficLogger(), quick])
     remaining = max(0, plan["total_timesteps"] - model.num_timesteps)
@@ -108,17 +127,14 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
                     reset_num_timesteps=plan["checkpoint"] is None, tb_log_name=cfg.algo)
     except KeyboardInterrupt:
         interrupted = True
-        model.save(cfg.out / "interrupted_model.zip")
-        model.save(cfg.out / "checkpoints" / f"model_{model.num_timesteps}_steps.zip")
-        if off_policy:
-            model.save_replay_buffer(cfg.out / "checkpoints" /
-                                     f"model_replay_buffer_{model.num_timesteps}_steps.pkl")
+        save_model_atomic(model, cfg.out / "interrupted_model.zip")
+        save_checkpoint(model, cfg.out / "checkpoints", replay_buffer=off_policy)
         print(f"train: interrupted at {model.num_timesteps} steps; saved "
               f"{cfg.out / 'interrupted_model.zip'} (resume with --resume)", file=sys.stderr)
     wall = time.perf_counter() - t0
     if not interrupted:
-        model.save(cfg.out / "final_model.zip")
-        if not (cfg.out / "best_model.zip").exists():
+        save_model_atomic(model, cfg.out / "final_model.zip")
+        if not (cfg.out / BEST_MODEL_FILE).exists():
             quick.evaluate()
     result = {"algo": cfg.algo, "timesteps": int(model.num_timesteps), "interrupted": interrupted,
               "wall_s": round(wall, 1),
@@ -126,9 +142,9 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
               "env_s": round(timer.seconds, 1),
               "env_share": round(timer.seconds / max(wall, 1e-9), 3),
               "quick_eval_s": round(quick.seconds, 1),
-              "best": json.loads((cfg.out / "best.json").read_text())
-              if (cfg.out / "best.json").exists() else None}
-    (cfg.out / "train.json").write_text(json.dumps(result, indent=1) + "\n")
+              "best": read_json(cfg.out / BEST_FILE, "record of the best model")
+              if (cfg.out / BEST_FILE).exists() else None}
+    write_json_atomic(cfg.out / "train.json", result, indent=1)
     env.close()
     return result
 

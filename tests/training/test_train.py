@@ -101,15 +101,16 @@ def test_ctrl_c_saves_the_model_and_a_checkpoint_to_resume_from(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
            str(out), "--steps", "10000000", "--hyperparams", str(hp), "--eval-every",
-           "100000000"]
+           "100000000", "--checkpoint-every", "128"]
     # a shell without job control starts background jobs with SIGINT ignored, and the child
     # would inherit that: give it the default disposition so Python installs its handler
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
-    while not list(out.glob("tb/*/events*")) and time.time() < deadline:
-        time.sleep(0.5)
-    time.sleep(3)
+    # interrupt once steps are being taken (a first checkpoint exists), not during numba's
+    # first compilation, which can take longer than any fixed wait on a busy machine
+    while not list(out.glob("checkpoints/model_*_steps.zip")) and time.time() < deadline:
+        time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     try:
         _, err = proc.communicate(timeout=300)
@@ -124,3 +125,82 @@ def test_ctrl_c_saves_the_model_and_a_checkpoint_to_resume_from(tmp_path):
                              capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     assert json.loads((out / "train.json").read_text())["timesteps"] >= done + 128
+
+
+def adam_steps(model) -> int:
+    """Gradient steps the policy's Adam optimizer has taken (its per-parameter step count)."""
+    return int(model.policy.optimizer.state_dict()["state"][0]["step"])
+
+
+def test_a_killed_run_resumes_its_step_counter_and_optimizer_state(tmp_path):
+    """SIGKILL (no chance to save anything) after a checkpoint, then --resume to the same total.
+    PPO here: rollouts of n_steps · n_envs = 128 env steps, each trained with 128 / batch 64 ·
+    1 epoch = 2 Adam steps. SB3 writes a checkpoint during the rollout's last env step, before
+    that rollout is trained on, so the checkpoint after N steps holds 2 (N/128 − 1) Adam steps,
+    and the resumed run adds 2 per rollout from N to the total."""
+    import signal
+    import time
+
+    from stable_baselines3 import PPO
+
+    from training.config import latest_checkpoint
+
+    hp = small_file(tmp_path, "ppo")
+    out, total, rollout = tmp_path / "run", 1536, 128
+    cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
+           str(out), "--steps", str(total), "--hyperparams", str(hp), "--checkpoint-every",
+           str(rollout), "--eval-every", "100000000", "--eval-seeds", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    try:
+        while not (out / "checkpoints" / "model_256_steps.zip").exists():
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.time() < deadline, "no checkpoint within 120 s"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(timeout=60) == -signal.SIGKILL
+    finally:
+        proc.kill()
+        proc.stderr.close()
+    assert not (out / "train.json").exists() and not (out / "final_model.zip").exists()
+    checkpoint = latest_checkpoint(out)                 # a save cut by the kill is a *.tmp
+    done = int(checkpoint.name.split("_")[1])
+    assert 256 <= done < total
+    saved = adam_steps(PPO.load(checkpoint, device="cpu"))
+    assert saved == 2 * (done // rollout - 1) > 0
+
+    result = train(TrainConfig(algo="ppo", out=out, total_timesteps=total,
+                               hyperparams_file=hp, checkpoint_every=rollout,
+                               eval_every=10**8, eval_seeds=1, resume=True), progress=False)
+    resumed = json.loads((out / "config_resume.json").read_text())
+    assert resumed["checkpoint"] == str(checkpoint)
+    assert result["timesteps"] == total == json.loads((out / "train.json").read_text())[
+        "timesteps"]                                    # not total + done: the counter went on
+    final = PPO.load(out / "final_model.zip", device="cpu")
+    assert final.num_timesteps == total
+    # the optimizer went on from the checkpoint's state; a fresh one would hold only the
+    # resumed rollouts' steps, 2 (total − done) / 128
+    assert adam_steps(final) == saved + 2 * (total - done) // rollout
+    # = an uninterrupted run's 2 · total / 128, less the one rollout collected but not yet
+    # trained on when the checkpoint was written
+    assert adam_steps(final) == 2 * total // rollout - 2
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_quick_eval_of_a_resumed_run_waits_for_the_next_multiple_of_every(tmp_path):
+    """Resumed at 1000 steps with every = 100: evaluations at 1100 and 1200, not one per step
+    until a counter that started at 0 catches up."""
+    from types import SimpleNamespace
+
+    from training.callbacks import QuickEval
+
+    quick = QuickEval(tmp_path, every=100, seeds=1, env_config={})
+    at = []
+    quick.evaluate = lambda: at.append(quick.num_timesteps)
+    model = SimpleNamespace(num_timesteps=1000, get_env=lambda: None, logger=None)
+    quick.init_callback(model)
+    quick.on_training_start({}, {})
+    for _ in range(100):
+        model.num_timesteps += 2
+        quick.on_step()
+    assert at == [1100, 1200]

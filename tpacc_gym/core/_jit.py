@@ -3,7 +3,9 @@
 numba's on-disk cache checks only the source file of the cached function itself, so editing a rule
 in kk.py would leave a stale compiled `step.advance` in use. Unless NUMBA_CACHE_DIR is set, the
 cache therefore lives in a folder named by a digest of all core sources: any edit starts afresh.
-Kernels run unchanged under NUMBA_DISABLE_JIT=1.
+TPACC_GYM_NUMBA_CACHE=0 switches the cache off. Results are the same with a cold cache, a warm
+one, none, and under NUMBA_DISABLE_JIT=1, where the kernels run unchanged as Python
+(tests/reliability/test_determinism.py).
 """
 
 from __future__ import annotations
@@ -29,10 +31,17 @@ def _cache_dir() -> str:
     return os.path.join(base, "tpacc-gym", "numba-" + core_source_digest())
 
 
+def cache_enabled() -> bool:
+    """False when TPACC_GYM_NUMBA_CACHE is "0" (or "false", "no", "off"): then every process
+    compiles the kernels afresh and writes nothing (read-only homes, untrusted caches)."""
+    return os.environ.get("TPACC_GYM_NUMBA_CACHE", "1").strip().lower() not in (
+        "0", "false", "no", "off")
+
+
 if not os.environ.get("NUMBA_CACHE_DIR"):
     config.CACHE_DIR = _cache_dir()
 
-kernel = njit(cache=True)
+kernel = njit(cache=cache_enabled())
 
 
 def compiled_entry(dispatcher, args: tuple):

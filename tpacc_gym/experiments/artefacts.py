@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 from tpacc_gym.bench import git_commit, machine_info
+from tpacc_gym.files import write_json_atomic
 
 
 def result_parser(doc: str, here: Path, **options) -> argparse.ArgumentParser:
@@ -34,7 +34,7 @@ def write_meta(parser: argparse.ArgumentParser, args: argparse.Namespace, script
     meta = {"command": f"python {script}{flags}",
             "runtime_s": round(time.perf_counter() - t0, 1), **extra,
             "commit": git_commit(), "machine": machine_info()}
-    (args.out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    write_json_atomic(args.out / "meta.json", meta, indent=2)
 
 
 def run_script(parser: argparse.ArgumentParser, argv, script: str, make, report) -> int:

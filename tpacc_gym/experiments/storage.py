@@ -16,6 +16,7 @@ from pathlib import Path
 
 from tpacc_gym.experiments.spec import SweepSpec, spec_from_json
 from tpacc_gym.experiments.tasks import ROW_FIELDS
+from tpacc_gym.files import write_atomic  # also used as storage.write_atomic
 
 SPEC_FILE = "spec.json"
 JOURNAL_FILE = "journal.csv"
@@ -39,16 +40,6 @@ def prepare(out: Path, spec: SweepSpec) -> None:
                              f"same arguments or use another output folder")
         return
     write_atomic(path, text + "\n")
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write a file so that readers see the old or the new content, never a part."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _parse(row: dict) -> dict:
