@@ -68,7 +68,10 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
         f"{t.get('expected_errors', 0)} documented ValueErrors, {report['wall_s']} s")
     path = config.getoption("--fuzz-report")
     if path is not None:
+        from tpacc_gym.bench import git_commit, machine_info
+
         report["exit_status"] = int(exitstatus)
+        report["commit"], report["machine"] = git_commit(), machine_info()
         report["examples_per_target"] = config.getoption("--fuzz-examples")
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(report, indent=1) + "\n")

@@ -26,11 +26,9 @@ from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 ATTACKS = ("throttle", "brake", "alternate", "random", "nan")
 
 
-def edge(low: float, high: float, **kw) -> st.SearchStrategy[float]:
+def edge(low: float, high: float) -> st.SearchStrategy[float]:
     """Values at the ends of [low, high] as often as inside it."""
-    inside = st.floats(low, high, allow_nan=False, **kw)
-    ends = [v for v in (low, high) if not kw.get("exclude_min") or v != low]
-    return st.one_of(st.sampled_from(ends), inside)
+    return st.one_of(st.sampled_from([low, high]), st.floats(low, high, allow_nan=False))
 
 
 unit = edge(0.0, 1.0)
@@ -168,7 +166,7 @@ def env_configs(draw) -> dict:
         "follower": draw(st.booleans()), "frames": draw(st.integers(1, 4)),
         "action": draw(st.sampled_from(["continuous", "discrete"])),
         "reward_weights": {"safety": draw(edge(-1e6, 1e6)), "comfort": draw(gain)},
-        "headway_max": draw(edge(0.0, 100.0, exclude_min=True)),
+        "headway_max": draw(edge(0.1, 100.0)),
         "disturbance_followers": draw(st.integers(0, 8)),
         "warmup": draw(st.sampled_from([None, 0.0, 60.0])),
     }

@@ -108,7 +108,7 @@ def validate(config: dict) -> None:
         check_number("config", f"discrete_actions[{i}]", a, -config["b_max"], config["a_max"])
     for term, w in config["reward_weights"].items():
         check_number("config", f"reward_weights['{term}']", w, -1e6, 1e6)
-    check_number("config", "headway_max", config["headway_max"], 0.0, 100.0, low_open=True)
+    check_number("config", "headway_max", config["headway_max"], 0.1, 100.0)
     check_number("config", "disturbance_followers", config["disturbance_followers"], 0,
                  MAX_FOLLOWERS, integer=True)
     lane_flow = "q_in" if config["ego_lane"] == "main" else "q_on"
