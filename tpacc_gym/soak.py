@@ -93,7 +93,8 @@ def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
     """Run `steps` env steps in windows of `window`; returns the windows and a summary.
 
     vector_envs: 0 for the single env (gym.make), else that many sub-envs of the native vector
-    env (steps count env steps: num_envs per call). reseed_every: single env only, every that
+    env (steps count env steps: num_envs per call; steps and window are rounded down to whole
+    calls). reseed_every: single env only, every that
     many episodes reset with a new seed (0: never).
     """
     from tpacc_gym.core.params import check_number
@@ -108,7 +109,8 @@ def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
         run, per_call, env = _vector(config, seed, vector_envs)
     else:
         run, per_call, env = _single(config, seed, reseed_every)
-    window = max(per_call, window - window % per_call)
+    window = max(per_call, window - window % per_call)      # whole vector steps
+    steps -= steps % per_call
     bar = progress_bar(steps, progress, "soak", "step", unit_scale=True)
     windows, done = [], 0
     try:
@@ -136,8 +138,12 @@ def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
 def summarise(windows: list[Window]) -> dict:
     """RSS and live objects at the end of the first and last windows, and the median rate of
     the first and last quarter of the windows (the first window, with compilation and the
-    first warm-up, is left out of the rates when there are more than two)."""
-    rates = [w.steps_per_s for w in (windows[1:] if len(windows) > 2 else windows)]
+    first warm-up, and a last window shorter than the others are left out of the rates when
+    there are more than two)."""
+    sizes = np.diff([0] + [w.steps for w in windows])
+    full = [w for w, n in zip(windows, sizes, strict=True)
+            if len(windows) <= 2 or n >= windows[0].steps]
+    rates = [w.steps_per_s for w in (full[1:] if len(full) > 2 else full)]
     q = max(1, len(rates) // 4)
     first, last = windows[0], windows[-1]
     return {
