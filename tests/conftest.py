@@ -1,16 +1,17 @@
 """Options of the test run: the long fuzzing mode (tests/reliability/test_fuzz.py).
 
-    python -m pytest tests/reliability/test_fuzz.py --fuzz-examples 400 \
+    python -m pytest tests/reliability/test_fuzz.py --fuzz-examples 1000 \
         --fuzz-report results/reliability/fuzz.json
 
-The default run tries a few examples per fuzz target; `--fuzz-examples` sets hypothesis's
-max_examples of every target and `--fuzz-report` writes the tally (cases, vehicle-steps,
-violations, expected and unexpected exceptions) as JSON. The tally is printed in either case.
+The default run tries a few examples per fuzz target, with hypothesis derandomized so that
+every run tries the same ones; `--fuzz-examples` sets max_examples of every target (random
+draws) and `--fuzz-report` writes the tally (per target: outcome, cases, steps, vehicle-steps,
+documented ValueErrors raised and refused as expected) as JSON, rewritten after each target so
+that a run stopped early keeps what it did. The tally is printed in either case.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -24,18 +25,20 @@ def pytest_addoption(parser):
     group = parser.getgroup("fuzz", "fuzzing (tests/reliability/test_fuzz.py)")
     group.addoption("--fuzz-examples", type=int, default=DEFAULT_FUZZ_EXAMPLES,
                     help=f"hypothesis examples per fuzz target (default "
-                         f"{DEFAULT_FUZZ_EXAMPLES}; the long mode uses hundreds)")
+                         f"{DEFAULT_FUZZ_EXAMPLES}, derandomized; the long mode uses hundreds)")
     group.addoption("--fuzz-report", type=Path, default=None,
                     help="write the fuzzing tally to this JSON file")
 
 
 class FuzzTally:
     """Counts per fuzz target: cases (hypothesis examples), steps, vehicle-steps, documented
-    ValueErrors raised as expected, and wall time."""
+    ValueErrors raised as expected; the outcome of each target's test; wall time."""
 
     def __init__(self):
         self.targets: dict[str, dict] = defaultdict(lambda: defaultdict(int))
+        self.outcomes: dict[str, str] = {}
         self.t0 = time.perf_counter()
+        self.commit = self.machine = None
 
     def add(self, target: str, **counts: int) -> None:
         for k, n in counts.items():
@@ -47,7 +50,9 @@ class FuzzTally:
             for k, n in counts.items():
                 total[k] += n
         return {"targets": {t: dict(c) for t, c in sorted(self.targets.items())},
-                "total": dict(total), "wall_s": round(time.perf_counter() - self.t0, 1)}
+                "outcomes": dict(self.outcomes), "total": dict(total),
+                "wall_s": round(time.perf_counter() - self.t0, 1),
+                "commit": self.commit, "machine": self.machine}
 
 
 _TALLY = FuzzTally()
@@ -58,20 +63,56 @@ def fuzz_tally() -> FuzzTally:
     return _TALLY
 
 
+@pytest.fixture(scope="session")
+def fuzz_settings(request):
+    """hypothesis settings of the fuzz targets: the default run tries the same few cases every
+    time (derandomized), the long mode (--fuzz-examples N) draws at random."""
+    from hypothesis import HealthCheck, settings
+
+    examples = request.config.getoption("--fuzz-examples")
+    return settings(max_examples=examples, deadline=None, database=None,
+                    derandomize=examples == DEFAULT_FUZZ_EXAMPLES,
+                    suppress_health_check=list(HealthCheck))
+
+
+def pytest_configure(config):
+    if config.getoption("--fuzz-report") is not None:
+        from tpacc_gym.bench import git_commit, machine_info
+
+        _TALLY.commit, _TALLY.machine = git_commit(), machine_info()   # the code that runs
+
+
+def _write_report(config) -> None:
+    path = config.getoption("--fuzz-report")
+    if path is None or not _TALLY.targets:
+        return
+    from tpacc_gym.files import write_json_atomic
+
+    report = _TALLY.as_dict()
+    report["examples_per_target"] = config.getoption("--fuzz-examples")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(path, report, indent=1)
+
+
+def pytest_runtest_logreport(report):
+    if report.when == "call" and "test_fuzz" in report.nodeid:
+        _TALLY.outcomes[report.nodeid.rsplit("::", 1)[-1]] = report.outcome
+        _write_report(_CONFIG[0])
+
+
+_CONFIG: list = []
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionstart(session):
+    _CONFIG[:] = [session.config]
+
+
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
     if not _TALLY.targets:
         return
-    report = _TALLY.as_dict()
-    t = report["total"]
+    t = _TALLY.as_dict()["total"]
     terminalreporter.write_line(
         f"fuzzing: {t.get('cases', 0)} cases, {t.get('vehicle_steps', 0):,} vehicle-steps, "
-        f"{t.get('expected_errors', 0)} documented ValueErrors, {report['wall_s']} s")
-    path = config.getoption("--fuzz-report")
-    if path is not None:
-        from tpacc_gym.bench import git_commit, machine_info
-
-        report["exit_status"] = int(exitstatus)
-        report["commit"], report["machine"] = git_commit(), machine_info()
-        report["examples_per_target"] = config.getoption("--fuzz-examples")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(report, indent=1) + "\n")
+        f"{t.get('expected_errors', 0)} documented ValueErrors, outcomes {_TALLY.outcomes}")
+    _write_report(config)

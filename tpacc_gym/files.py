@@ -6,7 +6,7 @@ temporary name beside its final one, synced, then moved over it (`os.replace` is
 POSIX and Windows). A reader of a file that is nevertheless damaged (cut short, empty, garbage)
 gets a ValueError naming the file and what it holds, not a bare JSONDecodeError.
 
-Only the standard library: importable from anywhere without pulling in numpy or torch.
+Only the standard library (the package's own __init__ still loads numpy and numba).
 """
 
 from __future__ import annotations
@@ -14,16 +14,23 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 TMP_SUFFIX = ".tmp"
 
 
+class DamagedFileError(ValueError):
+    """A file that exists but cannot be used as what it should hold (cut short, garbage)."""
+
+
 def tmp_name(path: Path) -> Path:
-    """The temporary name `path` is written under before it is moved into place."""
+    """A temporary name beside `path` to write it under before it is moved into place:
+    "<name>.<pid>-<random>.tmp", unique per writer, so two processes writing the same file
+    never write into each other's temporary file."""
     path = Path(path)
-    return path.with_name(path.name + TMP_SUFFIX)
+    return path.with_name(f"{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}{TMP_SUFFIX}")
 
 
 @contextlib.contextmanager
@@ -79,7 +86,8 @@ def read_json(path, what: str, advice: str = ""):
         return json.loads(raw)
     except ValueError as exc:                  # JSONDecodeError and UnicodeDecodeError
         reason = "the file is empty" if not raw.strip() else str(exc)
-        raise ValueError(damaged(path, what, f"is not valid JSON ({reason})", advice)) from exc
+        raise DamagedFileError(damaged(path, what, f"is not valid JSON ({reason})", advice)
+                               ) from exc
 
 
 def damaged(path, what: str, problem: str, advice: str = "") -> str:

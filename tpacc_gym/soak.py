@@ -13,6 +13,7 @@ import dataclasses
 import gc
 import os
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -29,18 +30,22 @@ def rss_mib() -> float:
     except OSError:
         import resource
 
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss     # KiB; bytes on macOS
+        return peak / (2**20 if sys.platform == "darwin" else 1024)
 
 
 @dataclasses.dataclass(frozen=True)
 class Window:
-    """One window of a soak run: env steps done at its end, its rate (env steps/s), RSS (MiB)
-    and live Python objects at its end, episodes ended in it."""
+    """One window of a soak run: env steps done at its end, its rate (env steps/s), at its end
+    the RSS (MiB), the live objects the garbage collector tracks and the interpreter's allocated
+    memory blocks (these count numpy array objects too, which gc does not track), and the
+    episodes ended in it."""
 
     steps: int
     steps_per_s: float
     rss_mib: float
     objects: int
+    blocks: int
     episodes: int
 
 
@@ -100,9 +105,9 @@ def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
     from tpacc_gym.core.params import check_number
     from tpacc_gym.progress import progress_bar
 
-    check_number("soak", "steps", steps, 1, 10**10, integer=True)
-    check_number("soak", "window", window, 1, steps, integer=True)
     check_number("soak", "vector_envs", vector_envs, 0, 4096, integer=True)
+    check_number("soak", "steps", steps, max(1, vector_envs), 10**10, integer=True)
+    check_number("soak", "window", window, max(1, vector_envs), steps, integer=True)
     check_number("soak", "reseed_every", reseed_every, 0, 10**9, integer=True)
     config = dict(config or {})
     if vector_envs:
@@ -122,7 +127,7 @@ def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
             done += n
             gc.collect()
             windows.append(Window(done, round(n / dt, 1), round(rss_mib(), 1),
-                                  len(gc.get_objects()), ended))
+                                  len(gc.get_objects()), sys.getallocatedblocks(), ended))
             if bar is not None:
                 bar.update(n)
     finally:
@@ -151,6 +156,7 @@ def summarise(windows: list[Window]) -> dict:
         "rss_max_mib": max(w.rss_mib for w in windows),
         "rss_growth_mib": round(last.rss_mib - first.rss_mib, 1),
         "objects_start": first.objects, "objects_end": last.objects,
+        "blocks_start": first.blocks, "blocks_end": last.blocks,
         "rate_first_quarter": round(statistics.median(rates[:q]), 1),
         "rate_last_quarter": round(statistics.median(rates[-q:]), 1),
         "rate_ratio_last_to_first": round(statistics.median(rates[-q:]) /

@@ -4,6 +4,7 @@ checkpoints that a kill cannot leave half-written."""
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -96,6 +97,9 @@ class QuickEval(BaseCallback):
         # a resumed run starts at the checkpoint's step count: the next evaluation is the next
         # multiple of `every`, not one per step until a counter from 0 catches up
         self._next = (self.num_timesteps // self.every + 1) * self.every
+        # rows after the checkpoint belong to training that was lost with the kill; the
+        # resumed run evaluates those step counts again
+        self.history = [r for r in self.history if r.get("timesteps", 0) <= self.num_timesteps]
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
@@ -135,8 +139,9 @@ def read_best_score(out: Path) -> float:
     advice = (f"restore it, or delete it and {BEST_MODEL_FILE} to let the resumed run pick a "
               f"new best model")
     best = read_json(path, "record of the best model", advice)
-    if not isinstance(best, dict) or not isinstance(best.get("score"), int | float):
-        raise ValueError(damaged(path, "record of the best model", "holds no numeric 'score'",
+    if not isinstance(best, dict) or not isinstance(best.get("score"), int | float) or (
+            not math.isfinite(best["score"])):
+        raise ValueError(damaged(path, "record of the best model", "holds no finite 'score'",
                                  advice))
     return float(best["score"])
 

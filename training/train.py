@@ -26,7 +26,12 @@ from pathlib import Path
 if __package__ in (None, ""):                     # run as a script: make `training` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tpacc_gym.files import read_json, write_json_atomic  # noqa: E402
+from tpacc_gym.files import (  # noqa: E402
+    DamagedFileError,
+    damaged,
+    read_json,
+    write_json_atomic,
+)
 from training.config import (  # noqa: E402
     ALGORITHMS,
     OFF_POLICY,
@@ -77,7 +82,14 @@ def _model(cfg: TrainConfig, plan: dict, env):
                    verbose=0, **plan["hyperparams"])
     model = cls.load(plan["checkpoint"], env=env, device="cpu", tensorboard_log=tb)
     if cfg.algo in OFF_POLICY:                  # latest_checkpoint checked that it exists
-        model.load_replay_buffer(replay_buffer_path(Path(plan["checkpoint"])))
+        buffer = replay_buffer_path(Path(plan["checkpoint"]))
+        try:
+            model.load_replay_buffer(buffer)
+        except Exception as exc:                # pickle raises many kinds on a damaged file
+            raise DamagedFileError(damaged(
+                buffer, f"replay buffer of {Path(plan['checkpoint']).name}",
+                f"could not be loaded ({type(exc).__name__}: {exc})",
+                "delete this checkpoint's two files to resume from the previous one")) from exc
     return model
 
 
@@ -185,7 +197,12 @@ def run(args) -> int:
     except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
         print(f"train: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(train(cfg)))
+    try:
+        result = train(cfg)
+    except DamagedFileError as exc:                 # a damaged checkpoint found while loading
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
     return 0
 
 

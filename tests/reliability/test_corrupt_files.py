@@ -210,8 +210,9 @@ def test_damaged_run_record_stops_the_quick_evaluation(tmp_path, name, good, how
 
 
 @pytest.mark.parametrize(("name", "content", "words"), [
-    ("best.json", {"timesteps": 256}, "no numeric 'score'"),
-    ("best.json", [BEST_ROW], "no numeric 'score'"),
+    ("best.json", {"timesteps": 256}, "no finite 'score'"),
+    ("best.json", [BEST_ROW], "no finite 'score'"),
+    ("best.json", {**BEST_ROW, "score": float("nan")}, "no finite 'score'"),
     ("eval_history.json", BEST_ROW, "not a list of rows"),
 ])
 def test_run_record_of_the_wrong_shape_is_an_error(tmp_path, name, content, words):
@@ -231,6 +232,18 @@ def test_intact_run_records_are_read_back(tmp_path):
     write_json_atomic(tmp_path / "eval_history.json", [BEST_ROW])
     quick = QuickEval(tmp_path, 100, 1, {})
     assert quick.best == 150.5 and quick.history == [BEST_ROW]
+
+
+def test_a_resumed_run_drops_the_history_of_the_training_it_lost(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from training.callbacks import QuickEval
+
+    rows = [{**BEST_ROW, "timesteps": n} for n in (128, 256, 384)]
+    write_json_atomic(tmp_path / "eval_history.json", rows)
+    quick = QuickEval(tmp_path, 128, 1, {})
+    quick.num_timesteps = 256                        # resumed from the 256-step checkpoint
+    quick._on_training_start()
+    assert [r["timesteps"] for r in quick.history] == [128, 256] and quick._next == 384
 
 
 # --- SB3 model zips and checkpoints -----------------------------------------------------------
@@ -397,8 +410,11 @@ def test_checkpoint_writes_the_replay_buffer_then_the_model_each_atomically(tmp_
     model = RecordingModel()
     path = save_checkpoint(model, tmp_path, replay_buffer=True)
     assert path == tmp_path / "model_256_steps.zip"
-    assert model.calls == [("buffer", "model_replay_buffer_256_steps.pkl.tmp"),
-                           ("model", "model_256_steps.zip.tmp", True)]
+    (buffer, buffer_tmp), (what, model_tmp, buffer_there) = model.calls
+    assert (buffer, what, buffer_there) == ("buffer", "model", True)
+    assert buffer_tmp.startswith("model_replay_buffer_256_steps.pkl.") and buffer_tmp.endswith(
+        ".tmp")
+    assert model_tmp.startswith("model_256_steps.zip.") and model_tmp.endswith(".tmp")
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "model_256_steps.zip", "model_replay_buffer_256_steps.pkl"]
     dead = tmp_path / "dead"

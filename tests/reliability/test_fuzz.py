@@ -12,7 +12,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 import tpacc_gym  # noqa: F401  (registers the env ids)
@@ -108,15 +108,10 @@ def assert_invariants(sim, where: str) -> None:
     assert not counts.any(), f"{where}: {describe(counts)}"
 
 
-def fuzz_settings(request):
-    return settings(max_examples=request.config.getoption("--fuzz-examples"), deadline=None,
-                    database=None, suppress_health_check=list(HealthCheck))
-
-
-def test_fuzz_core(request, fuzz_tally):
+def test_fuzz_core(fuzz_settings, fuzz_tally):
     """BatchSimulator: extreme scenarios, two realisations, adversarial external requests."""
 
-    @fuzz_settings(request)
+    @fuzz_settings
     @given(scenario=extreme_scenarios(), seed=st.integers(0, 2**32 - 1),
            plan=st.lists(st.tuples(st.sampled_from(ATTACKS), st.integers(1, 80)), min_size=1,
                          max_size=12))
@@ -206,11 +201,11 @@ def check_step(env, obs, reward, info, where: str) -> None:
     assert_invariants(env.unwrapped.sim, where)
 
 
-def test_fuzz_env(request, fuzz_tally):
+def test_fuzz_env(fuzz_settings, fuzz_tally):
     """TPACC-OnRamp-v0: random configs, adversarial actions, resets with and without seeds and
     config changes between episodes."""
 
-    @fuzz_settings(request)
+    @fuzz_settings
     @given(configs=st.lists(env_configs(), min_size=1, max_size=3),
            seed=st.integers(0, 2**31 - 1),
            plan=st.lists(st.tuples(st.sampled_from(ATTACKS + ("reset", "reseed", "reconfig",
@@ -220,6 +215,7 @@ def test_fuzz_env(request, fuzz_tally):
         env = gym.make("TPACC-OnRamp-v0", config=configs[0])
         rng = np.random.default_rng(seed)
         obs, info = env.reset(seed=seed)
+        assert_invariants(env.unwrapped.sim, "after the first reset")
         steps = vehicle_steps = expected = 0
         for k, (attack, n) in enumerate(plan):
             if attack == "badconfig":             # refused; the running episode goes on
@@ -233,6 +229,7 @@ def test_fuzz_env(request, fuzz_tally):
                 obs, info = env.reset(seed=seed + k if attack == "reseed" else None,
                                       options=options)
                 assert env.observation_space.contains(obs)
+                assert_invariants(env.unwrapped.sim, f"after {attack} {k}")
                 continue
             for _ in range(n):
                 action = env_action(env, attack, steps, rng)
@@ -249,6 +246,7 @@ def test_fuzz_env(request, fuzz_tally):
                 check_step(env, obs, reward, info, f"step {steps} ({attack})")
                 if terminated or truncated:
                     obs, info = env.reset()
+                    assert_invariants(env.unwrapped.sim, f"after the reset at step {steps}")
         env.close()
         fuzz_tally.add("env", cases=1, steps=steps, vehicle_steps=vehicle_steps,
                        expected_errors=expected)
@@ -256,10 +254,10 @@ def test_fuzz_env(request, fuzz_tally):
     run()
 
 
-def test_fuzz_vector_env(request, fuzz_tally):
+def test_fuzz_vector_env(fuzz_settings, fuzz_tally):
     """The native vector env: autoresets, one sub-env's NaN refuses the whole step."""
 
-    @fuzz_settings(request)
+    @fuzz_settings
     @given(config=env_configs(), num_envs=st.integers(1, 4), seed=st.integers(0, 2**31 - 1),
            plan=st.lists(st.tuples(st.sampled_from(ATTACKS), st.integers(1, 150)), min_size=1,
                          max_size=6))

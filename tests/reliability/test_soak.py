@@ -21,6 +21,7 @@ def test_a_short_soak_resets_often_and_leaves_no_objects_behind(vector_envs):
     assert 0 < s["rss_start_mib"] <= s["rss_max_mib"]
     # 150 episodes later the live Python objects are as many as after the first 50
     assert abs(s["objects_end"] - s["objects_start"]) < 100, s
+    assert abs(s["blocks_end"] - s["blocks_start"]) < 2000, s
     assert s["rss_growth_mib"] < 20, s
     assert s["rate_first_quarter"] > 0 and s["rate_ratio_last_to_first"] > 0
 
@@ -39,3 +40,5 @@ def test_soak_command_writes_records_and_plot(tmp_path, capsys):
 def test_bad_soak_arguments_name_the_field():
     with pytest.raises(ValueError, match=r"soak.window = 0 is outside the allowed range"):
         soak(steps=100, window=0)
+    with pytest.raises(ValueError, match=r"soak.steps = 10 is outside the allowed range \[32,"):
+        soak(steps=10, window=10, vector_envs=32)

@@ -25,6 +25,7 @@ SPEC = SweepSpec(curves=(Curve("human", tg.Scenario(q_in=2000, road=ROAD, warmup
                                "q_on", (600.0,))),
                  runs=8, duration=1800, chunk=1)
 TABLES = ("runs.csv", "summary.csv", "fits.csv")
+pytestmark = pytest.mark.timeout(900)              # a hung pool fails instead of stalling CI
 
 
 def tables(out: Path) -> dict:
@@ -39,8 +40,9 @@ def reference(tmp_path_factory) -> dict:
 
 
 def journal_rows(out: Path) -> int:
+    """Whole rows in the journal (a line cut short by a kill is not one)."""
     path = out / storage.JOURNAL_FILE
-    return max(0, len(path.read_text().splitlines()) - 1) if path.exists() else 0
+    return max(0, path.read_bytes().count(b"\n") - 1) if path.exists() else 0
 
 
 def cmdline(pid: int) -> bytes:
@@ -59,10 +61,27 @@ def pool_workers() -> list[int]:
     return [p for p in pids if b"spawn_main" in cmdline(p)]
 
 
+def descendants(pid: int) -> set[int]:
+    """All processes below `pid` (children, their children, ...), from /proc/*/stat."""
+    parent = {}
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                stat = (p / "stat").read_text()
+            except OSError:
+                continue
+            parent[int(p.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    below, frontier = set(), {pid}
+    while frontier:
+        frontier = {c for c, par in parent.items() if par in frontier} - below
+        below |= frontier
+    return below
+
+
 def ray_task_workers() -> list[int]:
-    """Ray worker processes busy with a sweep task (their title is ray::run_task)."""
-    return [int(p.name) for p in Path("/proc").iterdir()
-            if p.name.isdigit() and cmdline(int(p.name)).startswith(b"ray::run_task")]
+    """Ray worker processes of this test's own Ray instance busy with a sweep task (their
+    title is ray::run_task); other Ray users on the machine are left alone."""
+    return [p for p in descendants(os.getpid()) if cmdline(p).startswith(b"ray::run_task")]
 
 
 class Killer(threading.Thread):
@@ -109,16 +128,16 @@ def test_a_killed_ray_worker_task_is_retried_and_the_tables_are_exact(tmp_path, 
 
 
 def test_a_killed_sweep_with_its_workers_resumes_to_the_same_tables(tmp_path, reference):
-    spec_file, out = tmp_path / "spec.json", tmp_path / "sweep"
+    spec_file, out, log = tmp_path / "spec.json", tmp_path / "sweep", tmp_path / "stderr.txt"
     spec_file.write_text(SPEC.to_json())
     proc = subprocess.Popen([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--spec",
                              str(spec_file), "--out", str(out), "--workers", "2", "--json"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, stderr=log.open("w"),
                             start_new_session=True)
     deadline = time.time() + 300
     while journal_rows(out) < 4:
         if proc.poll() is not None or time.time() > deadline:
-            pytest.fail(f"the sweep ended before it could be killed: {proc.stderr.read()}")
+            pytest.fail(f"the sweep ended before it could be killed: {log.read_text()}")
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)                  # the sweep and both workers
     proc.wait()

@@ -67,6 +67,13 @@ def test_resume_continues_the_step_counter(tmp_path):
     assert result["timesteps"] == 400
     with pytest.raises(FileExistsError, match="--resume"):
         prepare(TrainConfig(algo="sac", out=out, hyperparams_file=hp))
+    buffer = out / "checkpoints" / "model_replay_buffer_400_steps.pkl"
+    buffer.write_bytes(buffer.read_bytes()[:1000])          # cut short: the model zip is whole
+    from tpacc_gym.files import DamagedFileError
+
+    with pytest.raises(DamagedFileError, match=f"{buffer} .*could not be loaded.*previous one"):
+        train(TrainConfig(algo="sac", out=out, total_timesteps=600, hyperparams_file=hp,
+                          checkpoint_every=100, eval_every=10**6, resume=True), progress=False)
 
 
 def test_bad_input_fails_before_training(tmp_path):
@@ -150,18 +157,19 @@ def test_a_killed_run_resumes_its_step_counter_and_optimizer_state(tmp_path):
     cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
            str(out), "--steps", str(total), "--hyperparams", str(hp), "--checkpoint-every",
            str(rollout), "--eval-every", "100000000", "--eval-seeds", "1"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 120
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+    deadline = time.time() + 300                      # a cold numba cache and torch import
     try:
         while not (out / "checkpoints" / "model_256_steps.zip").exists():
-            assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.time() < deadline, "no checkpoint within 120 s"
+            assert proc.poll() is None, log.read_text()
+            assert time.time() < deadline, "no checkpoint within 300 s"
             time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
         assert proc.wait(timeout=60) == -signal.SIGKILL
     finally:
         proc.kill()
-        proc.stderr.close()
     assert not (out / "train.json").exists() and not (out / "final_model.zip").exists()
     checkpoint = latest_checkpoint(out)                 # a save cut by the kill is a *.tmp
     done = int(checkpoint.name.split("_")[1])

@@ -186,9 +186,11 @@ def cmd_bench_env(args) -> int:
 
 
 def cmd_soak(args) -> int:
+    from tpacc_gym.bench import git_commit, machine_info
     from tpacc_gym.soak import plot_soak, soak
 
     config = _checked_json("--config", args.config)
+    commit = git_commit()                       # of the code that runs, not of a later edit
     results = []
     for n in args.vector_envs:
         res = soak(steps=args.steps, window=args.window, vector_envs=n, config=config,
@@ -197,12 +199,11 @@ def cmd_soak(args) -> int:
         s = res["summary"]
         print(f"soak {res['env']}: {res['steps']:,} env steps, {s['episodes']:,} episodes; RSS "
               f"{s['rss_start_mib']} -> {s['rss_end_mib']} MiB (max {s['rss_max_mib']}); "
-              f"live objects {s['objects_start']:,} -> {s['objects_end']:,}; median rate "
+              f"live objects {s['objects_start']:,} -> {s['objects_end']:,}, allocated "
+              f"blocks {s['blocks_start']:,} -> {s['blocks_end']:,}; median rate "
               f"{s['rate_first_quarter']:,} -> {s['rate_last_quarter']:,} env steps/s "
               f"(x{s['rate_ratio_last_to_first']})", file=sys.stderr)
-    from tpacc_gym.bench import git_commit, machine_info
-
-    record = {"runs": results, "commit": git_commit(), "machine": machine_info()}
+    record = {"runs": results, "commit": commit, "machine": machine_info()}
     if args.out is not None:
         from tpacc_gym.files import write_json_atomic
 

@@ -8,9 +8,12 @@ fuzzing run of 10^8 vehicle-steps:
 - SPEED: a speed below 0 or above the largest free-flow speed of the road (A3, A7);
 - BOUNDS: a main-road vehicle off [0, L], an on-ramp vehicle off [x_on − L_r, x_on + L_m];
 - CONSERVATION: entered ≠ exited + on the road (vehicles neither appear nor vanish);
-- OVERDUE: more vehicles entered a lane than its inflow had made due (⌊q·n/3600⌋, 3.4).
+- OVERDUE: more vehicles entered a lane than its inflow had made due (⌊q·n/3600⌋, 3.4);
+- DUPLICATE: a vehicle id on the road twice (both lanes of a realisation together).
 
 Counts, not asserts: a caller decides what a violation means (tests fail, a fuzzing run reports).
+CONSERVATION holds only for roads filled by their inflows: vehicles put on the road by
+`BatchSimulator.place_vehicle` (string-stability platoons) are not counted as entered.
 """
 
 from __future__ import annotations
@@ -21,16 +24,23 @@ from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.params import KernelParams
 from tpacc_gym.core.state import MAIN, N_LANES, RAMP, TrafficState
 
-KINDS = ("collision", "order", "speed", "bounds", "conservation", "overdue")
-COLLISION, ORDER, SPEED, BOUNDS, CONSERVATION, OVERDUE = range(len(KINDS))
+KINDS = ("collision", "order", "speed", "bounds", "conservation", "overdue", "duplicate")
+COLLISION, ORDER, SPEED, BOUNDS, CONSERVATION, OVERDUE, DUPLICATE = range(len(KINDS))
 
 
 @kernel
 def _vehicle_violations(st: TrafficState, kp: KernelParams, out: np.ndarray) -> None:
-    """Add the per-vehicle violations (COLLISION, ORDER, SPEED, BOUNDS) of every realisation to
-    out[b, kind]; positions in cm, speeds in cm/s."""
+    """Add the per-vehicle violations (COLLISION, ORDER, SPEED, BOUNDS, DUPLICATE) of every
+    realisation to out[b, kind]; positions in cm, speeds in cm/s."""
     v_max = max(kp.v_free, kp.v_free_on)
     for b in range(st.x.shape[0]):
+        ids = np.concatenate((
+            st.vid[b, MAIN, st.head[b, MAIN]: st.head[b, MAIN] + st.count[b, MAIN]],
+            st.vid[b, RAMP, st.head[b, RAMP]: st.head[b, RAMP] + st.count[b, RAMP]]))
+        ids.sort()
+        for i in range(1, ids.size):
+            if ids[i] == ids[i - 1]:
+                out[b, DUPLICATE] += 1
         for lane in range(N_LANES):
             lo = st.head[b, lane]
             hi = lo + st.count[b, lane]

@@ -83,7 +83,7 @@ def merge_config(base: dict, update: dict | None) -> dict:
 
 def validate(config: dict) -> None:
     """Raise ValueError/TypeError naming the key and the allowed values."""
-    scenario(config)
+    road = scenario(config).road
     if config["ego_lane"] not in ("main", "ramp"):
         raise ValueError(f"config['ego_lane'] = {config['ego_lane']!r} is not one of "
                          f"['main', 'ramp']")
@@ -117,18 +117,15 @@ def validate(config: dict) -> None:
                          f"(ego_lane = {config['ego_lane']!r}) needs an inflow of at least "
                          f"{MIN_EGO_LANE_FLOW:g} veh/h so that a vehicle can become the ego")
     if config["ego_lane"] == "main":
-        road = scenario(config).road
         if road.x_on < 1.0:
             raise ValueError(f"config['road']['x_on'] = {road.x_on!r}: ego_lane = 'main' needs "
                              f"x_on >= 1 m (the ego starts upstream of the merge)")
         check_number("config", "ego_start", config["ego_start"], 0.0, road.x_on - 1.0)
-    else:
-        road = scenario(config).road
-        if road.ramp_length < road.v_free_on * 1.0:
-            raise ValueError(f"config['road']['ramp_length'] = {road.ramp_length!r} m: "
-                             f"ego_lane = 'ramp' needs an on-ramp of at least v_free_on · 1 s = "
-                             f"{road.v_free_on:g} m, so that an entering vehicle is on it for a "
-                             f"step before it can merge (and can become the ego)")
+    elif road.ramp_length < road.v_free_on * 1.0:
+        raise ValueError(f"config['road']['ramp_length'] = {road.ramp_length!r} m: "
+                         f"ego_lane = 'ramp' needs an on-ramp of at least v_free_on · 1 s = "
+                         f"{road.v_free_on:g} m, so that an entering vehicle is on it for a "
+                         f"step before it can merge (and can become the ego)")
 
 
 def scenario(config: dict) -> Scenario:

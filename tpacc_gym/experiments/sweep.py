@@ -66,7 +66,7 @@ def one_thread_per_worker() -> None:
 
 
 # Process pools in a row that may break (a worker killed, out of memory) without finishing a
-# task before the sweep gives up (the Ray backend retries each task as often).
+# task before the sweep gives up. (The Ray backend retries each task up to 3 times instead.)
 MAX_RETRIES = 3
 
 
@@ -105,8 +105,13 @@ def _local_pool(tasks: list[Task], todo: list[int], workers: int) -> Iterator[li
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=one_thread_per_worker)
     try:
-        pending = {pool.submit(run_task, tasks[i]): i for i in todo}
-        left: list[int] = []
+        pending, left = {}, []
+        for k, i in enumerate(todo):
+            try:
+                pending[pool.submit(run_task, tasks[i])] = i
+            except BrokenProcessPool:               # a worker died while tasks were queued
+                left = todo[k:]
+                break
         while pending and not left:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
