@@ -5,10 +5,11 @@
 
 The default run tries a few examples per fuzz target, with hypothesis derandomized so that
 every run of the same test selection tries the same ones (hypothesis also draws constants from
-the project's imported modules, so another selection may try others); `--fuzz-examples` sets max_examples of every target (random
-draws) and `--fuzz-report` writes the tally (per target: outcome, cases, steps, vehicle-steps,
-documented ValueErrors raised and refused as expected) as JSON, rewritten after each target so
-that a run stopped early keeps what it did. The tally is printed in either case.
+the project's imported modules, so another selection may try others). `--fuzz-examples` sets
+max_examples of every target (random draws) and `--fuzz-report` writes the tally (per
+target: outcome, cases, steps, vehicle-steps, documented ValueErrors raised and refused as
+expected) as JSON, rewritten after each target so that a run stopped early keeps what it
+did. The tally is printed in either case.
 """
 
 from __future__ import annotations

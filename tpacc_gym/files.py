@@ -93,3 +93,12 @@ def read_json(path, what: str, advice: str = ""):
 def damaged(path, what: str, problem: str, advice: str = "") -> str:
     """The message for a damaged file: "<path> (<what>) <problem>[; <advice>]"."""
     return f"{path} ({what}) {problem}" + (f"; {advice}" if advice else "")
+
+
+def save_npz_atomic(path, **arrays) -> None:
+    """numpy.savez_compressed of `arrays` to `path`, atomically (through a file object, so
+    numpy does not append ".npz" to the temporary name)."""
+    import numpy as np
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)

@@ -18,6 +18,7 @@ import numpy as np
 
 import tpacc_gym as tg
 from tpacc_gym.experiments.artefacts import result_parser, run_script
+from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics import linear_gain, string_stability
 from tpacc_gym.metrics.disturbances import minimum_speed, moving_jams
 from tpacc_gym.plots import plot_speed_map, save_figure
@@ -51,8 +52,8 @@ def simulate(duration: int, out: Path) -> None:
         probes[model] = rep.summary() | {
             "omegas": rep.omegas.tolist(), "gain_curve": rep.gain_per_omega.tolist(),
             "linear_theory": linear_gain(model, params, rep.omegas).tolist()}
-    np.savez_compressed(out / "maps.npz", **maps)
-    (out / "string_stability.json").write_text(json.dumps(probes, indent=2) + "\n")
+    save_npz_atomic(out / "maps.npz", **maps)
+    write_json_atomic(out / "string_stability.json", probes, indent=2)
 
 
 def table(out: Path) -> str:

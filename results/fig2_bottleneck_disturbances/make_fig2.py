@@ -19,6 +19,7 @@ import numpy as np
 
 import tpacc_gym as tg
 from tpacc_gym.experiments.artefacts import result_parser, run_script
+from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics.disturbances import merge_neighbourhood, merge_speed_drops, minimum_speed
 from tpacc_gym.plots import plot_fragments, plot_speed_map, save_figure, speed_limits
 
@@ -65,8 +66,8 @@ def simulate(duration: int, out: Path) -> None:
             "min_map_speed_upstream_mps": round(minimum_speed(
                 r.speed_map, r.map_positions, ROAD.x_on - 5000.0, ROAD.x_on), 3),
         }
-    np.savez_compressed(out / "runs.npz", **arrays)
-    (out / "drops.json").write_text(json.dumps(drops, indent=2) + "\n")
+    save_npz_atomic(out / "runs.npz", **arrays)
+    write_json_atomic(out / "drops.json", drops, indent=2)
 
 
 def table(out: Path) -> str:

@@ -27,6 +27,7 @@ from tpacc_gym.experiments import Curve, SweepSpec, run_sweep, scenario_seed
 from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.experiments.report import plot_curves, q_p_table
 from tpacc_gym.experiments.single_vehicle import single_vehicle_run, single_vehicle_runs
+from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics.detectors import speed_map
 from tpacc_gym.plots import plot_fragments, plot_speed_map, save_figure
 
@@ -61,7 +62,7 @@ def single(seeds: int, out: Path) -> None:
         if model == "acc" and runs.triggered.any():
             triggered = int(runs.seeds[np.argmax(runs.triggered)])
     stats["shown_seed"] = triggered if triggered is not None else 0
-    (out / "single_vehicle.json").write_text(json.dumps(stats, indent=2) + "\n")
+    write_json_atomic(out / "single_vehicle.json", stats, indent=2)
     arrays = {}
     for model in ("acc", "tpacc", None):
         sim, vid = single_vehicle_run(sc, model, stats["shown_seed"], seed_key=key)
@@ -73,7 +74,7 @@ def single(seeds: int, out: Path) -> None:
         arrays[f"{name}_traj"] = tr[near & (tr[:, 0] <= 420)]
         arrays["vid"] = vid
     arrays["map_dt"], arrays["map_dx"] = 10.0, 50.0
-    np.savez_compressed(out / "single_vehicle.npz", **arrays)
+    save_npz_atomic(out / "single_vehicle.npz", **arrays)
 
 
 def _traj(rows: np.ndarray) -> dict:

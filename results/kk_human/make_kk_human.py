@@ -19,6 +19,7 @@ from tqdm.auto import tqdm
 
 import tpacc_gym as tg
 from tpacc_gym.experiments.artefacts import result_parser, run_script
+from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics import fit_logistic
 from tpacc_gym.plots import plot_breakdown_curve, plot_speed_map, save_figure
 
@@ -44,9 +45,9 @@ def sweep(runs: int, duration: int, seed: int, out: Path) -> None:
         writer.writerows(rows)
     fit = fit_logistic([r["q_sum"] for r in rows], [r["breakdowns"] for r in rows],
                        [r["runs"] for r in rows])
-    (out / "fit.json").write_text(json.dumps(
-        {"q_p": fit.q_p, "beta": fit.beta, "converged": fit.converged,
-         "n_points": fit.n_points}, indent=2) + "\n")
+    write_json_atomic(out / "fit.json", {"q_p": fit.q_p, "beta": fit.beta,
+                                         "converged": fit.converged,
+                                         "n_points": fit.n_points}, indent=2)
 
 
 def first_seed(q_on: float, duration: int, want_breakdown: bool, tries: int = 50):
@@ -67,11 +68,11 @@ def maps(duration: int, out: Path) -> None:
     """Speed maps of a free-flow run and a breakdown run; writes map_*.npz."""
     for name, q_on, broke in (("free", Q_ON_FREE, False), ("breakdown", Q_ON_BREAKDOWN, True)):
         r = first_seed(q_on, duration, broke)
-        np.savez_compressed(out / f"map_{name}.npz", speed_map=r.speed_map,
-                            map_times=r.map_times, map_positions=r.map_positions,
-                            q_in=Q_IN, q_on=q_on, seed=r.seed,
-                            breakdown_time=np.nan if r.breakdown_time is None
-                            else r.breakdown_time)
+        save_npz_atomic(out / f"map_{name}.npz", speed_map=r.speed_map,
+                        map_times=r.map_times, map_positions=r.map_positions,
+                        q_in=Q_IN, q_on=q_on, seed=r.seed,
+                        breakdown_time=np.nan if r.breakdown_time is None
+                        else r.breakdown_time)
 
 
 def plot(out: Path) -> None:

@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
+from tpacc_gym.files import write_json_atomic  # noqa: E402
 from training.config import TrainConfig  # noqa: E402
 from training.eval_runs import Settings  # noqa: E402
 from training.evaluate import evaluate  # noqa: E402
@@ -81,7 +82,7 @@ def make(args) -> dict:
     study = {"variants": {n: {"algo": a, "env_config": e, "reward_weights": w, "why": why,
                               "train": trained[n]} for n, (a, e, w, why) in VARIANTS.items()},
              "results": results}
-    (args.out / "study.json").write_text(json.dumps(study, indent=1, default=str) + "\n")
+    write_json_atomic(args.out / "study.json", study, indent=1, default=str)
     return {"train_wall_s": {n: t["wall_s"] for n, t in trained.items()}}
 
 
