@@ -40,7 +40,10 @@ Weighted sum (weights `reward_weights`) of named terms, each in `info["rewards"]
 - safety = −1 per safety intervention (the safe speed had to cap the request).
 
 ## Starting State
-Warm-up with q_in only (L/v_free + 5 min), then q_on on and the ego chosen as above. Successive
+Warm-up with q_in only (L/v_free + 5 min), then q_on on and the ego chosen as above (if the
+ego's lane is empty, the traffic runs on until a vehicle is on it; the config guarantees one
+within 1 h: the lane's inflow is at least 1 veh/h, and an on-ramp ego needs a ramp of at least
+v_free,on · 1 s). Successive
 episodes share the traffic for `traffic_horizon` s (default 1800 s, the paper's T_ob): a reset
 without a seed picks a new ego in the running traffic (the last one, if still on the road,
 drives on as its own type), and after the horizon the road is warmed up afresh with a new
