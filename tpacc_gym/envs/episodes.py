@@ -65,6 +65,7 @@ class EgoBatch:
 
     def __init__(self, config: dict, n: int):
         self.config, self.n = config, n
+        self.lane = MAIN if config["ego_lane"] == "main" else RAMP    # the ego's lane
         self.sim = make_simulator(config, n)
         self.scenario = self.sim.scenario
         self.params = ego_params(config, self.scenario)
@@ -103,7 +104,7 @@ class EgoBatch:
                 sim.set_vehicle_type(i, int(eg.vid[i]), int(eg.vtype_orig[i]))
         if fresh.any():
             sim.advance(self.scenario.warmup_steps, fresh)
-        self._wait_for_vehicles(indices, MAIN if self.config["ego_lane"] == "main" else RAMP)
+        self._wait_for_vehicles(indices, self.lane)
         mask = np.zeros(self.n, np.bool_)
         for i in indices:
             eg.vid[i], eg.vtype_orig[i] = self._pick_ego(i)
@@ -132,8 +133,7 @@ class EgoBatch:
 
     def _pick_ego(self, i: int) -> tuple[int, int]:
         """(id, type) of the vehicle nearest to ego_start m upstream of the merge."""
-        st, road = self.sim.state, self.scenario.road
-        lane = MAIN if self.config["ego_lane"] == "main" else RAMP
+        st, road, lane = self.sim.state, self.scenario.road, self.lane
         end = road.x_on if lane == MAIN else road.x_on + road.merge_length
         target = round((end - self.config["ego_start"]) * 100)
         lo, n = int(st.head[i, lane]), int(st.count[i, lane])
