@@ -36,58 +36,73 @@ def rss_mib() -> float:
 
 @dataclasses.dataclass(frozen=True)
 class Window:
-    """One window of a soak run: env steps done at its end, its rate (env steps/s), at its end
-    the RSS (MiB), the live objects the garbage collector tracks and the interpreter's allocated
-    memory blocks (these count numpy array objects too, which gc does not track), and the
-    episodes ended in it."""
+    """One window of a soak run: env steps done at its end; its rate (env steps/s), the mean
+    vehicles on the road (per sub-env) and the vehicle-updates per second (M/s) they imply; at
+    its end the RSS (MiB), the live objects the garbage collector tracks and the interpreter's
+    allocated memory blocks (these count numpy array objects too, which gc does not track);
+    the episodes ended in it."""
 
     steps: int
     steps_per_s: float
+    vehicles: float
+    vehicle_updates_m_per_s: float
     rss_mib: float
     objects: int
     blocks: int
     episodes: int
 
 
+# Calls between two samples of the vehicles on the road.
+SAMPLE_EVERY = 10
+
+
 def _single(config: dict, seed: int, reseed_every: int):
-    """A step function for the single env: (n) -> episodes ended in n steps."""
+    """A step function for the single env: (n) -> (episodes ended in n steps, mean vehicles on
+    the road)."""
     import gymnasium as gym
 
     env = gym.make("TPACC-OnRamp-v0", config=config)
     env.reset(seed=seed)
+    count = env.unwrapped.sim.state.count         # preallocated: the same array all along
     rng = np.random.default_rng(seed)
     episodes = [0]
 
-    def run(n: int) -> int:
-        ended = 0
+    def run(n: int) -> tuple[int, float]:
+        ended, vehicles = 0, []
         actions = rng.uniform(-1.0, 1.0, (n, 1)).astype(np.float32)
-        for a in actions:
+        for k, a in enumerate(actions):
             _, _, term, trunc, _ = env.step(a)
+            if k % SAMPLE_EVERY == 0:
+                vehicles.append(int(count.sum()))
             if term or trunc:
                 ended += 1
                 episodes[0] += 1
                 fresh = reseed_every and episodes[0] % reseed_every == 0
                 env.reset(seed=seed + episodes[0] if fresh else None)
-        return ended
+        return ended, float(np.mean(vehicles))
 
     return run, 1, env
 
 
 def _vector(config: dict, seed: int, num_envs: int):
-    """A step function for the native vector env (sub-envs reset themselves)."""
+    """A step function for the native vector env (sub-envs reset themselves): (n) -> (episodes
+    ended, mean vehicles on the road per sub-env)."""
     from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 
     env = TPACCOnRampVectorEnv(num_envs, config=config)
     env.reset(seed=seed)
+    count = env.sim.state.count
     rng = np.random.default_rng(seed)
 
-    def run(n: int) -> int:
-        ended = 0
-        for _ in range(n // num_envs):
+    def run(n: int) -> tuple[int, float]:
+        ended, vehicles = 0, []
+        for k in range(n // num_envs):
             a = rng.uniform(-1.0, 1.0, (num_envs, 1)).astype(np.float32)
             _, _, term, trunc, _ = env.step(a)
             ended += int(np.count_nonzero(term | trunc))
-        return ended
+            if k % SAMPLE_EVERY == 0:
+                vehicles.append(int(count.sum()) / num_envs)
+        return ended, float(np.mean(vehicles))
 
     return run, num_envs, env
 
@@ -122,11 +137,12 @@ def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
         while done < steps:
             n = min(window, steps - done)
             t0 = time.perf_counter()
-            ended = run(n)
+            ended, vehicles = run(n)
             dt = time.perf_counter() - t0
             done += n
             gc.collect()
-            windows.append(Window(done, round(n / dt, 1), round(rss_mib(), 1),
+            windows.append(Window(done, round(n / dt, 1), round(vehicles, 1),
+                                  round(n * vehicles / dt / 1e6, 3), round(rss_mib(), 1),
                                   len(gc.get_objects()), sys.getallocatedblocks(), ended))
             if bar is not None:
                 bar.update(n)
@@ -142,13 +158,16 @@ def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
 
 def summarise(windows: list[Window]) -> dict:
     """RSS and live objects at the end of the first and last windows, and the median rate of
-    the first and last quarter of the windows (the first window, with compilation and the
+    the first and last quarter of the windows, in env steps and in vehicle-updates (a road with
+    more vehicles steps more slowly) (the first window, with compilation and the
     first warm-up, and a last window shorter than the others are left out of the rates when
     there are more than two)."""
     sizes = np.diff([0] + [w.steps for w in windows])
     full = [w for w, n in zip(windows, sizes, strict=True)
             if len(windows) <= 2 or n >= windows[0].steps]
-    rates = [w.steps_per_s for w in (full[1:] if len(full) > 2 else full)]
+    timed = full[1:] if len(full) > 2 else full
+    rates = [w.steps_per_s for w in timed]
+    updates = [w.vehicle_updates_m_per_s for w in timed]
     q = max(1, len(rates) // 4)
     first, last = windows[0], windows[-1]
     return {
@@ -161,30 +180,38 @@ def summarise(windows: list[Window]) -> dict:
         "rate_last_quarter": round(statistics.median(rates[-q:]), 1),
         "rate_ratio_last_to_first": round(statistics.median(rates[-q:]) /
                                           statistics.median(rates[:q]), 3),
+        "vehicles_first_quarter": round(statistics.median([w.vehicles for w in timed[:q]]), 1),
+        "vehicles_last_quarter": round(statistics.median([w.vehicles for w in timed[-q:]]), 1),
+        "updates_ratio_last_to_first": round(statistics.median(updates[-q:]) /
+                                             statistics.median(updates[:q]), 3),
         "episodes": sum(w.episodes for w in windows),
     }
 
 
 def plot_soak(results: list[dict], path) -> None:
-    """RSS (MiB) and step rate against env steps, one line per soak result."""
+    """Against env steps, one line per soak result: RSS (MiB), env steps/s, vehicles on the
+    road per (sub-)env and vehicle-updates per second (M/s)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_m, ax_r) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    panels = (("rss_mib", "resident memory, MiB"), ("steps_per_s", "env steps/s"),
+              ("vehicles", "vehicles on the road\n(per env)"),
+              ("vehicle_updates_m_per_s", "vehicle-updates/s, M"))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7, 8), sharex=True)
     for res in results:
-        steps = [w["steps"] for w in res["windows"]]
-        ax_m.plot(steps, [w["rss_mib"] for w in res["windows"]], marker=".", label=res["env"])
-        ax_r.plot(steps, [w["steps_per_s"] for w in res["windows"]], marker=".",
-                  label=res["env"])
-    ax_m.set_ylabel("resident memory, MiB")
-    ax_m.set_ylim(bottom=0)
-    ax_r.set_ylabel("env steps/s (window)")
-    ax_r.set_ylim(bottom=0)
-    ax_r.set_xlabel("env steps")
-    ax_m.legend()
-    ax_m.set_title("Soak: TPACC-OnRamp-v0 with resets, random actions")
+        ws = [w for w, prev in zip(res["windows"], [{"steps": 0}, *res["windows"]], strict=False)
+              if w["steps"] - prev["steps"] >= res["window"]]      # not a short last window
+        steps = [w["steps"] for w in ws]
+        for ax, (key, _) in zip(axes, panels, strict=True):
+            ax.plot(steps, [w[key] for w in ws], marker=".", label=res["env"])
+    for ax, (_, label) in zip(axes, panels, strict=True):
+        ax.set_ylabel(label)
+        ax.set_ylim(bottom=0)
+    axes[-1].set_xlabel("env steps")
+    axes[0].legend()
+    axes[0].set_title("Soak: TPACC-OnRamp-v0 with resets, random actions (per window)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -202,7 +202,9 @@ def cmd_soak(args) -> int:
               f"live objects {s['objects_start']:,} -> {s['objects_end']:,}, allocated "
               f"blocks {s['blocks_start']:,} -> {s['blocks_end']:,}; median rate "
               f"{s['rate_first_quarter']:,} -> {s['rate_last_quarter']:,} env steps/s "
-              f"(x{s['rate_ratio_last_to_first']})", file=sys.stderr)
+              f"(x{s['rate_ratio_last_to_first']}) with {s['vehicles_first_quarter']} -> "
+              f"{s['vehicles_last_quarter']} vehicles per road: vehicle-updates/s "
+              f"x{s['updates_ratio_last_to_first']}", file=sys.stderr)
     record = {"runs": results, "commit": commit, "machine": machine_info()}
     if args.out is not None:
         from tpacc_gym.files import write_json_atomic
