@@ -41,6 +41,7 @@ from tpacc_gym.core.state import HISTORY_STEPS
 from tpacc_gym.envs.actions import parse_action
 from tpacc_gym.envs.config import default_config as onramp_defaults
 from tpacc_gym.envs.onramp_env import spaces
+from tpacc_gym.envs.render import check_render_mode
 
 D_M = KKParams().d                      # m, the KK vehicle length incl. mean standing gap
 LANE_W = 4.0                            # m
@@ -83,9 +84,7 @@ class TPACCHighwayMergeEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
     def __init__(self, config: dict | None = None, render_mode: str | None = None):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode = {render_mode!r} is not one of [None, 'rgb_array']")
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode)
         self.config = merge_config(config)
         # the spaces of TPACC-OnRamp-v0 with its default (continuous, one-frame) layout
         self.observation_space, self.action_space, self.observation_names = spaces(

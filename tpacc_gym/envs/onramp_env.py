@@ -81,6 +81,7 @@ from tpacc_gym.envs.actions import (
 )
 from tpacc_gym.envs.config import default_config, merge_config
 from tpacc_gym.envs.episodes import MAP_DT_S, MAP_DX_M, EgoBatch
+from tpacc_gym.envs.render import check_render_mode
 
 __all__ = ["TPACCOnRampEnv", "accel_to_action", "action_to_accel", "spaces"]
 
@@ -99,9 +100,7 @@ class TPACCOnRampEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
     def __init__(self, config: dict | None = None, render_mode: str | None = None):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode = {render_mode!r} is not one of [None, 'rgb_array']")
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode)
         self._renderer = None
         self.config = merge_config(default_config(), config)
         self.observation_space, self.action_space, self.observation_names = spaces(self.config)

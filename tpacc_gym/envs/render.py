@@ -15,8 +15,16 @@ import numpy as np
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_HUMAN, VTYPE_TPACC
 
 LANE_WIDTH_M = 4.0
+RENDER_MODES = (None, "rgb_array")
 COLORS = {VTYPE_HUMAN: (100, 160, 230), VTYPE_ACC: (220, 50, 50), VTYPE_TPACC: (230, 200, 30),
           VTYPE_EXTERNAL: (50, 200, 0)}
+
+
+def check_render_mode(render_mode) -> str | None:
+    """`render_mode` if it is one of RENDER_MODES, else ValueError naming the allowed ones."""
+    if render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode = {render_mode!r} is not one of {list(RENDER_MODES)}")
+    return render_mode
 
 
 class Renderer:
