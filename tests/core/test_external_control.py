@@ -8,7 +8,7 @@ from tpacc_gym.core.control import N_OBS, OBS_FIELDS, OBS_INDEX
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams
 from tpacc_gym.core.runner import PLACED_ID_BASE, BatchSimulator, snapshot
-from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL
+from tpacc_gym.core.state import MAIN, RAMP, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
 
 G, V, VL = OBS_INDEX["gap"], OBS_INDEX["v"], OBS_INDEX["v_leader"]
 ACC = ACCParams(k2=0.3)
@@ -115,6 +115,24 @@ def test_requests_are_floored_clipped_and_capped_by_the_safe_speed():
     sim2.advance(1)
     assert snapshot(sim2, 0)["main"][1, 1] == round(v_safe * 100)
     assert sim2.state.capped[0] == 1
+    steps, capped, override = sim2.recorders.traffic[0, :3]
+    assert (steps, capped, override) == (1, 1, 1300 - round(v_safe * 100))   # wanted 13 m/s
+
+
+def test_caps_of_core_acc_and_tpacc_are_counted_like_external_ones():
+    """A TPACC and an ACC vehicle closing on a standing one: (C3) caps their speed; both count
+    in recorders.traffic (not in state.capped, the env's count of external interventions)."""
+    road = tg.RoadParams(length=3000.0, x_on=2000.0)
+    for vtype in (VTYPE_ACC, VTYPE_TPACC):
+        sim = BatchSimulator(tg.Scenario(q_in=0, q_on=0, road=road, warmup=0),
+                             [realisation_rng(0, 0)], duration=10)
+        sim.place_vehicle(0, MAIN, 120.0, 0.0, 0)
+        sim.place_vehicle(0, MAIN, 100.0, 10.0, vtype)          # gap 12.5 m at 10 m/s
+        sim.advance(1)
+        steps, capped, override = sim.recorders.traffic[0, :3]
+        v_new = snapshot(sim, 0)["main"][1, 1]
+        assert (steps, capped) == (1, 1) and sim.state.capped[0] == 0
+        assert 0 < override <= 1000 - v_new + 300                # at most v + a_max − v_new
     assert ego >= PLACED_ID_BASE
 
 

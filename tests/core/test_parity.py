@@ -11,6 +11,7 @@ from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.reference import ReferenceSimulation
 from tpacc_gym.core.runner import BatchSimulator, snapshot
 from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.core.step import TRAFFIC_FIELDS
 
 
 def assert_same_state(fast: dict, ref: dict, where: str) -> None:
@@ -18,6 +19,14 @@ def assert_same_state(fast: dict, ref: dict, where: str) -> None:
     for key in fast:
         assert np.array_equal(np.asarray(fast[key]), np.asarray(ref[key])), (
             f"{where}: '{key}' differs\nfast={fast[key]}\nref={ref[key]}")
+
+
+def assert_same_traffic(fast: BatchSimulator, ref: ReferenceSimulation, where: str) -> None:
+    """The observation-period counts (safe-speed caps of every automated vehicle, overrides,
+    entrance queues) of the fast path's recorders equal the reference's."""
+    assert fast.recorders.traffic[0].tolist() == ref.traffic, (
+        f"{where}: traffic counts {TRAFFIC_FIELDS} differ\nfast={fast.recorders.traffic[0]}"
+        f"\nref={ref.traffic}")
 
 
 def run_parity(scenario: Scenario, seed: int, steps: int, every: int) -> dict:
@@ -31,6 +40,7 @@ def run_parity(scenario: Scenario, seed: int, steps: int, every: int) -> dict:
         ref.run(n)
         done += n
         assert_same_state(snapshot(fast, 0), ref.snapshot(), f"step {done}")
+        assert_same_traffic(fast, ref, f"step {done}")
     return ref.snapshot()
 
 
@@ -58,8 +68,10 @@ def test_parity_with_blocked_main_entrance():
         ref.run(20)
         snap = ref.snapshot()
         assert_same_state(snapshot(fast, 0), snap, f"t={snap['t']}")
+        assert_same_traffic(fast, ref, f"t={snap['t']}")
         queued_main = max(queued_main, int(snap["queued"][0]))
     assert queued_main > 0
+    assert ref.traffic[TRAFFIC_FIELDS.index("queue_max_main")] >= queued_main   # every step
 
 
 def test_kernels_run_unchanged_without_jit():
@@ -132,9 +144,12 @@ def test_parity_with_automated_vehicles(model):
         ref.step()
         if step % 25 == 24:
             assert_same_state(snapshot(fast, 0), ref.snapshot(), f"step {step + 1}")
+            assert_same_traffic(fast, ref, f"step {step + 1}")
     last = ref.snapshot()
     assert (last["main"][:, 3] > 0).sum() > 50
     assert last["merges"] > 100
+    steps, capped = ref.traffic[0], ref.traffic[1]
+    assert steps > 10_000 and capped > 0           # ACC and TPACC are capped too, and counted
     if model == "external":
         assert last["capped"] > 0
 

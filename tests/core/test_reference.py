@@ -480,10 +480,11 @@ def test_tpacc_outside_range_from_standstill():
 def test_tpacc_capped_by_safe_speed_and_clipped_at_a_max():
     # g = 2500 ≤ 28.0: a = 0.6·(18.0 − 20.0) = −1.2 → −120 → v_c = 1880; v_s: X_d(1800) = 15300,
     # Y = 17800, α_s = 18, ⌊(17100 + 17800)/19⌋ = 1836; g + v_ℓ^(a) = 4250 → v = 1836.
-    sim, _ = follower_step(2500, 2000, 1800, vtype=2)
+    sim, _ = follower_step(2500, 2000, 1800, vtype=2, warmup=0)   # observed from t = 0
     sim.step()
     assert lane(sim.snapshot(), "main")[1] == (96_750 + 1836, 1836, 0, 2, 1, 96_750)
     assert sim.snapshot()["capped"] == 0     # only external vehicles count interventions
+    assert sim.traffic[:3] == [1, 1, 1880 - 1836]   # ... but every AV's cap is measured
     # No leader: 1e10 > v·τ_G → a = 0.3·(1e10 − 26.0) + … → clipped to 300.
     sim, _ = empty_sim([0.5, 0.5])
     sim.place("main", 500_000, 2000, vtype=2)
@@ -494,23 +495,25 @@ def test_tpacc_capped_by_safe_speed_and_clipped_at_a_max():
 def test_external_request_capped_by_safe_speed_counts_intervention():
     # g = 2415, v = v_ℓ = 2000: v_s = 2019 (see the ACC test). Request 2.0 m/s² → 200 →
     # v_c = 2200; v_s = 2019 < min(3000, 2200) → capped: v = 2019, one intervention.
-    sim, rng = follower_step(2415, 2000, 2000, vtype=3)
+    sim, rng = follower_step(2415, 2000, 2000, vtype=3, warmup=0)
     sim.set_external_accelerations({1: 2.0})
     sim.step()
     snap = sim.snapshot()
     assert lane(snap, "main")[1] == (96_835 + 2019, 2019, 0, 3, 1, 96_835)
     assert snap["capped"] == 1
+    assert sim.traffic[:3] == [1, 1, 2200 - 2019]   # one AV step, capped, override 1.81 m/s
     assert rng.exhausted
 
 
 def test_external_request_not_capped():
     # Request −0.56 (−56.00000000000001 + 1e-9 → −56) → v_c = 1944 < v_s = 2019: no intervention.
-    sim, _ = follower_step(2415, 2000, 2000, vtype=3)
+    sim, _ = follower_step(2415, 2000, 2000, vtype=3, warmup=0)
     sim.set_external_accelerations({1: -0.56})
     sim.step()
     snap = sim.snapshot()
     assert lane(snap, "main")[1] == (96_835 + 1944, 1944, 0, 3, 1, 96_835)
     assert snap["capped"] == 0
+    assert sim.traffic[:3] == [1, 0, 0]
 
 
 def test_external_request_clipping_persistence_and_default():

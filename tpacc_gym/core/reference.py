@@ -177,6 +177,8 @@ class ReferenceSimulation:
         self.exited = 0
         self.merges = 0
         self.capped = 0          # safety interventions: external requests capped by v_s (A7)
+        # Observation-period counts of core.step.TRAFFIC_FIELDS (t >= n_warm), in that order.
+        self.traffic = [0] * 7
         self.next_id = 0
 
     # ---------------------------------------------------------------------------------------
@@ -507,7 +509,13 @@ class ReferenceSimulation:
         v_c = v + a_cm                                                              # (C2) τ = 1
         if veh.vtype == VTYPE_EXTERNAL and inp.v_s < min(v_free, v_c):
             self.capped += 1              # safety intervention: v_s binds below the request
-        return max(0, min(v_free, v_c, inp.v_s))                                    # (C3)
+        v_new = max(0, min(v_free, v_c, inp.v_s))                                   # (C3)
+        if self.t >= self.p.n_warm:       # every automated vehicle, as the fast path counts
+            self.traffic[0] += 1
+            if inp.v_s < min(v_free, v_c):
+                self.traffic[1] += 1
+                self.traffic[2] += max(0, min(v_free, v_c)) - v_new
+        return v_new
 
     def _p0(self, v: int) -> float:
         """(A15) p_0(v) in float64, v and v01 in cm/s."""
@@ -606,3 +614,8 @@ class ReferenceSimulation:
             vehicles.append(Vehicle(x, v, 0, vtype, self.next_id, x))  # history full of v
             self.next_id += 1
             self.entered[j] += 1
+        if n - 1 >= p.n_warm:                            # queues of the observation period
+            for j in (0, 1):
+                queued = self.due[j] - self.entered[j]
+                self.traffic[3 + j] += queued
+                self.traffic[5 + j] = max(self.traffic[5 + j], queued)

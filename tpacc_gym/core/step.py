@@ -35,8 +35,19 @@ class NoiseBuffers(NamedTuple):
     filled: np.ndarray   # (B,) int64, numbers valid in values[b, :filled[b]]
 
 
+# Columns of `Recorders.traffic`, one row per realisation, summed over the observation period:
+# automated-vehicle steps (ACC, TPACC and external alike), those whose next speed the safe speed
+# capped below the law's or the request's min(v_free, v + a) (C3), the summed override
+# min(v_free, v + a) − v_new of the capped steps (cm/s), the entrance queues (vehicles due but
+# not entered, after each step's entrances) summed over steps (vehicle-s) and their maxima.
+TRAFFIC_FIELDS = ("av_steps", "av_capped", "av_override_cms", "queue_sum_main",
+                  "queue_sum_ramp", "queue_max_main", "queue_max_ramp")
+T_AV_STEPS, T_AV_CAPPED, T_AV_OVERRIDE, T_QSUM, T_QMAX = 0, 1, 2, 3, 5   # T_QSUM + lane, ...
+
+
 class Recorders(NamedTuple):
-    """Observables accumulated during the observation period; zero-size arrays switch one off.
+    """Observables accumulated during the observation period; zero-size arrays switch one off
+    (except `traffic`, which is always kept).
 
     Detector and map times count from the end of the warm-up; sums are of speeds in cm/s.
     """
@@ -50,6 +61,7 @@ class Recorders(NamedTuple):
     map_count: np.ndarray   # (B, TB, XB) int64, vehicle-steps per cell
     traj: np.ndarray        # (R, 6) int64 rows [t, vid, lane, x, v, vtype] of realisation 0
     traj_n: np.ndarray      # (1,) int64, rows used
+    traffic: np.ndarray     # (B, len(TRAFFIC_FIELDS)) int64, see TRAFFIC_FIELDS
 
 
 @kernel
@@ -141,10 +153,12 @@ def speed_inputs(st, b, lane, i, kp, g, v_safe_self, g_l, v_safe_l):
 
 
 @kernel
-def lane_new_speeds(st, b, lane, kp, noise, gap, v_safe, v_new, s_new):
-    """New speed and S of every vehicle of a lane: (A1)–(A18) for humans, (C1)–(C4) otherwise."""
+def lane_new_speeds(st, b, lane, kp, noise, rec, gap, v_safe, v_new, s_new):
+    """New speed and S of every vehicle of a lane: (A1)–(A18) for humans, (C1)–(C4) otherwise.
+    Counts the safe-speed caps of automated vehicles into rec.traffic during observation."""
     h = st.head[b, lane]
     v_free = kp.v_free if lane == MAIN else kp.v_free_on
+    observed = st.t[b] >= kp.n_warm
     for i in range(st.count[b, lane]):
         j = h + i
         v = st.v[b, lane, j]
@@ -162,7 +176,13 @@ def lane_new_speeds(st, b, lane, kp, noise, gap, v_safe, v_new, s_new):
         a_grid = grid_acceleration(a, a_max, b_max)                           # (C2)
         v_new[lane, i] = automated_new_speed(v, a_grid, v_s, v_free)         # (C3)
         s_new[lane, i] = 0
-        if vtype == VTYPE_EXTERNAL and v_s < min(v_free, v + a_grid):
+        v_want = min(v_free, v + a_grid)
+        if observed:
+            rec.traffic[b, T_AV_STEPS] += 1
+            if v_s < v_want:
+                rec.traffic[b, T_AV_CAPPED] += 1
+                rec.traffic[b, T_AV_OVERRIDE] += max(0, v_want) - v_new[lane, i]
+        if vtype == VTYPE_EXTERNAL and v_s < v_want:
             st.capped[b] += 1                                                # safety intervention
 
 
@@ -232,12 +252,19 @@ def enter_lane(st, b, lane, kp, noise, q, due, x_b, v_free, share):
 
 
 @kernel
+def record_queue(rec, b, lane, queued):
+    """Add one step's entrance queue of a lane (vehicles) to rec.traffic: sum and maximum."""
+    rec.traffic[b, T_QSUM + lane] += queued
+    rec.traffic[b, T_QMAX + lane] = max(rec.traffic[b, T_QMAX + lane], queued)
+
+
+@kernel
 def step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new):
     """One step n → n+1 of realisation b (docs/model.md order)."""
     lane_safe_speeds(st, b, MAIN, kp, gap, v_safe)                      # 1. (A8)
     lane_safe_speeds(st, b, RAMP, kp, gap, v_safe)
-    lane_new_speeds(st, b, MAIN, kp, noise, gap, v_safe, v_new, s_new)  # 2. parallel update
-    lane_new_speeds(st, b, RAMP, kp, noise, gap, v_safe, v_new, s_new)
+    lane_new_speeds(st, b, MAIN, kp, noise, rec, gap, v_safe, v_new, s_new)  # 2. parallel
+    lane_new_speeds(st, b, RAMP, kp, noise, rec, gap, v_safe, v_new, s_new)   #    update
     t_ob = st.t[b] - kp.n_warm
     move_lane(st, b, MAIN, kp, rec, v_new, s_new, t_ob)                 # 3. (A2)
     move_lane(st, b, RAMP, kp, rec, v_new, s_new, t_ob)
@@ -247,6 +274,10 @@ def step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new):
                kp.v_free, kp.share_in)
     enter_lane(st, b, RAMP, kp, noise, kp.q_on, vehicles_due(kp.q_on, n_next - kp.n_warm),
                kp.ramp_start, kp.v_free_on, kp.share_on)
+    if t_ob >= 0:
+        record_queue(rec, b, MAIN, vehicles_due(kp.q_in, n_next) - st.entered[b, MAIN])
+        record_queue(rec, b, RAMP, vehicles_due(kp.q_on, n_next - kp.n_warm)
+                     - st.entered[b, RAMP])
     st.t[b] = n_next
     apply_merges(st, b, kp)                                             # 6. (B2), (B3)
 
