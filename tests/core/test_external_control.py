@@ -117,6 +117,7 @@ def test_requests_are_floored_clipped_and_capped_by_the_safe_speed():
     assert sim2.state.capped[0] == 1
     steps, capped, override = sim2.recorders.traffic[0, :3]
     assert (steps, capped, override) == (1, 1, 1300 - round(v_safe * 100))   # wanted 13 m/s
+    assert ego >= PLACED_ID_BASE
 
 
 def test_caps_of_core_acc_and_tpacc_are_counted_like_external_ones():
@@ -133,7 +134,6 @@ def test_caps_of_core_acc_and_tpacc_are_counted_like_external_ones():
         v_new = snapshot(sim, 0)["main"][1, 1]
         assert (steps, capped) == (1, 1) and sim.state.capped[0] == 0
         assert 0 < override <= 1000 - v_new + 300                # at most v + a_max − v_new
-    assert ego >= PLACED_ID_BASE
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
