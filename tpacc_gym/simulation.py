@@ -20,6 +20,13 @@ from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_series, speed_map
 from tpacc_gym.metrics.probability import wilson_interval
+from tpacc_gym.metrics.served import (
+    DEFAULT_THROTTLE,
+    ThrottleRule,
+    served_traffic,
+    summarise_point,
+    vehicles_due_in_observation,
+)
 from tpacc_gym.progress import progress_bar
 
 MAX_DURATION_S = 7 * 24 * 3600
@@ -120,9 +127,15 @@ def _same(a, b) -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class BreakdownEstimate:
-    """P(B) over `runs` realisations with its Wilson interval [low, high] (MODEL_SPEC.md 5).
+    """P(B) over `runs` realisations with its Wilson interval [low, high] (MODEL_SPEC.md 5),
+    and what traffic the point saw and served (`tpacc_gym.metrics.served`).
 
     breakdown_times: s of observation per run, NaN where no breakdown occurred.
+    served: per-run arrays (runs,) of `metrics.served.SERVED_FIELDS` (realised flows veh/h,
+        entrance queues, delays, safe-speed caps of the automated vehicles).
+    realised_q_sum: veh/h downstream of the merge, mean over runs; queue_max: the largest
+        entrance queue of any run (vehicles); cap_share: share of AV-steps whose speed the safe
+        speed capped (NaN without AVs); throttled: a starved bottleneck (`ThrottleRule`).
     """
 
     scenario: Scenario
@@ -134,6 +147,12 @@ class BreakdownEstimate:
     breakdown_times: np.ndarray
     seed: int
     duration: int
+    served: dict = dataclasses.field(default_factory=dict)
+    realised_q_sum: float = math.nan
+    queue_max: int = 0
+    cap_share: float = math.nan
+    throttled: bool = False
+    point: dict = dataclasses.field(default_factory=dict)   # all of metrics.served.POINT_FIELDS
 
 
 def _check_run_args(scenario, duration, seed, criterion, controller) -> None:
@@ -246,13 +265,17 @@ def _trajectory_dict(rows: np.ndarray) -> dict:
 def breakdown_probability(scenario: Scenario, runs: int = 100, duration: int = 1800,
                           seed: int = 0, *, criterion: BreakdownCriterion = DEFAULT_CRITERION,
                           confidence: float = 0.95, controller: Controller | None = None,
+                          throttle: ThrottleRule = DEFAULT_THROTTLE,
                           progress: bool | None = None) -> BreakdownEstimate:
     """P(B): the share of `runs` realisations (one batch) that break down within `duration` s.
 
-    Realisation i uses the noise stream (seed, i). Returns the estimate with its Wilson interval.
-    controller: as in `simulate`, called once per step for the external vehicles of all runs.
+    Realisation i uses the noise stream (seed, i). Returns the estimate with its Wilson interval
+    and the traffic served (realised flows, entrance queues, safe-speed caps, `throttled` by
+    the rule `throttle`). controller: as in `simulate`, called once per step for the external
+    vehicles of all runs.
     """
     _check_run_args(scenario, duration, seed, criterion, controller)
+    check_group("breakdown_probability", "throttle", throttle, ThrottleRule)
     check_number("breakdown_probability", "runs", runs, 1, MAX_RUNS, integer=True)
     check_number("breakdown_probability", "confidence", confidence, 0.0, 0.999999,
                  low_open=True)
@@ -263,7 +286,17 @@ def breakdown_probability(scenario: Scenario, runs: int = 100, duration: int = 1
     flags, times = _breakdowns(sim, positions, criterion, scenario)
     n_b = int(flags.sum())
     low, high = wilson_interval(n_b, int(runs), confidence)
+    rec = sim.recorders
+    served = served_traffic(
+        rec.det_count, rec.det_vsum, rec.traffic,
+        positions.index(criterion.detector_position(scenario.road.x_on)),
+        positions.index(default_detectors(scenario)[-1]),
+        vehicles_due_in_observation(scenario.q_in, scenario.q_on, sim.kp.n_warm, duration))
+    point = summarise_point(served, flags, scenario.q_sum, throttle)
     return BreakdownEstimate(scenario=scenario, p=n_b / int(runs), low=float(low),
                              high=float(high), runs=int(runs), breakdowns=n_b,
                              breakdown_times=np.asarray(times, float), seed=int(seed),
-                             duration=int(duration))
+                             duration=int(duration), served=served,
+                             realised_q_sum=point["realised_q_sum"],
+                             queue_max=point["queue_max"], cap_share=point["cap_share"],
+                             throttled=point["throttled"], point=point)

@@ -62,11 +62,16 @@ def cmd_probability(args) -> int:
 
     est = breakdown_probability(_scenario(args), runs=args.runs, duration=args.duration,
                                 seed=args.seed, progress=None if not args.json else False)
+    pt = est.point
     out = {"q_in": args.q_in, "q_on": args.q_on, "q_sum": args.q_in + args.q_on,
            "runs": est.runs, "breakdowns": est.breakdowns, "p": est.p, "low": est.low,
-           "high": est.high}
+           "high": est.high, **{k: (None if isinstance(v, float) and v != v else v)
+                                for k, v in pt.items()}}
     print(json.dumps(out) if args.json else
-          f"P(B) = {est.p:.3f} [{est.low:.3f}, {est.high:.3f}] ({est.breakdowns}/{est.runs})")
+          f"P(B) = {est.p:.3f} [{est.low:.3f}, {est.high:.3f}] ({est.breakdowns}/{est.runs}); "
+          f"realised {pt['realised_q_sum']:.0f} of {args.q_in + args.q_on:g} veh/h downstream, "
+          f"largest entrance queue {pt['queue_max']}"
+          + (", THROTTLED (a starved bottleneck)" if pt["throttled"] else ""))
     return 0
 
 

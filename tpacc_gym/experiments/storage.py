@@ -17,11 +17,14 @@ from pathlib import Path
 from tpacc_gym.experiments.spec import SweepSpec, spec_from_json
 from tpacc_gym.experiments.tasks import ROW_FIELDS
 from tpacc_gym.files import write_atomic  # also used as storage.write_atomic
+from tpacc_gym.metrics.served import SERVED_FIELDS
 
 SPEC_FILE = "spec.json"
 JOURNAL_FILE = "journal.csv"
-INT_FIELDS = ("flow_index", "run", "seed_key")
-FLOAT_FIELDS = ("q_in", "q_on", "q_sum", "av_share_in", "av_share_on")
+INT_FIELDS = ("flow_index", "run", "seed_key", "queue_max_main", "queue_max_ramp", "due",
+              "av_steps", "av_capped")
+FLOAT_FIELDS = ("q_in", "q_on", "q_sum", "av_share_in", "av_share_on",
+                *(f for f in SERVED_FIELDS if f not in INT_FIELDS))     # "nan" where undefined
 
 
 def prepare(out: Path, spec: SweepSpec) -> None:
@@ -70,8 +73,12 @@ def read_journal(out: Path) -> list[dict]:
     if not lines:
         return []
     if lines[0].split(",") != list(ROW_FIELDS):
+        older = lines[0].split(",") == list(ROW_FIELDS[:ROW_FIELDS.index(SERVED_FIELDS[0])])
         raise ValueError(f"{path}: unexpected header {lines[0]!r}; expected "
-                         f"{','.join(ROW_FIELDS)}")
+                         f"{','.join(ROW_FIELDS)}" + (
+                             " (a journal of an older version, without the served-traffic "
+                             "columns: run the sweep into a new folder, or delete this one)"
+                             if older else ""))
     rows = []
     for n, rec in enumerate(csv.DictReader(io.StringIO("\n".join(lines) + "\n")), start=2):
         if None in rec or any(v is None for v in rec.values()):

@@ -22,12 +22,13 @@ from tpacc_gym.experiments import storage
 from tpacc_gym.experiments.spec import SweepSpec, scenario_seed
 from tpacc_gym.experiments.tasks import ROW_FIELDS, Task, run_task
 from tpacc_gym.metrics.probability import fit_logistic, wilson_interval
+from tpacc_gym.metrics.served import POINT_FIELDS, SERVED_FIELDS, summarise_point
 from tpacc_gym.progress import progress_bar
 
 BACKENDS = ("local", "ray")
 SUMMARY_FIELDS = ("curve", "flow_index", "q_in", "q_on", "q_sum", "av_share_in", "av_share_on",
                   "av_model", "runs", "breakdowns", "p", "low", "high",
-                  "mean_breakdown_time_s")
+                  "mean_breakdown_time_s", *POINT_FIELDS)
 FIT_FIELDS = ("curve", "axis", "q_p", "beta", "converged", "n_points")
 
 
@@ -230,7 +231,8 @@ def finish(spec: SweepSpec, out: Path, ran: int = 0) -> SweepResult:
 
 
 def summarise(rows: list[dict]) -> list[dict]:
-    """P(B) with its 95 % Wilson interval per (curve, flow), in the order of the rows."""
+    """P(B) with its 95 % Wilson interval per (curve, flow), in the order of the rows, with
+    what traffic the point saw and served (`metrics.served.summarise_point`)."""
     groups: dict[tuple[str, int], list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["curve"], r["flow_index"])].append(r)
@@ -246,6 +248,8 @@ def summarise(rows: list[dict]) -> list[dict]:
                                      "av_model")},
             "runs": len(rs), "breakdowns": n_b, "p": n_b / len(rs), "low": low, "high": high,
             "mean_breakdown_time_s": float(np.mean(times)) if times else None,
+            **summarise_point({f: [r[f] for r in rs] for f in SERVED_FIELDS},
+                              [r["breakdown"] for r in rs], first["q_sum"]),
         })
     return out
 

@@ -17,10 +17,13 @@ from tpacc_gym.core.runner import BatchSimulator, default_detectors
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import BreakdownCriterion, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_series
+from tpacc_gym.metrics.served import SERVED_FIELDS, served_traffic, vehicles_due_in_observation
 
-# Columns of one realisation's row, in order.
+# Columns of one realisation's row, in order: the point, the breakdown, and what traffic the
+# run saw and served (metrics.served).
 ROW_FIELDS = ("curve", "flow_index", "run", "q_in", "q_on", "q_sum", "av_share_in",
-              "av_share_on", "av_model", "seed_key", "breakdown", "breakdown_time_s")
+              "av_share_on", "av_model", "seed_key", "breakdown", "breakdown_time_s",
+              *SERVED_FIELDS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,8 +58,13 @@ def run_task(task: Task) -> list[dict]:
     if task.policy is not None:
         controller = as_controller(_policy(task.policy), sc.external.a_max, sc.external.b_max)
     sim.run(controller=controller)
-    _, speed = detector_series(sim.recorders.det_count, sim.recorders.det_vsum)
+    rec = sim.recorders
+    _, speed = detector_series(rec.det_count, rec.det_vsum)
     flags, times = detect_breakdowns(speed[:, :, detectors.index(crit_x)], task.criterion)
+    served = served_traffic(
+        rec.det_count, rec.det_vsum, rec.traffic, detectors.index(crit_x),
+        detectors.index(default_detectors(sc)[-1]),
+        vehicles_due_in_observation(sc.q_in, sc.q_on, sim.kp.n_warm, task.duration))
     rows = []
     for k, run in enumerate(task.runs):
         rows.append({
@@ -65,5 +73,6 @@ def run_task(task: Task) -> list[dict]:
             "av_share_in": sc.share_in, "av_share_on": sc.share_on, "av_model": sc.av_model,
             "seed_key": task.seed_key, "breakdown": bool(flags[k]),
             "breakdown_time_s": None if np.isnan(times[k]) else float(times[k]),
+            **{f: served[f][k].item() for f in SERVED_FIELDS},
         })
     return rows

@@ -1,0 +1,165 @@
+"""The leaderboard's verdict: does agent A beat agent B on the seed paper's criteria, honestly?
+
+The rule (docs/verdict.md, README "How agents are ranked"), applied in this order:
+
+1. `throttles` if any scored P(B) point of A is throttled (a starved bottleneck,
+   `metrics.served.ThrottleRule`): a low P(B) bought with a queue at the entrance is no win.
+2. `leans_on_safety` if A's share of automated vehicle-steps capped by the safe speed in
+   traffic exceeds B's by more than `cap_margin` (absolute): the safety layer, not the policy,
+   would be doing the car-following. Skipped when either has no value (human only).
+3. `loses` if, at any point scored for both, A's P(B) is worse than B's (Fisher's exact test,
+   two-sided, on the breakdown counts, at level `alpha`), or A's bottleneck throughput is below
+   (1 − `throughput_tolerance`) × B's, or A's string-stability gain is worse beyond the
+   uncertainty (A's gain_low > B's gain_high); against an agent without a gain (human only) A's
+   platoon must be string-stable.
+4. `beats` if at one point at least A's P(B) is better (the same test), else `ties`.
+
+Every point is tested at `alpha` (no correction for the 6 points of the board: with it, a win
+is harder, never easier).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from tpacc_gym.core.params import check_number
+
+VERDICTS = ("beats", "ties", "loses", "throttles", "leans_on_safety")
+
+
+@dataclasses.dataclass(frozen=True)
+class VerdictRule:
+    """Thresholds of `verdict`.
+
+    alpha: in (0, 0.5], level of the two-sided Fisher test per point (default 0.05).
+    cap_margin: in [0, 1], how much more of its AV-steps A may have capped than B (default
+        0.01, one percentage point).
+    throughput_tolerance: in [0, 1), how far A's bottleneck throughput may fall below B's
+        (default 0.01, 1 %).
+    """
+
+    alpha: float = 0.05
+    cap_margin: float = 0.01
+    throughput_tolerance: float = 0.01
+
+    def __post_init__(self):
+        check_number("VerdictRule", "alpha", self.alpha, 0.0, 0.5, low_open=True)
+        check_number("VerdictRule", "cap_margin", self.cap_margin, 0.0, 1.0)
+        check_number("VerdictRule", "throughput_tolerance", self.throughput_tolerance, 0.0,
+                     0.999)
+
+
+DEFAULT_RULE = VerdictRule()
+
+
+@dataclasses.dataclass(frozen=True)
+class Scores:
+    """What the verdict reads of one agent.
+
+    points: {(share, q_sum veh/h): (breakdowns, runs, throttled)} of its P(B) sweep;
+    cap_share: share (0..1) of its automated vehicle-steps capped by the safe speed in traffic
+        (NaN: no automated vehicles); throughput: bottleneck-test flow downstream, veh/h;
+    gain, gain_low, gain_high: string-stability gain and its interval (NaN: none);
+    stable: string-stable by its interval (None: no platoon).
+    """
+
+    points: dict
+    cap_share: float = math.nan
+    throughput: float = math.nan
+    gain: float = math.nan
+    gain_low: float = math.nan
+    gain_high: float = math.nan
+    stable: bool | None = None
+
+
+def _log_pmf(k: int, n1: int, n2: int, m: int) -> float:
+    """log P(X = k) of the hypergeometric law of the 2x2 table with margins n1, n2, m."""
+    return (math.lgamma(n1 + 1) - math.lgamma(k + 1) - math.lgamma(n1 - k + 1)
+            + math.lgamma(n2 + 1) - math.lgamma(m - k + 1) - math.lgamma(n2 - m + k + 1)
+            - math.lgamma(n1 + n2 + 1) + math.lgamma(m + 1) + math.lgamma(n1 + n2 - m + 1))
+
+
+def fisher_exact(k1: int, n1: int, k2: int, n2: int) -> float:
+    """Two-sided p-value of Fisher's exact test that k1/n1 and k2/n2 share one proportion:
+    the summed probability of every table with the same margins that is no more likely than
+    the observed one (relative tolerance 1e-7, as R and SciPy do)."""
+    for name, k, n in (("k1", k1, n1), ("k2", k2, n2)):
+        check_number("fisher_exact", name.replace("k", "n"), n, 1, 10**9, integer=True)
+        check_number("fisher_exact", name, k, 0, n, integer=True)
+    m = k1 + k2
+    lo, hi = max(0, m - n2), min(m, n1)
+    observed = _log_pmf(k1, n1, n2, m)
+    total = 0.0
+    for k in range(lo, hi + 1):
+        lp = _log_pmf(k, n1, n2, m)
+        if lp <= observed + 1e-7 * abs(observed) + 1e-12:
+            total += math.exp(lp)
+    return min(1.0, total)
+
+
+def compare_point(a: tuple, b: tuple, alpha: float) -> int:
+    """−1 if A's P(B) (breakdowns, runs) is significantly lower than B's (better), +1 if higher
+    (worse), 0 if the test cannot tell them apart at level alpha."""
+    (ka, na), (kb, nb) = a[:2], b[:2]
+    if fisher_exact(ka, na, kb, nb) >= alpha:
+        return 0
+    return -1 if ka / na < kb / nb else 1
+
+
+def _finite(x) -> bool:
+    return x is not None and not (isinstance(x, float) and math.isnan(x))
+
+
+def verdict(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> str:
+    """One of `VERDICTS`: how agent A fares against agent B (module docstring)."""
+    for name, s in (("a", a), ("b", b)):
+        if not isinstance(s, Scores):
+            raise TypeError(f"verdict: {name} = {s!r} must be a Scores")
+    if not isinstance(rule, VerdictRule):
+        raise TypeError(f"verdict: rule = {rule!r} must be a VerdictRule")
+    if any(bool(p[2]) for p in a.points.values()):
+        return "throttles"
+    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > b.cap_share + \
+            rule.cap_margin:
+        return "leans_on_safety"
+    common = sorted(set(a.points) & set(b.points))
+    if not common:
+        raise ValueError("verdict: the agents share no scored P(B) point (share, q_sum)")
+    outcomes = [compare_point(a.points[k], b.points[k], rule.alpha) for k in common]
+    worse_gain = (_finite(a.gain_low) and _finite(b.gain_high) and a.gain_low > b.gain_high)
+    unstable = not _finite(b.gain) and a.stable is False
+    low_flow = (_finite(a.throughput) and _finite(b.throughput)
+                and a.throughput < (1.0 - rule.throughput_tolerance) * b.throughput)
+    if 1 in outcomes or worse_gain or unstable or low_flow:
+        return "loses"
+    return "beats" if -1 in outcomes else "ties"
+
+
+def reasons(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> list[str]:
+    """The verdict's grounds in words (for the board's notes), e.g. ["P(B) better at 20 % @2320
+    (p = 0.003)", "throughput 1192 < 0.99 × 2314 veh/h"]."""
+    out = []
+    for key, p in sorted(a.points.items()):
+        if p[2]:
+            out.append(f"throttled at {key[0]:.0%} @{key[1]:g}")
+    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > b.cap_share + \
+            rule.cap_margin:
+        out.append(f"cap share {a.cap_share:.3f} > {b.cap_share:.3f} + {rule.cap_margin:g}")
+    for key in sorted(set(a.points) & set(b.points)):
+        pa, pb = a.points[key], b.points[key]
+        c = compare_point(pa, pb, rule.alpha)
+        if c:
+            pv = fisher_exact(pa[0], pa[1], pb[0], pb[1])
+            out.append(f"P(B) {'better' if c < 0 else 'worse'} at {key[0]:.0%} @{key[1]:g} "
+                       f"({pa[0]}/{pa[1]} vs {pb[0]}/{pb[1]}, p = {pv:.3g})")
+    if _finite(a.throughput) and _finite(b.throughput) and \
+            a.throughput < (1.0 - rule.throughput_tolerance) * b.throughput:
+        out.append(f"throughput {a.throughput:.0f} < {1 - rule.throughput_tolerance:g} × "
+                   f"{b.throughput:.0f} veh/h")
+    if _finite(a.gain_low) and _finite(b.gain_high) and a.gain_low > b.gain_high:
+        out.append(f"gain [{a.gain_low:.3f}, {a.gain_high:.3f}] above "
+                   f"[{b.gain_low:.3f}, {b.gain_high:.3f}]")
+    if not _finite(b.gain) and a.stable is False:
+        out.append("platoon not string-stable")
+    return out
