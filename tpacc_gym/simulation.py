@@ -75,7 +75,9 @@ class SimResult:
     `detector_positions` (m). speed_map (m/s, NaN in empty cells) has shape (time bins, space bins)
     with bin starts `map_times` (s of observation) and `map_positions` (m). trajectories, if
     recorded, is a dict of equal-length arrays: t (s of observation), vid, lane (0 main, 1 ramp),
-    x (m), v (m/s), vtype.
+    x (m), v (m/s), vtype. served: what the run saw and served over the observation
+    (`metrics.served.SERVED_FIELDS`: realised flows, entrance queues and delay, safe-speed caps
+    of the automated vehicles).
     """
 
     scenario: Scenario
@@ -93,6 +95,7 @@ class SimResult:
     counts: VehicleCounts
     final_state: dict
     trajectories: dict | None = None
+    served: dict = dataclasses.field(default_factory=dict)   # metrics.served.SERVED_FIELDS
 
     def __eq__(self, other) -> bool:
         if not isinstance(other, SimResult):
@@ -118,6 +121,8 @@ class SimResult:
 
 
 def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
     if isinstance(a, dict) and isinstance(b, dict):
@@ -233,6 +238,7 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
     rec = sim.recorders
     flow, speed = detector_series(rec.det_count[0], rec.det_vsum[0])
     final = snapshot(sim, 0)
+    served = _served(sim, positions, criterion, scenario, duration)
     return SimResult(
         scenario=scenario, seed=int(seed), duration=int(duration), breakdown=bool(flags[0]),
         breakdown_time=None if math.isnan(times[0]) else float(times[0]),
@@ -243,7 +249,25 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
         map_positions=float(map_dx) * np.arange(rec.map_count.shape[2]),
         counts=_counts(final), final_state=final,
         trajectories=_trajectory_dict(sim.trajectories()) if trajectories else None,
+        served={k: v[0].item() for k, v in served.items()},
     )
+
+
+def _served(sim: BatchSimulator, positions: list[float], criterion, scenario: Scenario,
+            duration: int) -> dict:
+    """`metrics.served.served_traffic` of every realisation of a finished simulator."""
+    rec = sim.recorders
+    return served_traffic(
+        rec.det_count, rec.det_vsum, rec.traffic,
+        positions.index(criterion.detector_position(scenario.road.x_on)),
+        positions.index(_downstream(scenario, positions)),
+        vehicles_due_in_observation(scenario.q_in, scenario.q_on, sim.kp.n_warm, int(duration)))
+
+
+def _downstream(scenario: Scenario, positions: list[float]) -> float:
+    """The detector at x_on + L_m + 500 m if there is one, else the farthest downstream (m)."""
+    down = default_detectors(scenario)[-1]
+    return down if down in positions else positions[-1]
 
 
 def _counts(snap: dict) -> VehicleCounts:
@@ -286,13 +310,8 @@ def breakdown_probability(scenario: Scenario, runs: int = 100, duration: int = 1
     flags, times = _breakdowns(sim, positions, criterion, scenario)
     n_b = int(flags.sum())
     low, high = wilson_interval(n_b, int(runs), confidence)
-    rec = sim.recorders
-    served = served_traffic(
-        rec.det_count, rec.det_vsum, rec.traffic,
-        positions.index(criterion.detector_position(scenario.road.x_on)),
-        positions.index(default_detectors(scenario)[-1]),
-        vehicles_due_in_observation(scenario.q_in, scenario.q_on, sim.kp.n_warm, duration))
-    point = summarise_point(served, flags, scenario.q_sum, throttle)
+    served = _served(sim, positions, criterion, scenario, duration)
+    point = summarise_point(served, flags, scenario.q_sum, throttle, breakdown_time=times)
     return BreakdownEstimate(scenario=scenario, p=n_b / int(runs), low=float(low),
                              high=float(high), runs=int(runs), breakdowns=n_b,
                              breakdown_times=np.asarray(times, float), seed=int(seed),

@@ -21,6 +21,7 @@ from agents import PRESETS, make_policy
 from tpacc_gym.experiments.spec import Curve, SweepSpec
 from tpacc_gym.experiments.sweep import run_sweep
 from tpacc_gym.metrics.disturbances import merge_speed_drops, moving_jams, travel_times
+from tpacc_gym.metrics.served import POINT_FIELDS
 from tpacc_gym.metrics.string_stability import string_stability
 
 HUMAN = "human"
@@ -104,16 +105,20 @@ def run_string_stability(agent: Agent, s: Settings) -> dict | None:
         rep = string_stability(agent.native[0], agent.native[1], n_vehicles=s.platoon)
     else:
         rep = string_stability(agent.policy, n_vehicles=s.platoon)
-    return {"gain": rep.gain, "stable": bool(rep.stable), "tolerance": rep.tolerance,
+    return {"gain": rep.gain, "gain_low": rep.gain_low, "gain_high": rep.gain_high,
+            "stable": bool(rep.stable),
             "omegas": rep.omegas.tolist(), "gain_per_omega": rep.gain_per_omega.tolist(),
             "pulse_head_to_tail": rep.pulse_head_to_tail,
             "pulse_min_speed_mps": float(rep.pulse_min_speed[-1]),
-            "interventions": rep.interventions}
+            "interventions": rep.interventions, "cap_share": rep.cap_share,
+            "override_mean_mps": rep.override_mean_mps}
 
 
 def run_bottleneck(agent: Agent, s: Settings) -> dict:
     """The Fig. 2 test (100 % share; human only: 0 %): speed drops at the merge, moving jams,
-    downstream flow and the travel time through the stretch."""
+    downstream flow against the demand, and the travel time of everyone due: the time through
+    the stretch plus the mean entrance delay (s, vehicles still waiting at the entrance count
+    their wait so far), with the vehicles still waiting at the end."""
     q_in, q_on = s.bottleneck_q
     share = 0.0 if agent.policy is None else 1.0
     sc = tg.Scenario(q_in=q_in, q_on=q_on, av_share=share,
@@ -125,15 +130,25 @@ def run_bottleneck(agent: Agent, s: Settings) -> dict:
     main = md.drop[~md.merged]
     k_down = int(np.argmin(np.abs(r.detector_positions - WINDOW_M[1])))
     tt = travel_times(r.trajectories, *WINDOW_M)
+    stretch = float(tt.mean()) if tt.size else float("nan")
+    delay = r.served["entrance_delay_s"]
+    throughput = float(np.nanmean(r.detector_flow[:, k_down]))
     return {
         "largest_drop_mps": md.largest_drop,
         "largest_drop_main_mps": float(main.max()) if main.size else 0.0,
         "mean_drop_main_mps": float(main.mean()) if main.size else 0.0,
         "moving_jams": moving_jams(r.speed_map, r.map_positions, JAM_AT_M, JAM_SPEED_MPS),
         "breakdown": r.breakdown,
-        "throughput_veh_h": float(np.nanmean(r.detector_flow[:, k_down])),
-        "travel_time_s": float(tt.mean()) if tt.size else float("nan"),
+        "throughput_veh_h": throughput,
+        "demand_veh_h": q_in + q_on,
+        "throughput_share": throughput / (q_in + q_on),
+        "stretch_time_s": stretch,
+        "entrance_delay_s": delay,
+        "travel_time_s": stretch + delay,
         "free_travel_time_s": (WINDOW_M[1] - WINDOW_M[0]) / sc.kk.v_free,
+        "waiting_at_end": int(r.counts.queued),
+        "queue_max": int(max(r.served["queue_max_main"], r.served["queue_max_ramp"])),
+        "cap_share": r.served["cap_share"],
         "vehicles_scored": int(md.vid.size),
     }
 
@@ -164,7 +179,8 @@ def run_breakdowns(agent: Agent, s: Settings, out: Path, progress) -> list[dict]
                   else list(s.shares))            # human only: the same runs for every share
         for share in shares:
             rows.append({"share": share, "q_sum": r["q_sum"], "p": r["p"], "low": r["low"],
-                         "high": r["high"], "runs": r["runs"], "breakdowns": r["breakdowns"]})
+                         "high": r["high"], "runs": r["runs"], "breakdowns": r["breakdowns"],
+                         **{k: r[k] for k in POINT_FIELDS}})
     return rows
 
 

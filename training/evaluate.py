@@ -124,7 +124,16 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
               f"share (human only: 0 %), {settings.bottleneck_duration} s, seed "
               f"{settings.seed}; merge drop = entry speed − lowest speed in the merging "
               f"region ± 500 m; moving jams = dips below 5 m/s at x_on − 1 km; throughput at "
-              f"x_on + L_m + 500 m; travel time of main-road vehicles through that stretch. "
+              f"x_on + L_m + 500 m (share of the demand); travel time of main-road vehicles "
+              f"through that stretch plus the mean entrance delay of every vehicle due; "
+              f"waiting at end = vehicles due but not yet on the road. T after a P(B) value: "
+              f"the point is throttled (a starved bottleneck: an entrance queue above 1 % of "
+              f"the vehicles due, or the flow below 97 % of the demand not explained by "
+              f"breakdown, in the runs without breakdown). Verdicts (tpacc_gym.metrics.verdict, "
+              f"README \"How agents are ranked\"): throttles > leans on safety (cap share in "
+              f"traffic above the reference's + 0.01) > loses (P(B) worse at a point by "
+              f"Fisher's exact test at 0.05, throughput below 99 % of the reference's, or gain "
+              f"interval above the reference's) > beats (better at one point at least) > ties. "
               f"Env: {settings.env_seeds} episodes of TPACC-OnRamp-v0 (seeds 0 .. "
               f"{settings.env_seeds - 1}), returns and reward terms summed per episode.")
     write_tables(results, out, settings.shares, q_sums, header)

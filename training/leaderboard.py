@@ -1,5 +1,10 @@
-"""The leaderboard from per-agent results: leaderboard.md (one row per agent, intervals in
-brackets), leaderboard.csv, pb_bars.png (P(B) with Wilson intervals) and gain_vs_frequency.png."""
+"""The leaderboard from per-agent results: leaderboard.md (verdicts first, then one row per
+agent, intervals in brackets), leaderboard.csv, pb_bars.png (P(B) with Wilson intervals) and
+gain_vs_frequency.png.
+
+Verdicts (`tpacc_gym.metrics.verdict`) are against three references when they are on the
+board: TPACC K_dv = 0.6 (`vs_tpacc`), ACC K2 = 0.6 (`vs_acc`) and human only (`vs_human`).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,46 @@ import math
 from pathlib import Path
 
 from tpacc_gym.files import write_atomic
+from tpacc_gym.metrics.verdict import Scores, reasons, verdict
+
+# Verdict column -> spec of the reference agent.
+REFERENCES = {"vs_tpacc": "tpacc-kdv-0.6", "vs_acc": "acc-k2-0.6", "vs_human": "human"}
+
+
+def cap_share_traffic(res: dict) -> float:
+    """Mean over the agent's P(B) points of the share of its AV-steps capped by the safe speed
+    (NaN without automated vehicles: human only)."""
+    shares = [r["cap_share"] for r in res["breakdown"]
+              if r.get("cap_share") is not None and not math.isnan(r["cap_share"])]
+    return sum(shares) / len(shares) if shares else math.nan
+
+
+def scores(res: dict) -> Scores:
+    """What the verdict rule reads of one agent's results."""
+    ss = res.get("string_stability")
+    nan = math.nan
+    return Scores(
+        points={(r["share"], r["q_sum"]): (r["breakdowns"], r["runs"], bool(r["throttled"]))
+                for r in res["breakdown"]},
+        cap_share=cap_share_traffic(res), throughput=res["bottleneck"]["throughput_veh_h"],
+        gain=ss["gain"] if ss else nan, gain_low=ss["gain_low"] if ss else nan,
+        gain_high=ss["gain_high"] if ss else nan, stable=ss["stable"] if ss else None)
+
+
+def verdicts(results: list[dict]) -> list[dict]:
+    """Per agent {column: verdict or None (reference absent, or the agent itself)} for the
+    columns of REFERENCES, with the grounds against TPACC under "why"."""
+    by_spec = {r["spec"]: r for r in results}
+    out = []
+    for res in results:
+        row, a = {}, scores(res)
+        for col, ref in REFERENCES.items():
+            b = by_spec.get(ref)
+            row[col] = None if b is None or b is res else verdict(a, scores(b))
+        b = by_spec.get(REFERENCES["vs_tpacc"])
+        row["why"] = "; ".join(reasons(a, scores(b))) if b is not None and b is not res else ""
+        out.append(row)
+    return out
 
 
 def _f(x, digits=2) -> str:
@@ -30,16 +75,27 @@ def _pb_cell(r: dict | None) -> str:
     return f"{r['p']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"
 
 
-def flat_row(res: dict, shares, q_sums) -> dict:
+# Per P(B) point, the CSV's columns beside p, low and high: suffix -> key of the point's row.
+POINT_COLUMNS = {"realised": "realised_q_sum", "queue": "queue_max",
+                 "cap_share": "cap_share", "throttled": "throttled"}
+
+
+def flat_row(res: dict, shares, q_sums, verdict_row: dict) -> dict:
     """One CSV row of an agent's results (None where a part does not apply)."""
     ss, bn, env = res.get("string_stability"), res["bottleneck"], res.get("env")
     row = {"agent": res["agent"], "spec": res["spec"],
-           "gain": ss and ss["gain"], "string_stable": ss and ss["stable"],
+           **{k: verdict_row[k] for k in REFERENCES},
+           "cap_share_traffic": cap_share_traffic(res),
+           "gain": ss and ss["gain"], "gain_low": ss and ss["gain_low"],
+           "gain_high": ss and ss["gain_high"], "string_stable": ss and ss["stable"],
            "platoon_safety_caps": ss and ss["interventions"],
+           "platoon_cap_share": ss and ss["cap_share"],
            "pulse_head_to_tail": ss and ss["pulse_head_to_tail"],
            "largest_drop_main_mps": bn["largest_drop_main_mps"],
            "largest_drop_mps": bn["largest_drop_mps"], "moving_jams": bn["moving_jams"],
-           "throughput_veh_h": bn["throughput_veh_h"], "travel_time_s": bn["travel_time_s"]}
+           "throughput_veh_h": bn["throughput_veh_h"],
+           "throughput_share": bn["throughput_share"], "waiting_at_end": bn["waiting_at_end"],
+           "entrance_delay_s": bn["entrance_delay_s"], "travel_time_s": bn["travel_time_s"]}
     for share in shares:
         for q in q_sums:
             r = _pb(res["breakdown"], share, q)
@@ -47,6 +103,8 @@ def flat_row(res: dict, shares, q_sums) -> dict:
             row[key] = r and r["p"]
             row[key + "_low"] = r and r["low"]
             row[key + "_high"] = r and r["high"]
+            for suffix, k in POINT_COLUMNS.items():
+                row[f"{key}_{suffix}"] = r and r[k]
     row.update({"env_return": env and env["return_mean"],
                 "env_return_std": env and env["return_std"],
                 "env_min_merge_speed_mps": env and env["min_merge_speed_mps"],
@@ -54,36 +112,90 @@ def flat_row(res: dict, shares, q_sums) -> dict:
     return row
 
 
-def write_tables(results: list[dict], out: Path, shares, q_sums, header: str) -> str:
-    """Write leaderboard.md and leaderboard.csv; returns the markdown."""
-    rows = [flat_row(r, shares, q_sums) for r in results]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(rows)
-    write_atomic(out / "leaderboard.csv", buf.getvalue())
-    pb_cols = [(s, q) for s in shares for q in q_sums]
-    lines = [header, "", "### Traffic: string stability, bottleneck, breakdown", "",
-             "| agent | gain (stable?) | safe-speed caps (platoon) | pulse head/tail | "
-             "merge drop main (all), m/s | "
-             "moving jams | throughput veh/h | travel time s | "
+def _v(x) -> str:
+    return "—" if x is None else x.replace("_", " ")
+
+
+def _share(x) -> str:
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.1%}"
+
+
+def verdict_table(results: list[dict], vrows: list[dict]) -> list[str]:
+    """The board's first table: each agent's verdicts, cap share and grounds vs TPACC."""
+    lines = ["### Verdicts", "",
+             "| agent | vs TPACC K_dv=0.6 | vs ACC K2=0.6 | vs human only | AV-steps capped by "
+             "the safe speed (traffic) | throttled points | grounds vs TPACC |",
+             "|---" * 7 + "|"]
+    for res, v in zip(results, vrows, strict=True):
+        throttled = [f"{r['share']:.0%} @{r['q_sum']:g}" for r in res["breakdown"]
+                     if r["throttled"]]
+        if res["spec"] == "human":
+            throttled = sorted(set(t.split(" ")[1] for t in throttled))
+        lines.append("| " + " | ".join([
+            res["agent"], _v(v["vs_tpacc"]), _v(v["vs_acc"]), _v(v["vs_human"]),
+            _share(cap_share_traffic(res)), ", ".join(throttled) or "none",
+            v["why"] or "—"]) + " |")
+    return lines
+
+
+def point_table(results: list[dict], vrows: list[dict], share: float, q_sum: float
+                ) -> list[str]:
+    """What traffic each agent's P(B) point (share, q_sum) saw and served."""
+    lines = [f"### The point {share:.0%} share, q_sum {q_sum:g} veh/h: what traffic each "
+             "agent's P(B) saw", "",
+             "| agent | P(B) | realised flow downstream veh/h | flow at x_on − 500 m veh/h | "
+             "largest entrance queue | mean entrance delay s | AV-steps capped | mean override "
+             "m/s | throttled | vs TPACC |", "|---" * 10 + "|"]
+    for res, v in zip(results, vrows, strict=True):
+        r = _pb(res["breakdown"], share, q_sum)
+        if r is None:
+            continue
+        lines.append("| " + " | ".join([
+            res["agent"], _pb_cell(r), _f(r["realised_q_sum"], 0),
+            _f(r["realised_q_detector"], 0), str(r["queue_max"]),
+            _f(r["entrance_delay_s"], 1), _share(r["cap_share"]), _f(r["override_mps"], 2),
+            "**yes**" if r["throttled"] else "no", _v(v["vs_tpacc"])]) + " |")
+    return lines
+
+
+def _gain_cell(ss: dict | None) -> str:
+    if ss is None:
+        return "—"
+    return (f"{ss['gain']:.3f} [{ss['gain_low']:.3f}, {ss['gain_high']:.3f}] "
+            f"({'yes' if ss['stable'] else 'no'})")
+
+
+def traffic_table(results: list[dict], rows: list[dict], pb_cols) -> list[str]:
+    """String stability, the bottleneck test and P(B) at every point, one row per agent."""
+    lines = ["### Traffic: string stability, bottleneck, breakdown", "",
+             "| agent | gain [interval] (stable?) | platoon steps capped | pulse head/tail | "
+             "merge drop main (all), m/s | moving jams | throughput veh/h (of demand) | "
+             "waiting at end | travel time s (entrance delay) | "
              + " | ".join(f"P(B) {s:.0%} @{q:g}" for s, q in pb_cols) + " |",
-             "|---" * (8 + len(pb_cols)) + "|"]
+             "|---" * (9 + len(pb_cols)) + "|"]
     for res, row in zip(results, rows, strict=True):
         ss = res.get("string_stability")
-        gain = "—" if ss is None else f"{ss['gain']:.3f} ({'yes' if ss['stable'] else 'no'})"
-        caps = "—" if ss is None else str(ss["interventions"])
-        cells = [res["agent"], gain, caps, _f(row["pulse_head_to_tail"], 3),
+        caps = "—" if ss is None else f"{ss['interventions']} ({_share(ss['cap_share'])})"
+        cells = [res["agent"], _gain_cell(ss), caps, _f(row["pulse_head_to_tail"], 3),
                  f"{row['largest_drop_main_mps']:.2f} ({row['largest_drop_mps']:.2f})",
-                 str(row["moving_jams"]), _f(row["throughput_veh_h"], 0),
-                 _f(row["travel_time_s"], 1)]
-        cells += [_pb_cell(_pb(res["breakdown"], s, q)) for s, q in pb_cols]
+                 str(row["moving_jams"]),
+                 f"{row['throughput_veh_h']:.0f} ({row['throughput_share']:.0%})",
+                 str(row["waiting_at_end"]),
+                 f"{row['travel_time_s']:.1f} ({row['entrance_delay_s']:.1f})"]
+        cells += [_pb_cell(_pb(res["breakdown"], s, q)) + (
+            " T" if (_pb(res["breakdown"], s, q) or {}).get("throttled") else "")
+            for s, q in pb_cols]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "### TPACC-OnRamp-v0: the agent drives the ego", "",
-              "| agent | episodes | return (sd) | " + " | ".join(
-                  ("efficiency", "comfort", "speed_dip", "disturbance", "headway", "safety"))
-              + " | ego min speed at merge, m/s (lowest) | safety interventions |",
-              "|---" * 11 + "|"]
+    return lines
+
+
+def env_table(results: list[dict]) -> list[str]:
+    """TPACC-OnRamp-v0 episodes with the agent driving the ego."""
+    lines = ["### TPACC-OnRamp-v0: the agent drives the ego", "",
+             "| agent | episodes | return (sd) | " + " | ".join(
+                 ("efficiency", "comfort", "speed_dip", "disturbance", "headway", "safety"))
+             + " | ego min speed at merge, m/s (lowest) | safety interventions |",
+             "|---" * 11 + "|"]
     for res in results:
         env = res.get("env")
         if env is None:
@@ -96,6 +208,23 @@ def write_tables(results: list[dict], out: Path, shares, q_sums, header: str) ->
                                       "headway", "safety")),
             f"{env['min_merge_speed_mps']:.2f} ({env['min_merge_speed_lowest_mps']:.2f})",
             f"{env['interventions_mean']:.2f}"]) + " |")
+    return lines
+
+
+def write_tables(results: list[dict], out: Path, shares, q_sums, header: str) -> str:
+    """Write leaderboard.md and leaderboard.csv; returns the markdown."""
+    vrows = verdicts(results)
+    rows = [flat_row(r, shares, q_sums, v) for r, v in zip(results, vrows, strict=True)]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    write_atomic(out / "leaderboard.csv", buf.getvalue())
+    pb_cols = [(s, q) for s in shares for q in q_sums]
+    headline = (shares[-1], q_sums[len(q_sums) // 2])
+    lines = [header, "", *verdict_table(results, vrows), "",
+             *point_table(results, vrows, *headline), "",
+             *traffic_table(results, rows, pb_cols), "", *env_table(results)]
     text = "\n".join(lines) + "\n"
     write_atomic(out / "leaderboard.md", text)
     return text
@@ -118,13 +247,17 @@ def plot_all(results: list[dict], out: Path, shares, q_sums) -> None:
             lo = np.array([r["p"] - r["low"] if r else 0 for r in pts])
             hi = np.array([r["high"] - r["p"] if r else 0 for r in pts])
             x = np.arange(len(q_sums)) + (k - (len(results) - 1) / 2) * width
-            ax.bar(x, p, width, yerr=[lo, hi], capsize=2, label=res["agent"])
+            bars = ax.bar(x, p, width, yerr=[lo, hi], capsize=2, label=res["agent"])
+            for bar, r in zip(bars, pts, strict=True):
+                if r and r.get("throttled"):             # a starved bottleneck: no win
+                    bar.set_hatch("xx")
+                    bar.set_edgecolor("k")
         ax.set_xticks(np.arange(len(q_sums)), [f"{q:g}" for q in q_sums])
         ax.set_xlabel("q_sum (veh/h)")
         ax.set_ylabel("P(B), 95 % Wilson interval")
         ax.set_ylim(0, 1.05)
-        ax.set_title(f"{share:.0%} automated vehicles")
-    axes[0].legend(fontsize=7)
+        ax.set_title(f"{share:.0%} automated vehicles (hatched: throttled)")
+    axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     save_figure(fig, out / "pb_bars.png")
 
     fig = Figure(figsize=(6.5, 4.2), layout="constrained")

@@ -178,7 +178,7 @@ class ReferenceSimulation:
         self.merges = 0
         self.capped = 0          # safety interventions: external requests capped by v_s (A7)
         # Observation-period counts of core.step.TRAFFIC_FIELDS (t >= n_warm), in that order.
-        self.traffic = [0] * 7
+        self.traffic = [0] * 7 + [-1, -1]
         self.next_id = 0
 
     # ---------------------------------------------------------------------------------------
@@ -619,3 +619,5 @@ class ReferenceSimulation:
                 queued = self.due[j] - self.entered[j]
                 self.traffic[3 + j] += queued
                 self.traffic[5 + j] = max(self.traffic[5 + j], queued)
+                if queued > 0 and self.traffic[7 + j] < 0:
+                    self.traffic[7 + j] = n - 1 - p.n_warm     # s of observation, step start

@@ -17,7 +17,7 @@ from tpacc_gym.core.params import to_grid
 from tpacc_gym.core.road import open_slot, vehicles_due
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, RAMP, TrafficState, allocate_state, lane_capacity, lane_table
-from tpacc_gym.core.step import TRAFFIC_FIELDS, Recorders, advance
+from tpacc_gym.core.step import T_QSTART, TRAFFIC_FIELDS, Recorders, advance
 
 # A batched policy: observation rows (K, N_OBS) -> accelerations (K,), m/s².
 Controller = Callable[[np.ndarray], np.ndarray]
@@ -38,6 +38,13 @@ def default_detectors(scenario: Scenario) -> tuple[float, ...]:
             road.x_on + road.merge_length + 500.0)
 
 
+def empty_traffic(batch: int) -> np.ndarray:
+    """Zeroed `Recorders.traffic` (B, len(TRAFFIC_FIELDS)); queue starts −1 (no queue yet)."""
+    traffic = np.zeros((batch, len(TRAFFIC_FIELDS)), np.int64)
+    traffic[:, T_QSTART:T_QSTART + 2] = -1
+    return traffic
+
+
 def make_recorders(batch: int, scenario: Scenario, duration: int, detectors_m: Sequence[float],
                    map_dt: int, map_dx_m: float, trajectories: bool) -> Recorders:
     """Zeroed recorders for `duration` s of observation (map_dt = 0 switches the map off)."""
@@ -55,7 +62,7 @@ def make_recorders(batch: int, scenario: Scenario, duration: int, detectors_m: S
         map_count=np.zeros(shape, np.int64),
         traj=np.zeros((4096 if trajectories else 0, 6), np.int64),
         traj_n=np.zeros(1, np.int64),
-        traffic=np.zeros((batch, len(TRAFFIC_FIELDS)), np.int64),
+        traffic=empty_traffic(batch),
     )
 
 
@@ -119,8 +126,9 @@ class BatchSimulator:
             arr[b] = 0
         for arr in (st.t, st.exited, st.merges, st.capped):
             arr[b] = 0
-        for arr in (rec.det_count, rec.det_vsum, rec.map_vsum, rec.map_count, rec.traffic):
+        for arr in (rec.det_count, rec.det_vsum, rec.map_vsum, rec.map_count):
             arr[b] = 0
+        rec.traffic[b] = empty_traffic(1)[0]
         if b == 0:
             rec.traj_n[0] = 0
         self.noise.replace(b, rng)

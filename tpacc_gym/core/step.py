@@ -39,10 +39,12 @@ class NoiseBuffers(NamedTuple):
 # automated-vehicle steps (ACC, TPACC and external alike), those whose next speed the safe speed
 # capped below the law's or the request's min(v_free, v + a) (C3), the summed override
 # min(v_free, v + a) − v_new of the capped steps (cm/s), the entrance queues (vehicles due but
-# not entered, after each step's entrances) summed over steps (vehicle-s) and their maxima.
+# not entered, after each step's entrances) summed over steps (vehicle-s), their maxima, and
+# the first second of observation at whose end a lane had a queue (−1: never).
 TRAFFIC_FIELDS = ("av_steps", "av_capped", "av_override_cms", "queue_sum_main",
-                  "queue_sum_ramp", "queue_max_main", "queue_max_ramp")
-T_AV_STEPS, T_AV_CAPPED, T_AV_OVERRIDE, T_QSUM, T_QMAX = 0, 1, 2, 3, 5   # T_QSUM + lane, ...
+                  "queue_sum_ramp", "queue_max_main", "queue_max_ramp", "queue_start_main",
+                  "queue_start_ramp")
+T_AV_STEPS, T_AV_CAPPED, T_AV_OVERRIDE, T_QSUM, T_QMAX, T_QSTART = 0, 1, 2, 3, 5, 7  # + lane
 
 
 class Recorders(NamedTuple):
@@ -252,10 +254,13 @@ def enter_lane(st, b, lane, kp, noise, q, due, x_b, v_free, share):
 
 
 @kernel
-def record_queue(rec, b, lane, queued):
-    """Add one step's entrance queue of a lane (vehicles) to rec.traffic: sum and maximum."""
+def record_queue(rec, b, lane, queued, t_ob):
+    """Add one step's entrance queue of a lane (vehicles) to rec.traffic: sum, maximum, and
+    t_ob (s of observation at the step's start) if it is the first step with a queue."""
     rec.traffic[b, T_QSUM + lane] += queued
     rec.traffic[b, T_QMAX + lane] = max(rec.traffic[b, T_QMAX + lane], queued)
+    if queued > 0 and rec.traffic[b, T_QSTART + lane] < 0:
+        rec.traffic[b, T_QSTART + lane] = t_ob
 
 
 @kernel
@@ -275,9 +280,9 @@ def step_realisation(st, b, kp, noise, rec, gap, v_safe, v_new, s_new):
     enter_lane(st, b, RAMP, kp, noise, kp.q_on, vehicles_due(kp.q_on, n_next - kp.n_warm),
                kp.ramp_start, kp.v_free_on, kp.share_on)
     if t_ob >= 0:
-        record_queue(rec, b, MAIN, vehicles_due(kp.q_in, n_next) - st.entered[b, MAIN])
+        record_queue(rec, b, MAIN, vehicles_due(kp.q_in, n_next) - st.entered[b, MAIN], t_ob)
         record_queue(rec, b, RAMP, vehicles_due(kp.q_on, n_next - kp.n_warm)
-                     - st.entered[b, RAMP])
+                     - st.entered[b, RAMP], t_ob)
     st.t[b] = n_next
     apply_merges(st, b, kp)                                             # 6. (B2), (B3)
 

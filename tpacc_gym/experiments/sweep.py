@@ -249,7 +249,8 @@ def summarise(rows: list[dict]) -> list[dict]:
             "runs": len(rs), "breakdowns": n_b, "p": n_b / len(rs), "low": low, "high": high,
             "mean_breakdown_time_s": float(np.mean(times)) if times else None,
             **summarise_point({f: [r[f] for r in rs] for f in SERVED_FIELDS},
-                              [r["breakdown"] for r in rs], first["q_sum"]),
+                              [r["breakdown"] for r in rs], first["q_sum"],
+                              breakdown_time=[r["breakdown_time_s"] for r in rs]),
         })
     return out
 

@@ -9,9 +9,9 @@ safe speed (A8). Per realisation `served_traffic` gives, over the observation pe
   downstream of the merge (x_on + L_m + 500 m by default);
 - mean speed (m/s, vehicle-weighted) at the breakdown detector;
 - the largest entrance queue of each inflow (vehicles due by the regular arrivals but not yet
-  on the road), the vehicles due, and the mean entrance delay (s): the queue summed over the
-  steps (vehicle-s) per vehicle due (Little's law; a vehicle still waiting counts its wait so
-  far);
+  on the road), when the first queue formed (s of observation), the vehicles due, and the mean
+  entrance delay (s): the queue summed over the steps (vehicle-s) per vehicle due (Little's
+  law; a vehicle still waiting counts its wait so far);
 - for automated or external vehicles: their vehicle-steps, the share whose next speed the
   safe speed capped (C3), and the mean override of a capped step (m/s).
 
@@ -28,12 +28,19 @@ import numpy as np
 
 from tpacc_gym.core.params import check_number
 from tpacc_gym.core.road import vehicles_due
-from tpacc_gym.core.step import T_AV_CAPPED, T_AV_OVERRIDE, T_AV_STEPS, T_QMAX, T_QSUM
+from tpacc_gym.core.step import (
+    T_AV_CAPPED,
+    T_AV_OVERRIDE,
+    T_AV_STEPS,
+    T_QMAX,
+    T_QSTART,
+    T_QSUM,
+)
 
 # Per-realisation columns of `served_traffic`, in the order sweeps write them.
 SERVED_FIELDS = ("flow_detector_veh_h", "flow_down_veh_h", "speed_detector_mps",
-                 "queue_max_main", "queue_max_ramp", "due", "entrance_delay_s", "av_steps",
-                 "av_capped", "cap_share", "override_mps")
+                 "queue_max_main", "queue_max_ramp", "queue_start_s", "due",
+                 "entrance_delay_s", "av_steps", "av_capped", "cap_share", "override_mps")
 # Per-point columns of `summarise_point`.
 POINT_FIELDS = ("realised_q_detector", "realised_q_sum", "demand_net", "queue_max",
                 "entrance_delay_s", "speed_detector_mps", "cap_share", "override_mps",
@@ -44,19 +51,30 @@ POINT_FIELDS = ("realised_q_detector", "realised_q_sum", "demand_net", "queue_ma
 class ThrottleRule:
     """When a P(B) point counts as throttled (a starved bottleneck, not a broken-down road).
 
-    Only realisations that did not break down are judged: in a broken-down one the congestion
-    explains a queue and a lower flow. The point is throttled when, among those,
-    - the largest entrance queue of either inflow exceeds `queue_share` of the vehicles due in
-      that realisation's observation (both inflows), or
+    What breakdown explains is left out: the point is throttled when
+    - in a realisation, the largest entrance queue of either inflow exceeds `queue_share` of the
+      vehicles due in its observation (both inflows), unless it broke down and its first
+      entrance queue formed after the breakdown (the congestion reached the entrance: on the
+      paper's road it never does within 30 min, so a queue there is a starved road whether or
+      not the bottleneck broke down too), or
     - the realised flow downstream, averaged over all runs, is below `flow_share` × the demand
       net of what breakdown explains (the mean over runs of q_sum for a free run and of its own
       realised flow for a broken-down one).
 
-    queue_share: in (0, 1], default 0.01; flow_share: in (0, 1], default 0.99.
+    queue_share: in (0, 1], default 0.01; flow_share: in (0, 1], default 0.97.
+
+    Why 0.97 and not 0.99: a road that serves its whole demand still delivers less than q_sum
+    downstream over a finite window, because it stores vehicles. At T_ob = 30 min human-only
+    runs without breakdown carry 98.5-98.8 % of q_sum = 2300-2340 veh/h past x_on + L_m +
+    500 m (merging slows the main road upstream of the merge, and the on-ramp's first vehicles,
+    which enter only after the warm-up, need about a minute to reach the detector); with
+    0.99 human-only would be "throttled" at q_sum 2300. Shorter windows store a larger share
+    (about 96.5 % at 10 min): lower flow_share there. A starved bottleneck (ACC with long time
+    headways at 20 %) shows far larger deficits and a growing entrance queue.
     """
 
     queue_share: float = 0.01
-    flow_share: float = 0.99
+    flow_share: float = 0.97
 
     def __post_init__(self):
         check_number("ThrottleRule", "queue_share", self.queue_share, 0.0, 1.0, low_open=True)
@@ -97,11 +115,15 @@ def served_traffic(det_count, det_vsum, traffic, k_detector: int, k_down: int,
     n_det = count[:, :, k_detector].sum(axis=1)
     t = np.asarray(traffic)
     qmax = t[:, T_QMAX:T_QMAX + 2]
+    start = t[:, T_QSTART:T_QSTART + 2].astype(float)
+    start[start < 0] = np.inf
+    start = start.min(axis=1)
     return {
         "flow_detector_veh_h": n_det * per_hour,
         "flow_down_veh_h": count[:, :, k_down].sum(axis=1) * per_hour,
         "speed_detector_mps": _ratio(vsum, n_det * 100.0),
         "queue_max_main": qmax[:, 0].copy(), "queue_max_ramp": qmax[:, 1].copy(),
+        "queue_start_s": np.where(np.isinf(start), np.nan, start),
         "due": np.full(t.shape[0], int(due)),
         "entrance_delay_s": _ratio(t[:, T_QSUM] + t[:, T_QSUM + 1], np.full(t.shape[0], due)),
         "av_steps": t[:, T_AV_STEPS].copy(), "av_capped": t[:, T_AV_CAPPED].copy(),
@@ -117,11 +139,13 @@ def _nanmean(x) -> float:
 
 
 def summarise_point(served: dict, breakdown, q_sum: float,
-                    rule: ThrottleRule = DEFAULT_THROTTLE) -> dict:
+                    rule: ThrottleRule = DEFAULT_THROTTLE, breakdown_time=None) -> dict:
     """One P(B) point's `POINT_FIELDS` from its realisations.
 
     served: `SERVED_FIELDS` arrays (or lists) over the runs; breakdown: (runs,) bool; q_sum:
-    the demand, veh/h. realised_q_* are means over runs (veh/h); queue_max the largest entrance
+    the demand, veh/h; breakdown_time: (runs,) s of observation (NaN or None where a run did
+    not break down; None for all: every queue counts as formed before its breakdown).
+    realised_q_* are means over runs (veh/h); queue_max the largest entrance
     queue of any run and inflow (vehicles); cap_share the pooled share of AV-steps capped (NaN
     without AVs) and override_mps the pooled mean override of a capped step (m/s); throttled
     by `rule` (see `ThrottleRule`).
@@ -134,10 +158,12 @@ def summarise_point(served: dict, breakdown, q_sum: float,
     down = s["flow_down_veh_h"]
     queue = np.maximum(s["queue_max_main"], s["queue_max_ramp"])
     demand_net = float(np.mean(np.where(broke, down, q_sum))) if broke.size else math.nan
-    free = ~broke
-    starved_queue = bool((queue[free] > rule.queue_share * s["due"][free]).any())
+    t_b = (np.full(broke.shape, np.inf) if breakdown_time is None else
+           np.array([np.nan if t is None else t for t in breakdown_time], float))
+    explained = broke & (s["queue_start_s"] > t_b)        # NaN start (no queue): False
+    starved_queue = bool(((queue > rule.queue_share * s["due"]) & ~explained).any())
     realised = float(np.mean(down)) if down.size else math.nan
-    short = bool(free.any() and realised < rule.flow_share * demand_net)
+    short = bool((~broke).any() and realised < rule.flow_share * demand_net)
     capped, steps = s["av_capped"].sum(), s["av_steps"].sum()
     override = np.nansum(s["override_mps"] * s["av_capped"])
     return {

@@ -9,9 +9,17 @@ any policy with SB3's `predict` (`tpacc_gym.core.policy`, one predict per step f
 - Sine sweep: leader v_0(t) = v* + A sin(ωt) for each ω (one realisation per ω, one batch);
   per vehicle the steady-state amplitude from a least-squares fit over whole periods, the ratio
   |V_i| / |V_{i−1}|, its maximum over the platoon per ω, and `gain`, the maximum over ω (an H∞
-  estimate). `stable` is `gain <= 1 + tolerance`.
+  estimate).
+- Uncertainty: the same sweep for an ensemble of probe set-ups (amplitude A/1.25 and 1.25 A, the
+  leader slowing down first, time gap ∓ 0.05 s) on the nominal ω grid and on the grid of the
+  geometric midpoints between its frequencies, all in the same batch; [gain_low, gain_high] =
+  the range of the members' gains widened by `fit_sigmas` standard errors of the fit.
+  `stable` is `gain_low <= 1`: a gain indistinguishable from 1 is stable, one whose whole
+  interval lies above 1 is not (docs/string_stability.md).
 - Braking pulse: leader from v_p down at b_p, hold, back up at a_p; min speed per vehicle (L∞)
   and L2 norms of the speed errors v_i − v_p, consecutive ratios and head-to-tail.
+- Safety reliance: the safe-speed caps (C3) of the followers of every type (core ACC/TPACC and
+  external alike, `Recorders.traffic`) in the nominal probe (nominal sine platoons and pulse).
 """
 
 from __future__ import annotations
@@ -29,9 +37,11 @@ from tpacc_gym.core.policy import Policy, PolicyController
 from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
+from tpacc_gym.core.step import TRAFFIC_FIELDS
 
 DEFAULT_OMEGAS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)   # rad/s
 ROAD_MARGIN_M = 2000.0        # road beyond the farthest point the leader can reach, m
+MAX_ROAD_M = 100_000.0        # longest probe road, m
 SETTLE_S = 60                 # constant-speed run before any probe starts, s
 # Amplitudes below 0.05 m/s (5 grid steps) are attenuated into the grid: a request K·Δv is then
 # below a few 0.01 m/s² steps and the floor of (C2) dominates, so no ratio is formed there.
@@ -39,6 +49,11 @@ AMPLITUDE_FLOOR = 0.05
 # TPACC's band of operating points τ_safe ≤ g/v ≤ τ_G (seed paper, eq. TPACC_main_range) with
 # τ_safe = τ = 1 s: the platoon starts in its middle unless time_gap is given.
 TAU_SAFE_S = 1.0
+# Ensemble of probe set-ups (docs/string_stability.md): amplitudes A / 1.25 and 1.25 A, the
+# leader slowing down first, initial time gaps ∓ 0.05 s; each on the nominal and midpoint grids.
+AMPLITUDE_FACTOR = 1.25
+GAP_SPREAD_S = 0.05
+_CAPPED, _OVERRIDE = TRAFFIC_FIELDS.index("av_capped"), TRAFFIC_FIELDS.index("av_override_cms")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -47,12 +62,18 @@ class StringStabilityReport:
 
     amplitudes (n_ω, N+1); ratios (n_ω, N) = |V_i|/|V_{i−1}| (NaN where |V_{i−1}| is below
     AMPLITUDE_FLOOR = 0.05 m/s: attenuated into the grid); gain_per_omega (n_ω,) = the largest
-    ratio along the platoon (NaN if none was formed); gain = the largest over ω;
-    stable = gain <= 1 + tolerance.
+    ratio along the platoon (NaN if none was formed); gain = the largest over ω, nominal set-up.
+    gain_low, gain_high: the members' gains (member_gains: label -> gain) widened by fit_sigmas
+    standard errors of the fit (gain_fit_se: the nominal gain's); stable = gain_low <= 1;
+    verdict "stable" (gain_high <= 1), "marginal" (the interval contains 1: stable) or
+    "unstable" (gain_low > 1).
     pulse_min_speed (N+1,) L∞; pulse_l2 (N+1,) = ||v_i − v_p||_2 (m/s·√s);
     pulse_l2_ratios (N,) consecutive; pulse_head_to_tail = ||e_N|| / ||e_0||.
-    interventions: safe-speed caps of externally driven followers (always 0 for "acc"/"tpacc",
-    whose cap is part of their law; the leader never has a leader, so is never capped).
+    interventions: safe-speed caps (C3) of the followers of every type in the nominal probe (the
+    n_ω nominal sine platoons and the pulse; the leader has no leader, so is never capped);
+    follower_steps: their follower-steps; cap_share = interventions / follower_steps (0..1);
+    override_mean_mps: mean of min(v_free, v + a) − v_new over the capped steps (m/s; NaN if
+    none).
     """
 
     controller: str
@@ -61,25 +82,37 @@ class StringStabilityReport:
     ratios: np.ndarray
     gain_per_omega: np.ndarray
     gain: float
-    tolerance: float
+    gain_low: float
+    gain_high: float
+    member_gains: dict
     stable: bool
+    verdict: str
     pulse_min_speed: np.ndarray
     pulse_l2: np.ndarray
     pulse_l2_ratios: np.ndarray
     pulse_head_to_tail: float
     interventions: int
+    follower_steps: int
+    cap_share: float
+    override_mean_mps: float
     settings: dict
 
     def summary(self) -> dict:
-        """JSON-ready figures."""
+        """JSON-ready figures (override_mean_mps None when nothing was capped)."""
+        override = (None if math.isnan(self.override_mean_mps)
+                    else round(self.override_mean_mps, 4))
         return {
             "controller": self.controller, "gain": round(self.gain, 4),
-            "stable": self.stable, "tolerance": self.tolerance,
+            "gain_low": round(self.gain_low, 4), "gain_high": round(self.gain_high, 4),
+            "stable": self.stable, "verdict": self.verdict,
+            "member_gains": {k: round(g, 4) for k, g in self.member_gains.items()},
             "gain_per_omega": dict(zip((f"{w:g}" for w in self.omegas),
                                        np.round(self.gain_per_omega, 4).tolist(), strict=True)),
             "pulse_min_speed_mps": np.round(self.pulse_min_speed, 3).tolist(),
             "pulse_head_to_tail": round(self.pulse_head_to_tail, 4),
-            "interventions": self.interventions, **self.settings,
+            "interventions": self.interventions, "follower_steps": self.follower_steps,
+            "cap_share": round(self.cap_share, 6), "override_mean_mps": override,
+            **self.settings,
         }
 
 
@@ -111,11 +144,53 @@ def continuous_acc_gain(params: ACCParams, omegas) -> np.ndarray:
     return np.abs((k2 * s + k1) / (s ** 2 + (k2 + k1 * td) * s + k1))
 
 
-def _sine_amplitude(v: np.ndarray, omega: float, t: np.ndarray) -> float:
-    """Amplitude of the ω component of v(t) by least squares (constant, cos, sin)."""
+def _sine_fit(v: np.ndarray, omega: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitudes (m/s) of the ω component of the columns of v (n_t, M) by least squares
+    (constant, cos, sin) and their standard errors sqrt(2/n_t) · residual rms (m/s)."""
     basis = np.stack([np.ones_like(t), np.cos(omega * t), np.sin(omega * t)], axis=1)
     coef, *_ = np.linalg.lstsq(basis, v, rcond=None)
-    return float(math.hypot(coef[1], coef[2]))
+    resid = v - basis @ coef
+    rms = np.sqrt((resid ** 2).sum(axis=0) / (t.size - 3))
+    return np.hypot(coef[1], coef[2]), rms * math.sqrt(2.0 / t.size)
+
+
+def _ratios(amplitudes: np.ndarray, se: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """|V_i|/|V_{i−1}| (..., N) where |V_{i−1}| ≥ AMPLITUDE_FLOOR (NaN elsewhere), and their
+    standard errors from those of the amplitudes (first-order propagation)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up, low = amplitudes[..., 1:], amplitudes[..., :-1]
+        ratios = np.where(low >= AMPLITUDE_FLOOR, up / low, np.nan)
+        rel = np.hypot(se[..., 1:] / up, se[..., :-1] / low)
+    return ratios, np.where(np.isfinite(ratios), ratios * np.nan_to_num(rel), np.nan)
+
+
+def _peak(ratios: np.ndarray, ratio_se: np.ndarray, sigmas: float) -> tuple[float, ...]:
+    """(gain, low, high) of a grid's ratios (n_ω, N): the largest ratio, and the largest of the
+    ratios' lower and upper bounds r ∓ sigmas · se (the range of the maximum when each ratio
+    lies within its bounds); NaNs if no ratio was formed."""
+    if not np.isfinite(ratios).any():
+        return math.nan, math.nan, math.nan
+    return (float(np.nanmax(ratios)), float(np.nanmax(ratios - sigmas * ratio_se)),
+            float(np.nanmax(ratios + sigmas * ratio_se)))
+
+
+def _midpoints(omegas: np.ndarray) -> np.ndarray:
+    """Geometric midpoints (rad/s) between consecutive distinct frequencies of the grid."""
+    w = np.unique(omegas)
+    return np.sqrt(w[1:] * w[:-1])
+
+
+def _set_ups(amplitude: float, time_gap: float, ensemble: bool) -> list[tuple[str, float, float]]:
+    """(label, signed amplitude m/s, initial time gap s) of the probe set-ups, nominal first.
+    A negative amplitude makes the leader slow down first."""
+    nominal = [("nominal", amplitude, time_gap)]
+    if not ensemble:
+        return nominal
+    f, dg = AMPLITUDE_FACTOR, GAP_SPREAD_S
+    return nominal + [(f"A/{f:g}", amplitude / f, time_gap), (f"A*{f:g}", amplitude * f, time_gap),
+                      ("slowing first", -amplitude, time_gap),
+                      (f"gap-{dg:g}s", amplitude, time_gap - dg),
+                      (f"gap+{dg:g}s", amplitude, time_gap + dg)]
 
 
 def _leader_request(v_now: np.ndarray, v_next: np.ndarray) -> np.ndarray:
@@ -149,67 +224,118 @@ def _resolve(controller, params):
 
 
 class _Platoons:
-    """B platoons (one per probe) of N + 1 vehicles on an empty road, leader first."""
+    """B platoons (one per probe) of N + 1 vehicles on an empty road, leader first; probe b
+    starts at speed v0[b] (m/s) with net time gaps time_gap[b] (s)."""
 
-    def __init__(self, n_probes: int, n_vehicles: int, v0: float, time_gap: float,
+    def __init__(self, v0: np.ndarray, time_gap: np.ndarray, n_vehicles: int,
                  follower_type: int, scenario_kwargs: dict, duration: int, v_max: float):
-        length = min(100_000.0, (n_vehicles + 1) * (7.5 + v0 * time_gap) + duration * v_max
-                     + ROAD_MARGIN_M)
-        if length >= 100_000.0:
+        spacing = 7.5 + v0 * time_gap                                   # m, per probe
+        x0 = (n_vehicles + 1) * float(spacing.max()) + 10.0
+        length = x0 + duration * v_max + ROAD_MARGIN_M
+        if length >= MAX_ROAD_M:
             raise ValueError(f"string_stability: a probe of {duration} s at up to {v_max} m/s "
                              f"needs more than 100 km of road; use higher omegas or fewer "
                              f"periods")
         road = RoadParams(length=length, x_on=length - 400.0, merge_length=300.0,
                           ramp_length=0.0)
         scenario = Scenario(q_in=0.0, q_on=0.0, road=road, warmup=0.0, **scenario_kwargs)
-        self.sim = BatchSimulator(scenario, [realisation_rng(0, i) for i in range(n_probes)],
+        self.sim = BatchSimulator(scenario, [realisation_rng(0, i) for i in range(v0.size)],
                                   duration=duration, detectors_m=[length - 1.0])
         d = scenario.kk.d
-        x0 = (n_vehicles + 1) * (d + v0 * time_gap) + 10.0
-        for b in range(n_probes):
+        self.vids = np.empty((v0.size, n_vehicles + 1), np.int64)
+        for b in range(v0.size):
             for i in range(n_vehicles + 1):
                 vtype = VTYPE_EXTERNAL if i == 0 else follower_type
-                self.sim.place_vehicle(b, MAIN, x0 - i * (d + v0 * time_gap), v0, vtype)
+                self.vids[b, i] = self.sim.place_vehicle(
+                    b, MAIN, x0 - i * (d + v0[b] * time_gap[b]), v0[b], vtype)
         self.n = n_vehicles + 1
 
-    def _column(self, values: np.ndarray) -> np.ndarray:
+    def _retire(self, rows: np.ndarray) -> None:
+        """Make the vehicles of finished probes non-external: they no longer advance, and the
+        core then gathers no observations for them."""
+        for b in rows:
+            for vid in self.vids[b]:
+                self.sim.set_vehicle_type(int(b), int(vid), VTYPE_ACC)
+
+    def _columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """(B, N+1) positions (cm) and speeds (cm/s) of the platoons, leader first."""
         st = self.sim.state
         idx = st.head[:, MAIN][:, None] + np.arange(self.n)[None, :]
-        return np.take_along_axis(values[:, MAIN, :], idx, axis=1) / 100.0
+        return (np.take_along_axis(st.x[:, MAIN, :], idx, axis=1),
+                np.take_along_axis(st.v[:, MAIN, :], idx, axis=1))
 
-    def speeds(self) -> np.ndarray:
-        """(B, N+1) speeds in m/s, leader first."""
-        return self._column(self.sim.state.v)
-
-    def time_gaps(self) -> np.ndarray:
-        """(B, N) net time headways g / v of the followers, s."""
-        x = self._column(self.sim.state.x)
+    def _record(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, N+1) speeds (cm/s) and (len(rows), N) net time headways g / v (s) of the
+        followers of the probes rows."""
+        x, v = self._columns()
+        x, vr = x[rows].astype(float), v[rows, 1:]
         with np.errstate(divide="ignore", invalid="ignore"):
-            return (x[:, :-1] - x[:, 1:] - self.sim.kp.d / 100.0) / self.speeds()[:, 1:]
+            return v, (x[:, :-1] - x[:, 1:] - self.sim.kp.d) / vr
 
-    def run(self, script: np.ndarray, follower: Callable | None) -> np.ndarray:
-        """Drive the leaders through script (T+1, B) m/s; returns speeds (T+1, B, N+1) and
-        keeps the followers' time headways in `self.headways` (T+1, B, N)."""
-        out = np.empty((script.shape[0],) + (script.shape[1], self.n))
-        self.headways = np.empty((script.shape[0], script.shape[1], self.n - 1))
-        out[0] = self.speeds()
-        self.headways[0] = self.time_gaps()
+    def run(self, script: np.ndarray, ends: np.ndarray, follower: Callable | None,
+            gap_rows: np.ndarray) -> np.ndarray:
+        """Drive leader b through script[:, b] (T+1, B) m/s up to step ends[b] (then it stops);
+        returns speeds (T+1, B, N+1) in m/s and keeps the time headways of the probes gap_rows
+        in `self.headways` (T+1, len(gap_rows), N)."""
+        speeds = np.empty(script.shape + (self.n,), np.int32)
+        self.headways = np.empty((script.shape[0], gap_rows.size, self.n - 1))
+        speeds[0], self.headways[0] = self._record(gap_rows)
+        st = self.sim.state
         for k in range(script.shape[0] - 1):
+            active = ends > k
+            self._retire(np.flatnonzero(ends == k))
             obs, where = self.sim.external_observations()
-            leader = where[:, 1] == MAIN
-            leader &= where[:, 2] == self.sim.state.head[where[:, 0], MAIN]
+            leader = where[:, 2] == st.head[where[:, 0], MAIN]
             accel = np.zeros(obs.shape[0])
             accel[leader] = _leader_request(obs[leader, OBS_INDEX["v"]],
                                             script[k + 1, where[leader, 0]])
-            if follower is not None and (~leader).any():
-                accel[~leader] = np.asarray(follower(obs[~leader]), float)
+            driven = ~leader & active[where[:, 0]]
+            if follower is not None and driven.any():
+                accel[driven] = np.asarray(follower(obs[driven]), float)
             self.sim.set_external_accelerations(accel)
-            self.sim.advance(1)
-            out[k + 1] = self.speeds()
-            self.headways[k + 1] = self.time_gaps()
-        if not (self.sim.state.count[:, MAIN] == self.n).all():
+            self.sim.advance(1, active)
+            speeds[k + 1], self.headways[k + 1] = self._record(gap_rows)
+        if not (st.count[:, MAIN] == self.n).all():
             raise RuntimeError("string_stability: a platoon vehicle left the road")
-        return out
+        return speeds / 100.0
+
+    def caps(self, rows: np.ndarray) -> tuple[int, int, int]:
+        """(caps, follower-steps, summed override cm/s) of the followers of the probes rows."""
+        traffic = self.sim.recorders.traffic[rows]
+        steps = int(self.sim.state.t[rows].sum()) * (self.n - 1)
+        return int(traffic[:, _CAPPED].sum()), steps, int(traffic[:, _OVERRIDE].sum())
+
+
+def _check_arguments(a: dict, v_free: float) -> None:
+    """Validate string_stability's numeric arguments (dict of name -> value)."""
+    own = "string_stability"
+    check_number(own, "time_gap", a["time_gap"], 0.5, 10.0)
+    check_number(own, "n_vehicles", a["n_vehicles"], 1, 100, integer=True)
+    check_number(own, "v_star", a["v_star"], 1.0, 60.0)
+    if not isinstance(a["ensemble"], (bool, np.bool_)):
+        raise TypeError(f"{own}.ensemble = {a['ensemble']!r} must be True or False")
+    f = AMPLITUDE_FACTOR if a["ensemble"] else 1.0
+    check_number(own, "amplitude", a["amplitude"], 0.0, a["v_star"] / f, low_open=True)
+    check_number(own, "periods", a["periods"], 1, 100, integer=True)
+    check_number(own, "fit_sigmas", a["fit_sigmas"], 0.0, 5.0)
+    top = a["v_star"] + f * a["amplitude"]
+    check_number(own, "v_star + amplitude" if f == 1.0 else f"v_star + {f:g} * amplitude",
+                 top, 0.0, v_free)
+    check_number(own, "pulse_speed", a["pulse_speed"], 1.0, v_free)
+    check_number(own, "pulse_low", a["pulse_low"], 0.0, a["pulse_speed"], low_open=True)
+    for field in ("pulse_decel", "pulse_accel"):
+        check_number(own, field, a[field], 0.0, 3.0, low_open=True)
+    check_number(own, "pulse_hold", a["pulse_hold"], 0.0, 3600.0)
+
+
+def _pulse_profile(n_vehicles, speed, low, decel, hold, accel) -> np.ndarray:
+    """Leader speeds (T+1,) m/s of the braking pulse: settle, down, hold, up, let it pass."""
+    down, up = (speed - low) / decel, (speed - low) / accel
+    steps = int(SETTLE_S + down + hold + up + 40 * n_vehicles)
+    tp = np.arange(steps + 1, dtype=float) - SETTLE_S
+    prof = np.where(tp < 0, speed, np.maximum(low, speed - decel * tp))
+    rise = tp - down - hold
+    return np.where(rise > 0, np.minimum(speed, low + accel * rise), prof)
 
 
 def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
@@ -217,7 +343,8 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
                      omegas=DEFAULT_OMEGAS, periods: int = 4, time_gap: float | None = None,
                      pulse_speed: float = 30.0, pulse_low: float = 20.0,
                      pulse_decel: float = 1.0, pulse_hold: float = 10.0,
-                     pulse_accel: float = 0.5, tolerance: float = 0.02) -> StringStabilityReport:
+                     pulse_accel: float = 0.5, ensemble: bool = True,
+                     fit_sigmas: float = 2.0) -> StringStabilityReport:
     """Probe a controller's string stability (MODEL_SPEC.md 6). See the module docstring.
 
     controller: "acc" or "tpacc" (then params = ACCParams / TPACCParams, default the paper's), or
@@ -226,85 +353,96 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     2 * periods; time_gap (s): initial gap / speed of the platoon (default: τ_d for ACC, the
     middle of TPACC's band (τ_safe + τ_G)/2, 1.3 s for a callable); the pulse: pulse_speed ->
     pulse_low (m/s) at pulse_decel (m/s²), hold pulse_hold s, back at pulse_accel (m/s²).
+    ensemble: also probe the set-up variants and the midpoint grid (False: the nominal probe
+    only, the interval is then the fit's alone); fit_sigmas: standard errors of the fit added on
+    either side of every member's gain (0..5).
     """
     name, follower_type, kwargs, follower = _resolve(controller, params)
     if time_gap is None:
         time_gap = (kwargs["acc"].tau_d if "acc" in kwargs else
                     (TAU_SAFE_S + kwargs["tpacc"].tau_g) / 2 if "tpacc" in kwargs else 1.3)
-    check_number("string_stability", "time_gap", time_gap, 0.5, 10.0)
-    check_number("string_stability", "n_vehicles", n_vehicles, 1, 100, integer=True)
-    check_number("string_stability", "v_star", v_star, 1.0, 60.0)
-    check_number("string_stability", "amplitude", amplitude, 0.0, v_star, low_open=True)
-    check_number("string_stability", "periods", periods, 1, 100, integer=True)
-    check_number("string_stability", "tolerance", tolerance, 0.0, 1.0)
     v_free = Scenario().kk.v_free
-    check_number("string_stability", "v_star + amplitude", v_star + amplitude, 0.0, v_free)
-    check_number("string_stability", "pulse_speed", pulse_speed, 1.0, v_free)
-    check_number("string_stability", "pulse_low", pulse_low, 0.0, pulse_speed, low_open=True)
-    for field, value in (("pulse_decel", pulse_decel), ("pulse_accel", pulse_accel)):
-        check_number("string_stability", field, value, 0.0, 3.0, low_open=True)
-    check_number("string_stability", "pulse_hold", pulse_hold, 0.0, 3600.0)
+    _check_arguments(dict(locals()), v_free)
     omegas = np.asarray(omegas, float)
     if omegas.ndim != 1 or omegas.size == 0 or not ((omegas > 0) & (omegas <= 3.2)).all():
         raise ValueError(f"string_stability: omegas = {omegas.tolist()} must be a non-empty "
                          f"list of frequencies in (0, 3.2] rad/s")
     settings = {"n_vehicles": n_vehicles, "v_star_mps": v_star, "amplitude_mps": amplitude,
-                "periods": periods, "time_gap_s": time_gap}
+                "periods": periods, "time_gap_s": time_gap, "ensemble": ensemble,
+                "fit_sigmas": fit_sigmas}
+    set_ups = _set_ups(amplitude, time_gap, ensemble)
+    grid = np.concatenate([omegas, _midpoints(omegas) if ensemble else []])
+    n_w, n_g = omegas.size, grid.size
 
-    # --- sine sweep: one platoon per ω, run for the slowest probe's length ---------------------
-    probe_s = [int(math.ceil(2 * periods * 2 * math.pi / w)) for w in omegas]
-    steps = SETTLE_S + max(probe_s)
+    # --- one batch: every set-up on the whole grid (probe s * n_g + k), then the pulse ---------
+    w = np.tile(grid, len(set_ups))
+    amp = np.repeat([s[1] for s in set_ups], n_g)
+    gaps = np.append(np.repeat([s[2] for s in set_ups], n_g), time_gap)
+    probe_s = np.ceil(2 * periods * 2 * np.pi / w).astype(int)
+    prof = _pulse_profile(n_vehicles, pulse_speed, pulse_low, pulse_decel, pulse_hold,
+                          pulse_accel)
+    ends = np.append(SETTLE_S + probe_s, prof.size - 1)
+    steps = int(ends.max())
     t = np.arange(steps + 1, dtype=float)
     tau = np.clip(t - SETTLE_S, 0.0, None)
-    script = v_star + amplitude * np.sin(omegas[None, :] * tau[:, None])
-    platoons = _Platoons(omegas.size, n_vehicles, v_star, time_gap, follower_type, kwargs, steps,
-                         v_star + amplitude)
-    v = platoons.run(script, follower)
-    amplitudes = np.empty((omegas.size, n_vehicles + 1))
-    for k, w in enumerate(omegas):
-        end = SETTLE_S + probe_s[k]
-        start = end - int(round(periods * 2 * math.pi / w))
-        sl = slice(start, end + 1)
-        for i in range(n_vehicles + 1):
-            amplitudes[k, i] = _sine_amplitude(v[sl, k, i], w, tau[sl])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratios = np.where(amplitudes[:, :-1] >= AMPLITUDE_FLOOR,
-                          amplitudes[:, 1:] / amplitudes[:, :-1], np.nan)
+    script = np.empty((steps + 1, w.size + 1))
+    script[:, :-1] = v_star + amp[None, :] * np.sin(w[None, :] * tau[:, None])
+    script[:, -1] = np.append(prof, np.full(steps + 1 - prof.size, pulse_speed))
+    v0 = np.append(np.full(w.size, v_star), pulse_speed)
+    platoons = _Platoons(v0, gaps, n_vehicles, follower_type, kwargs, steps,
+                         max(v_star + float(np.abs(amp).max()), pulse_speed))
+    nominal_rows = np.arange(n_w)
+    v = platoons.run(script, ends, follower, nominal_rows)
+
+    # --- fits: amplitudes per probe, ratios, members' gains --------------------------------------
+    fit = np.empty((2, w.size, n_vehicles + 1))
+    for b in range(w.size):
+        start = ends[b] - int(round(periods * 2 * math.pi / w[b]))
+        fit[:, b] = _sine_fit(v[start:ends[b] + 1, b], w[b], tau[start:ends[b] + 1])
+    ratios, ratio_se = _ratios(fit[0], fit[1])
+    ratios = ratios.reshape(len(set_ups), n_g, n_vehicles)
+    ratio_se = ratio_se.reshape(ratios.shape)
     gain_per_omega = np.array([np.nanmax(r) if np.isfinite(r).any() else np.nan
-                               for r in ratios])
+                               for r in ratios[0, :n_w]])
     if not np.isfinite(gain_per_omega).any():
         raise RuntimeError("string_stability: no amplitude ratio could be formed (every "
                            "follower's amplitude is below 0.05 m/s); use a larger amplitude")
-    gain = float(np.nanmax(gain_per_omega))
-    capped = int(platoons.sim.state.capped.sum())
-    headway = platoons.headways[SETTLE_S:]
+    members = {}
+    for s, (label, _, _) in enumerate(set_ups):
+        members[f"{label}, grid"] = _peak(ratios[s, :n_w], ratio_se[s, :n_w], fit_sigmas)
+        if n_g > n_w:
+            members[f"{label}, midpoints"] = _peak(ratios[s, n_w:], ratio_se[s, n_w:],
+                                                   fit_sigmas)
+    bounds = np.array([m for m in members.values() if math.isfinite(m[0])])
+    gain_low, gain_high = float(bounds[:, 1].min()), float(bounds[:, 2].max())
+
+    # --- time headways of the nominal sine platoons while they run ------------------------------
+    k = np.arange(steps + 1)[:, None]
+    running = (k >= SETTLE_S) & (k <= ends[nominal_rows][None, :])
+    headway = platoons.headways[running]
     settings["time_gap_range_s"] = [round(float(np.nanmin(headway)), 3),
                                     round(float(np.nanmax(headway)), 3)]
     if "tpacc" in kwargs:                   # share of follower-steps outside TPACC's band
         settings["outside_band_share"] = round(float(np.mean(
             headway > kwargs["tpacc"].tau_g)), 4)
 
-    # --- braking pulse ----------------------------------------------------------------------
-    down = (pulse_speed - pulse_low) / pulse_decel
-    up = (pulse_speed - pulse_low) / pulse_accel
-    steps_p = int(SETTLE_S + down + pulse_hold + up + 40 * n_vehicles)
-    tp = np.arange(steps_p + 1, dtype=float) - SETTLE_S
-    prof = np.where(tp < 0, pulse_speed, np.maximum(pulse_low, pulse_speed - pulse_decel * tp))
-    rise = tp - down - pulse_hold
-    prof = np.where(rise > 0, np.minimum(pulse_speed, pulse_low + pulse_accel * rise), prof)
-    pulse = _Platoons(1, n_vehicles, pulse_speed, time_gap, follower_type, kwargs, steps_p,
-                      pulse_speed)
-    vp = pulse.run(prof[:, None], follower)[:, 0, :]
+    # --- braking pulse and safe-speed caps -----------------------------------------------------
+    vp = v[:prof.size, -1, :]
     err = vp - pulse_speed
     l2 = np.sqrt((err ** 2).sum(axis=0))
     with np.errstate(divide="ignore", invalid="ignore"):
         l2_ratios = l2[1:] / l2[:-1]
-    capped += int(pulse.sim.state.capped.sum())
+    caps, follower_steps, override = platoons.caps(np.append(nominal_rows, w.size))
 
     return StringStabilityReport(
-        controller=name, omegas=omegas, amplitudes=amplitudes, ratios=ratios,
-        gain_per_omega=gain_per_omega, gain=gain, tolerance=float(tolerance),
-        stable=gain <= 1.0 + tolerance, pulse_min_speed=vp.min(axis=0), pulse_l2=l2,
-        pulse_l2_ratios=l2_ratios, pulse_head_to_tail=float(l2[-1] / l2[0]),
-        interventions=capped, settings=settings,
+        controller=name, omegas=omegas, amplitudes=fit[0, :n_w], ratios=ratios[0, :n_w],
+        gain_per_omega=gain_per_omega, gain=members["nominal, grid"][0],
+        gain_low=gain_low, gain_high=gain_high,
+        member_gains={k_: m[0] for k_, m in members.items()},
+        stable=gain_low <= 1.0,
+        verdict="stable" if gain_high <= 1.0 else "marginal" if gain_low <= 1.0 else "unstable",
+        pulse_min_speed=vp.min(axis=0), pulse_l2=l2, pulse_l2_ratios=l2_ratios,
+        pulse_head_to_tail=float(l2[-1] / l2[0]), interventions=caps,
+        follower_steps=follower_steps, cap_share=caps / follower_steps,
+        override_mean_mps=override / caps / 100.0 if caps else math.nan, settings=settings,
     )

@@ -1,0 +1,83 @@
+"""The verdict rule: Fisher's exact test by hand, and every verdict from hand-made scores."""
+
+import math
+
+import pytest
+
+from tpacc_gym.metrics.verdict import (
+    Scores,
+    VerdictRule,
+    compare_point,
+    fisher_exact,
+    reasons,
+    verdict,
+)
+
+
+def test_fisher_exact_by_hand():
+    # Lady tasting tea, [[3, 1], [1, 3]]: tables with k = 0, 1, 3, 4 ... two-sided p = 34/70
+    assert fisher_exact(3, 4, 1, 4) == pytest.approx(34 / 70)
+    # [[1, 9], [11, 3]]: the textbook two-sided value 0.002759 (Agresti)
+    assert fisher_exact(1, 10, 11, 14) == pytest.approx(0.0027594562, rel=1e-8)
+    assert fisher_exact(5, 5, 5, 5) == 1.0 and fisher_exact(0, 100, 0, 100) == 1.0
+    assert fisher_exact(2, 10, 8, 10) == pytest.approx(fisher_exact(8, 10, 2, 10))
+
+
+def test_compare_point_direction():
+    assert compare_point((5, 100, False), (40, 100, False), 0.05) == -1     # better
+    assert compare_point((40, 100, False), (5, 100, False), 0.05) == 1      # worse
+    assert compare_point((37, 100, False), (44, 100, False), 0.05) == 0     # can't tell
+
+
+def _s(counts, throttled=False, cap=0.05, flow=2314.0, gain=1.0, lo=0.995, hi=1.005,
+       stable=True):
+    pts = {(0.2, 2300.0 + 20 * i): (k, 100, throttled) for i, k in enumerate(counts)}
+    return Scores(points=pts, cap_share=cap, throughput=flow, gain=gain, gain_low=lo,
+                  gain_high=hi, stable=stable)
+
+
+TPACC = _s([6, 37, 83])
+
+
+def test_every_verdict():
+    assert verdict(_s([0, 0, 0], throttled=True, cap=0.009), TPACC) == "throttles"
+    assert verdict(_s([0, 0, 0], cap=0.132), TPACC) == "leans_on_safety"
+    assert verdict(_s([0, 0, 0], cap=0.06), TPACC) == "beats"     # within the 0.01 margin
+    assert verdict(_s([6, 37, 83]), TPACC) == "ties"
+    assert verdict(_s([8, 40, 80]), TPACC) == "ties"               # indistinguishable
+    assert verdict(_s([6, 70, 83]), TPACC) == "loses"
+    assert verdict(_s([0, 10, 40], flow=2250.0), TPACC) == "loses"   # < 0.99 · 2314
+    assert verdict(_s([0, 10, 40], gain=1.03, lo=1.02, hi=1.04), TPACC) == "loses"
+    assert verdict(_s([0, 10, 40], gain=1.004, lo=1.001, hi=1.007), TPACC) == "beats"
+
+
+def test_against_human_only_cap_share_and_gain_are_skipped_but_stability_counts():
+    human = Scores(points={(0.2, 2300.0 + 20 * i): (k, 100, False)
+                           for i, k in enumerate([11, 64, 91])})
+    assert verdict(TPACC, human) == "beats"
+    assert verdict(_s([6, 37, 83], stable=False, lo=1.02, hi=1.04, gain=1.03), human) == "loses"
+    assert verdict(human, TPACC) == "loses"
+
+
+def test_reasons_say_why():
+    why = reasons(_s([0, 0, 0], cap=0.132), TPACC)
+    assert "cap share 0.132 > 0.050 + 0.01" in why[0]
+    assert any(w.startswith("P(B) better at 20% @2320") for w in why)
+    assert reasons(_s([6, 37, 83]), TPACC) == []
+
+
+@pytest.mark.parametrize("field, value", [("alpha", 0.0), ("alpha", 0.7), ("cap_margin", -0.1),
+                                          ("throughput_tolerance", 1.0),
+                                          ("cap_margin", math.inf)])
+def test_bad_thresholds_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        VerdictRule(**{field: value})
+
+
+def test_bad_input():
+    with pytest.raises(TypeError, match="Scores"):
+        verdict({"points": {}}, TPACC)
+    with pytest.raises(ValueError, match="share no scored"):
+        verdict(Scores(points={(0.02, 2300.0): (1, 10, False)}), TPACC)
+    with pytest.raises(ValueError, match="k1"):
+        fisher_exact(11, 10, 0, 10)
