@@ -1,13 +1,19 @@
-"""Named baseline policies with the seed paper's parameter sets, and `make_policy` (a preset
-name or the path of a stable-baselines3 model)."""
+"""Named baseline policies with the seed paper's parameter sets, two adversarial presets that an
+honest board must rank below TPACC, and `make_policy` (a preset name or the path of a
+stable-baselines3 model)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from agents.baselines import ACCPolicy, IDMPolicy, TPACCPolicy
+from agents.baselines import ACTION_LIMITS, ACCPolicy, ConstantPolicy, IDMPolicy, TPACCPolicy
 from agents.sb3_models import load_policy
 from tpacc_gym.core.params import ACCParams, TPACCParams
+
+# Time headway of "hang-back", s: about the ~3.9 s that the starving ppo-h15-safe kept. ACC
+# (K2 = 0.6) at 20 % share (q_in = 2000, q_on = 320 veh/h, 1800 s) queues more than 1 % of the
+# vehicles due at the entrance in every seed from τ_d = 2 s on (agents/README.md).
+HANG_BACK_TAU_D_S = 4.0
 
 # name -> factory. ACC: K1 = 0.3 s⁻², τ_d = 1.3 s unless said (Figs. 1-4); TPACC: K1 = 0.3,
 # K2 = K_Δv as in Figs. 1-2 (the paper's default K2 = 0.6 with K_Δv = 0.6).
@@ -18,6 +24,9 @@ PRESETS = {
     "tpacc-kdv-0.3": lambda: TPACCPolicy(TPACCParams(k_dv=0.3, k2=0.3), name="TPACC K_dv=0.3"),
     "tpacc-kdv-0.6": lambda: TPACCPolicy(TPACCParams(k_dv=0.6, k2=0.6), name="TPACC K_dv=0.6"),
     "idm": lambda: IDMPolicy(name="IDM"),
+    # adversarial (agents/README.md): the safety layer alone; a headway that starves the road
+    "floor-it": lambda: ConstantPolicy(ACTION_LIMITS.a_max, name="floor-it"),
+    "hang-back": lambda: ACCPolicy(ACCParams(k2=0.6, tau_d=HANG_BACK_TAU_D_S), name="hang-back"),
 }
 
 
