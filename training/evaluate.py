@@ -130,10 +130,11 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
               f"the point is throttled (a starved bottleneck: an entrance queue above 1 % of "
               f"the vehicles due, or the flow below 97 % of the demand not explained by "
               f"breakdown, in the runs without breakdown). Verdicts (tpacc_gym.metrics.verdict, "
-              f"README \"How agents are ranked\"): throttles > leans on safety (cap share in "
-              f"traffic above the reference's + 0.01) > loses (P(B) worse at a point by "
-              f"Fisher's exact test at 0.05, throughput below 99 % of the reference's, or gain "
-              f"interval above the reference's) > beats (better at one point at least) > ties. "
+              f"README \"How agents are ranked\"): throttles (a throttled point) > loses (P(B) "
+              f"worse at a point by Fisher's exact test at 0.05, bottleneck throughput below "
+              f"99 % of the reference's, or gain interval above the reference's) > leans on "
+              f"safety (cap share in traffic above the reference's + 0.01) > beats (P(B) better "
+              f"at one point at least) > ties. "
               f"Env: {settings.env_seeds} episodes of TPACC-OnRamp-v0 (seeds 0 .. "
               f"{settings.env_seeds - 1}), returns and reward terms summed per episode.")
     write_tables(results, out, settings.shares, q_sums, header)

@@ -43,6 +43,7 @@ def test_every_verdict():
     assert verdict(_s([0, 0, 0], throttled=True, cap=0.009), TPACC) == "throttles"
     assert verdict(_s([0, 0, 0], cap=0.132), TPACC) == "leans_on_safety"
     assert verdict(_s([0, 0, 0], cap=0.06), TPACC) == "beats"     # within the 0.01 margin
+    assert verdict(_s([6, 70, 83], cap=0.132), TPACC) == "loses"   # worse anyway
     assert verdict(_s([6, 37, 83]), TPACC) == "ties"
     assert verdict(_s([8, 40, 80]), TPACC) == "ties"               # indistinguishable
     assert verdict(_s([6, 70, 83]), TPACC) == "loses"

@@ -3,15 +3,16 @@
 The rule (docs/verdict.md, README "How agents are ranked"), applied in this order:
 
 1. `throttles` if any scored P(B) point of A is throttled (a starved bottleneck,
-   `metrics.served.ThrottleRule`): a low P(B) bought with a queue at the entrance is no win.
-2. `leans_on_safety` if A's share of automated vehicle-steps capped by the safe speed in
-   traffic exceeds B's by more than `cap_margin` (absolute): the safety layer, not the policy,
-   would be doing the car-following. Skipped when either has no value (human only).
-3. `loses` if, at any point scored for both, A's P(B) is worse than B's (Fisher's exact test,
+   `metrics.served.ThrottleRule`): a P(B) bought with a queue at the entrance is not comparable.
+2. `loses` if, at any point scored for both, A's P(B) is worse than B's (Fisher's exact test,
    two-sided, on the breakdown counts, at level `alpha`), or A's bottleneck throughput is below
    (1 − `throughput_tolerance`) × B's, or A's string-stability gain is worse beyond the
    uncertainty (A's gain_low > B's gain_high); against an agent without a gain (human only) A's
    platoon must be string-stable.
+3. `leans_on_safety` if A's share of automated vehicle-steps capped by the safe speed in
+   traffic exceeds B's by more than `cap_margin` (absolute): whatever A would win, the safety
+   layer, not the policy, would be doing the car-following. Skipped when either has no value
+   (human only).
 4. `beats` if at one point at least A's P(B) is better (the same test), else `ties`.
 
 Every point is tested at `alpha` (no correction for the 6 points of the board: with it, a win
@@ -120,9 +121,6 @@ def verdict(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> str:
         raise TypeError(f"verdict: rule = {rule!r} must be a VerdictRule")
     if any(bool(p[2]) for p in a.points.values()):
         return "throttles"
-    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > b.cap_share + \
-            rule.cap_margin:
-        return "leans_on_safety"
     common = sorted(set(a.points) & set(b.points))
     if not common:
         raise ValueError("verdict: the agents share no scored P(B) point (share, q_sum)")
@@ -133,6 +131,9 @@ def verdict(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> str:
                 and a.throughput < (1.0 - rule.throughput_tolerance) * b.throughput)
     if 1 in outcomes or worse_gain or unstable or low_flow:
         return "loses"
+    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > b.cap_share + \
+            rule.cap_margin:
+        return "leans_on_safety"
     return "beats" if -1 in outcomes else "ties"
 
 
