@@ -77,9 +77,9 @@ def table(out: Path) -> str:
     k = int(np.argmin(np.abs(d["detector_positions"] - (x_on - 500.0))))
     row("min 1-min speed at x_on − 500 m (m/s)",
         [f"{np.nanmin(d[f'{m}_detector_speed'][:, k]):.2f}" for m in MODELS])
-    row("string stability: sine-sweep gain (tolerance 0.02)",
-        [f"{probes[m]['gain']:.3f} ({'stable' if probes[m]['stable'] else 'unstable'})"
-         for m in MODELS])
+    row("string stability: sine-sweep gain [low, high] over the probe ensemble (verdict)",
+        [f"{probes[m]['gain']:.3f} [{probes[m]['gain_low']:.3f}, {probes[m]['gain_high']:.3f}]"
+         f" ({probes[m]['verdict']})" for m in MODELS])
     row("linear discrete-time theory: max gain",
         [f"{max(probes[m]['linear_theory']):.3f}" for m in MODELS])
     return "\n".join(lines) + "\n"

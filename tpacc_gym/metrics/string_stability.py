@@ -10,12 +10,14 @@ any policy with SB3's `predict` (`tpacc_gym.core.policy`, one predict per step f
   per vehicle the steady-state amplitude from a least-squares fit over whole periods, the ratio
   |V_i| / |V_{i−1}|, its maximum over the platoon per ω, and `gain`, the maximum over ω (an H∞
   estimate).
-- Uncertainty: the same sweep for an ensemble of probe set-ups (amplitude A/1.25 and 1.25 A, the
-  leader slowing down first, time gap ∓ 0.05 s) on the nominal ω grid and on the grid of the
-  geometric midpoints between its frequencies, all in the same batch; [gain_low, gain_high] =
-  the range of the members' gains widened by `fit_sigmas` standard errors of the fit.
-  `stable` is `gain_low <= 1`: a gain indistinguishable from 1 is stable, one whose whole
-  interval lies above 1 is not (docs/string_stability.md).
+- Uncertainty: the same sweep for an ensemble of probe set-ups (nominal, amplitude A/1.25 and
+  1.25 A, the leader slowing down first, time gap ∓ 0.05 s), each on the nominal ω grid and on
+  the grid of the geometric midpoints between its frequencies: 12 members, run together with
+  the nominal probe (batches grouped by length, GROUP_RATIO). gain_high = the largest member
+  gain; gain_low = the smallest member lower bound, the largest of that member's ratios less
+  `fit_sigmas` standard errors of their fits. `stable` is `gain_low <= 1`: a gain
+  indistinguishable from 1 is stable, one whose whole interval lies above 1 is not
+  (docs/string_stability.md).
 - Braking pulse: leader from v_p down at b_p, hold, back up at a_p; min speed per vehicle (L∞)
   and L2 norms of the speed errors v_i − v_p, consecutive ratios and head-to-tail.
 - Safety reliance: the safe-speed caps (C3) of the followers of every type (core ACC/TPACC and
@@ -53,6 +55,10 @@ TAU_SAFE_S = 1.0
 # leader slowing down first, initial time gaps ∓ 0.05 s; each on the nominal and midpoint grids.
 AMPLITUDE_FACTOR = 1.25
 GAP_SPREAD_S = 0.05
+# Probes run in groups of similar length, each on a road just long enough for its longest: the
+# core allocates every realisation's lanes for the whole road, so one road for all would cost
+# memory (and first-touch time) for the fast probes; a new group starts below 1/3 of the longest.
+GROUP_RATIO = 3.0
 _CAPPED, _OVERRIDE = TRAFFIC_FIELDS.index("av_capped"), TRAFFIC_FIELDS.index("av_override_cms")
 
 
@@ -63,10 +69,10 @@ class StringStabilityReport:
     amplitudes (n_ω, N+1); ratios (n_ω, N) = |V_i|/|V_{i−1}| (NaN where |V_{i−1}| is below
     AMPLITUDE_FLOOR = 0.05 m/s: attenuated into the grid); gain_per_omega (n_ω,) = the largest
     ratio along the platoon (NaN if none was formed); gain = the largest over ω, nominal set-up.
-    gain_low, gain_high: the members' gains (member_gains: label -> gain) widened by fit_sigmas
-    standard errors of the fit (gain_fit_se: the nominal gain's); stable = gain_low <= 1;
-    verdict "stable" (gain_high <= 1), "marginal" (the interval contains 1: stable) or
-    "unstable" (gain_low > 1).
+    member_gains: label -> gain of every member of the ensemble ("nominal, grid" is `gain`);
+    gain_high = the largest of them; gain_low = the smallest over the members of
+    max(ratio − fit_sigmas · its standard error); stable = gain_low <= 1; verdict "stable"
+    (gain_high <= 1), "marginal" (gain_low <= 1 < gain_high: stable) or "unstable".
     pulse_min_speed (N+1,) L∞; pulse_l2 (N+1,) = ||v_i − v_p||_2 (m/s·√s);
     pulse_l2_ratios (N,) consecutive; pulse_head_to_tail = ||e_N|| / ||e_0||.
     interventions: safe-speed caps (C3) of the followers of every type in the nominal probe (the
@@ -98,22 +104,26 @@ class StringStabilityReport:
     settings: dict
 
     def summary(self) -> dict:
-        """JSON-ready figures (override_mean_mps None when nothing was capped)."""
-        override = (None if math.isnan(self.override_mean_mps)
-                    else round(self.override_mean_mps, 4))
+        """JSON-ready figures (None for NaN: no override when nothing was capped)."""
         return {
             "controller": self.controller, "gain": round(self.gain, 4),
             "gain_low": round(self.gain_low, 4), "gain_high": round(self.gain_high, 4),
             "stable": self.stable, "verdict": self.verdict,
-            "member_gains": {k: round(g, 4) for k, g in self.member_gains.items()},
+            "member_gains": {k: _rounded(g, 4) for k, g in self.member_gains.items()},
             "gain_per_omega": dict(zip((f"{w:g}" for w in self.omegas),
                                        np.round(self.gain_per_omega, 4).tolist(), strict=True)),
             "pulse_min_speed_mps": np.round(self.pulse_min_speed, 3).tolist(),
             "pulse_head_to_tail": round(self.pulse_head_to_tail, 4),
             "interventions": self.interventions, "follower_steps": self.follower_steps,
-            "cap_share": round(self.cap_share, 6), "override_mean_mps": override,
+            "cap_share": round(self.cap_share, 6),
+            "override_mean_mps": _rounded(self.override_mean_mps, 4),
             **self.settings,
         }
+
+
+def _rounded(x: float, digits: int) -> float | None:
+    """x rounded for JSON, None for NaN."""
+    return None if math.isnan(x) else round(x, digits)
 
 
 def linear_gain(controller: str, params, omegas) -> np.ndarray:
@@ -148,7 +158,7 @@ def _sine_fit(v: np.ndarray, omega: float, t: np.ndarray) -> tuple[np.ndarray, n
     """Amplitudes (m/s) of the ω component of the columns of v (n_t, M) by least squares
     (constant, cos, sin) and their standard errors sqrt(2/n_t) · residual rms (m/s)."""
     basis = np.stack([np.ones_like(t), np.cos(omega * t), np.sin(omega * t)], axis=1)
-    coef, *_ = np.linalg.lstsq(basis, v, rcond=None)
+    coef = np.linalg.solve(basis.T @ basis, basis.T @ v)      # normal equations: 3 x 3
     resid = v - basis @ coef
     rms = np.sqrt((resid ** 2).sum(axis=0) / (t.size - 3))
     return np.hypot(coef[1], coef[2]), rms * math.sqrt(2.0 / t.size)
@@ -164,14 +174,13 @@ def _ratios(amplitudes: np.ndarray, se: np.ndarray) -> tuple[np.ndarray, np.ndar
     return ratios, np.where(np.isfinite(ratios), ratios * np.nan_to_num(rel), np.nan)
 
 
-def _peak(ratios: np.ndarray, ratio_se: np.ndarray, sigmas: float) -> tuple[float, ...]:
-    """(gain, low, high) of a grid's ratios (n_ω, N): the largest ratio, and the largest of the
-    ratios' lower and upper bounds r ∓ sigmas · se (the range of the maximum when each ratio
+def _peak(ratios: np.ndarray, ratio_se: np.ndarray, sigmas: float) -> tuple[float, float]:
+    """(gain, lower bound) of a grid's ratios (n_ω, N): the largest ratio, and the largest of
+    the ratios' lower bounds r − sigmas · se (the lower bound of the maximum when each ratio
     lies within its bounds); NaNs if no ratio was formed."""
     if not np.isfinite(ratios).any():
-        return math.nan, math.nan, math.nan
-    return (float(np.nanmax(ratios)), float(np.nanmax(ratios - sigmas * ratio_se)),
-            float(np.nanmax(ratios + sigmas * ratio_se)))
+        return math.nan, math.nan
+    return float(np.nanmax(ratios)), float(np.nanmax(ratios - sigmas * ratio_se))
 
 
 def _midpoints(omegas: np.ndarray) -> np.ndarray:
@@ -299,11 +308,12 @@ class _Platoons:
             raise RuntimeError("string_stability: a platoon vehicle left the road")
         return speeds / 100.0
 
-    def caps(self, rows: np.ndarray) -> tuple[int, int, int]:
-        """(caps, follower-steps, summed override cm/s) of the followers of the probes rows."""
-        traffic = self.sim.recorders.traffic[rows]
-        steps = int(self.sim.state.t[rows].sum()) * (self.n - 1)
-        return int(traffic[:, _CAPPED].sum()), steps, int(traffic[:, _OVERRIDE].sum())
+    def caps(self) -> np.ndarray:
+        """(B, 3) int64 per probe: caps, follower-steps and summed override (cm/s) of the
+        followers (the leader has no leader: never capped)."""
+        traffic = self.sim.recorders.traffic
+        return np.stack([traffic[:, _CAPPED], self.sim.state.t * (self.n - 1),
+                         traffic[:, _OVERRIDE]], axis=1)
 
 
 def _check_arguments(a: dict, v_free: float) -> None:
@@ -338,13 +348,134 @@ def _pulse_profile(n_vehicles, speed, low, decel, hold, accel) -> np.ndarray:
     return np.where(rise > 0, np.minimum(speed, low + accel * rise), prof)
 
 
+def _checked_omegas(omegas) -> np.ndarray:
+    """The probe frequencies as an array (rad/s); ValueError names the field and the range."""
+    w = np.asarray(omegas, float)
+    if w.ndim != 1 or w.size == 0 or not ((w > 0) & (w <= 3.2)).all():
+        raise ValueError(f"string_stability: omegas = {w.tolist()} must be a non-empty "
+                         f"list of frequencies in (0, 3.2] rad/s")
+    return w
+
+
+@dataclasses.dataclass(frozen=True)
+class _Batch:
+    """The probes of one call: sine probe b (b < B − 1) of set-up b // n_g at ω[b], then the pulse.
+    Speeds in m/s, times in s (steps)."""
+
+    omega: np.ndarray        # (B − 1,) rad/s
+    v0: np.ndarray           # (B,) initial speeds
+    time_gap: np.ndarray     # (B,) initial net time gaps
+    ends: np.ndarray         # (B,) last step of each probe
+    script: np.ndarray       # (T+1, B) leader speeds
+    tau: np.ndarray          # (T+1,) time since the sine probes started (0 while settling)
+
+
+def _batch(set_ups, grid, periods, v_star, prof, pulse_speed, time_gap) -> _Batch:
+    """Every set-up on the whole grid (probe s * n_g + k), then the pulse."""
+    w = np.tile(grid, len(set_ups))
+    amp = np.repeat([s[1] for s in set_ups], grid.size)
+    probe_s = np.ceil(2 * periods * 2 * np.pi / w).astype(int)
+    ends = np.append(SETTLE_S + probe_s, prof.size - 1)
+    steps = int(ends.max())
+    tau = np.clip(np.arange(steps + 1, dtype=float) - SETTLE_S, 0.0, None)
+    script = np.empty((steps + 1, w.size + 1))
+    script[:, :-1] = v_star + amp[None, :] * np.sin(w[None, :] * tau[:, None])
+    script[:, -1] = np.append(prof, np.full(steps + 1 - prof.size, pulse_speed))
+    return _Batch(omega=w, v0=np.append(np.full(w.size, v_star), pulse_speed),
+                  time_gap=np.append(np.repeat([s[2] for s in set_ups], grid.size), time_gap),
+                  ends=ends, script=script, tau=tau)
+
+
+def _groups(ends: np.ndarray) -> list[np.ndarray]:
+    """Probe indices in groups of similar length: longest first, a new group wherever a probe
+    is shorter than 1/GROUP_RATIO of its group's longest."""
+    order = np.argsort(-ends, kind="stable")
+    groups, start = [], 0
+    for k in range(1, order.size + 1):
+        if k == order.size or ends[order[k]] * GROUP_RATIO < ends[order[start]]:
+            groups.append(np.sort(order[start:k]))
+            start = k
+    return groups
+
+
+def _run_batch(batch: _Batch, n_vehicles: int, follower_type: int, kwargs: dict,
+               follower, nominal: np.ndarray):
+    """Run every probe of the batch (in groups, `_groups`): speeds (T+1, B, N+1) in m/s (each
+    probe valid up to its end), the time headways (T+1, len(nominal), N) of the probes
+    `nominal` (s; NaN after their group ended) and (B, 3) caps, follower-steps, override cm/s."""
+    steps, n_probes = batch.script.shape[0] - 1, batch.v0.size
+    speeds = np.zeros((steps + 1, n_probes, n_vehicles + 1))
+    headways = np.full((steps + 1, nominal.size, n_vehicles), np.nan)
+    caps = np.zeros((n_probes, 3), np.int64)
+    for rows in _groups(batch.ends):
+        end = int(batch.ends[rows].max())
+        v_max = float(batch.script[:, rows].max())
+        platoons = _Platoons(batch.v0[rows], batch.time_gap[rows], n_vehicles, follower_type,
+                             kwargs, end, v_max)
+        mine = np.flatnonzero(np.isin(nominal, rows))
+        speeds[:end + 1, rows] = platoons.run(batch.script[:end + 1, rows], batch.ends[rows],
+                                              follower, np.searchsorted(rows, nominal[mine]))
+        headways[:end + 1, mine] = platoons.headways
+        caps[rows] = platoons.caps()
+    return speeds, headways, caps
+
+
+def _sweep_fits(v: np.ndarray, batch: _Batch, periods: int) -> np.ndarray:
+    """(2, B − 1, N+1): amplitudes and their standard errors (m/s) of every sine probe, fitted
+    over its last `periods` periods."""
+    fit = np.empty((2, batch.omega.size, v.shape[2]))
+    for b, w in enumerate(batch.omega):
+        end = batch.ends[b]
+        sl = slice(end - int(round(periods * 2 * math.pi / w)), end + 1)
+        fit[:, b] = _sine_fit(v[sl, b], w, batch.tau[sl])
+    return fit
+
+
+def _members(ratios, ratio_se, set_ups, n_w: int, fit_sigmas: float) -> dict:
+    """label -> (gain, lower bound) of every set-up on the nominal grid (ratios[s, :n_w]) and on
+    the midpoints (ratios[s, n_w:], if any)."""
+    members = {}
+    for s, (label, _, _) in enumerate(set_ups):
+        members[f"{label}, grid"] = _peak(ratios[s, :n_w], ratio_se[s, :n_w], fit_sigmas)
+        if ratios.shape[1] > n_w:
+            members[f"{label}, midpoints"] = _peak(ratios[s, n_w:], ratio_se[s, n_w:],
+                                                   fit_sigmas)
+    return members
+
+
+def _headway_settings(headways: np.ndarray, ends: np.ndarray, tpacc) -> dict:
+    """Range of the time headways (T+1, P, N) of P sine platoons (s) while their probes ran
+    (up to ends (P,)), and for TPACC the share of follower-steps outside its band (g > v τ_G)."""
+    k = np.arange(headways.shape[0])[:, None]
+    headway = headways[(k >= SETTLE_S) & (k <= ends[None, :])]
+    out = {"time_gap_range_s": [round(float(np.nanmin(headway)), 3),
+                                round(float(np.nanmax(headway)), 3)]}
+    if tpacc is not None:
+        out["outside_band_share"] = round(float(np.mean(headway > tpacc.tau_g)), 4)
+    return out
+
+
+def _pulse_figures(vp: np.ndarray, pulse_speed: float) -> dict:
+    """L∞ (min speed) and L2 figures of the pulse run vp (T+1, N+1) m/s."""
+    l2 = np.sqrt(((vp - pulse_speed) ** 2).sum(axis=0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l2_ratios = l2[1:] / l2[:-1]
+    return {"pulse_min_speed": vp.min(axis=0), "pulse_l2": l2, "pulse_l2_ratios": l2_ratios,
+            "pulse_head_to_tail": float(l2[-1] / l2[0])}
+
+
+def _verdict(gain_low: float, gain_high: float) -> str:
+    """'stable' (gain_high <= 1), 'marginal' (gain_low <= 1 < gain_high) or 'unstable'."""
+    return "stable" if gain_high <= 1.0 else "marginal" if gain_low <= 1.0 else "unstable"
+
+
 def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
                      v_star: float = 20.0, amplitude: float = 1.0,
                      omegas=DEFAULT_OMEGAS, periods: int = 4, time_gap: float | None = None,
                      pulse_speed: float = 30.0, pulse_low: float = 20.0,
                      pulse_decel: float = 1.0, pulse_hold: float = 10.0,
                      pulse_accel: float = 0.5, ensemble: bool = True,
-                     fit_sigmas: float = 2.0) -> StringStabilityReport:
+                     fit_sigmas: float = 3.0) -> StringStabilityReport:
     """Probe a controller's string stability (MODEL_SPEC.md 6). See the module docstring.
 
     controller: "acc" or "tpacc" (then params = ACCParams / TPACCParams, default the paper's), or
@@ -353,96 +484,49 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     2 * periods; time_gap (s): initial gap / speed of the platoon (default: τ_d for ACC, the
     middle of TPACC's band (τ_safe + τ_G)/2, 1.3 s for a callable); the pulse: pulse_speed ->
     pulse_low (m/s) at pulse_decel (m/s²), hold pulse_hold s, back at pulse_accel (m/s²).
-    ensemble: also probe the set-up variants and the midpoint grid (False: the nominal probe
-    only, the interval is then the fit's alone); fit_sigmas: standard errors of the fit added on
-    either side of every member's gain (0..5).
+    ensemble: also probe the set-up variants (amplitude / 1.25 and * 1.25, so v_star + 1.25 A
+    must not exceed v_free; the leader slowing first; time_gap ∓ 0.05 s) and the midpoint grid
+    (False: the nominal probe only, so the interval is the fit's alone); fit_sigmas (0..5):
+    standard errors of the fits below each ratio for the lower bound gain_low (3: the bound
+    must hold for the ~80 ratios of a grid at once, ≈ 90 % by Bonferroni).
     """
     name, follower_type, kwargs, follower = _resolve(controller, params)
     if time_gap is None:
         time_gap = (kwargs["acc"].tau_d if "acc" in kwargs else
                     (TAU_SAFE_S + kwargs["tpacc"].tau_g) / 2 if "tpacc" in kwargs else 1.3)
-    v_free = Scenario().kk.v_free
-    _check_arguments(dict(locals()), v_free)
-    omegas = np.asarray(omegas, float)
-    if omegas.ndim != 1 or omegas.size == 0 or not ((omegas > 0) & (omegas <= 3.2)).all():
-        raise ValueError(f"string_stability: omegas = {omegas.tolist()} must be a non-empty "
-                         f"list of frequencies in (0, 3.2] rad/s")
-    settings = {"n_vehicles": n_vehicles, "v_star_mps": v_star, "amplitude_mps": amplitude,
-                "periods": periods, "time_gap_s": time_gap, "ensemble": ensemble,
-                "fit_sigmas": fit_sigmas}
+    _check_arguments(dict(locals()), Scenario().kk.v_free)
+    omegas = _checked_omegas(omegas)
     set_ups = _set_ups(amplitude, time_gap, ensemble)
     grid = np.concatenate([omegas, _midpoints(omegas) if ensemble else []])
-    n_w, n_g = omegas.size, grid.size
-
-    # --- one batch: every set-up on the whole grid (probe s * n_g + k), then the pulse ---------
-    w = np.tile(grid, len(set_ups))
-    amp = np.repeat([s[1] for s in set_ups], n_g)
-    gaps = np.append(np.repeat([s[2] for s in set_ups], n_g), time_gap)
-    probe_s = np.ceil(2 * periods * 2 * np.pi / w).astype(int)
     prof = _pulse_profile(n_vehicles, pulse_speed, pulse_low, pulse_decel, pulse_hold,
                           pulse_accel)
-    ends = np.append(SETTLE_S + probe_s, prof.size - 1)
-    steps = int(ends.max())
-    t = np.arange(steps + 1, dtype=float)
-    tau = np.clip(t - SETTLE_S, 0.0, None)
-    script = np.empty((steps + 1, w.size + 1))
-    script[:, :-1] = v_star + amp[None, :] * np.sin(w[None, :] * tau[:, None])
-    script[:, -1] = np.append(prof, np.full(steps + 1 - prof.size, pulse_speed))
-    v0 = np.append(np.full(w.size, v_star), pulse_speed)
-    platoons = _Platoons(v0, gaps, n_vehicles, follower_type, kwargs, steps,
-                         max(v_star + float(np.abs(amp).max()), pulse_speed))
-    nominal_rows = np.arange(n_w)
-    v = platoons.run(script, ends, follower, nominal_rows)
+    batch = _batch(set_ups, grid, periods, v_star, prof, pulse_speed, time_gap)
+    nominal = np.arange(omegas.size)                 # the nominal set-up on the nominal grid
+    v, headways, caps = _run_batch(batch, n_vehicles, follower_type, kwargs, follower, nominal)
 
-    # --- fits: amplitudes per probe, ratios, members' gains --------------------------------------
-    fit = np.empty((2, w.size, n_vehicles + 1))
-    for b in range(w.size):
-        start = ends[b] - int(round(periods * 2 * math.pi / w[b]))
-        fit[:, b] = _sine_fit(v[start:ends[b] + 1, b], w[b], tau[start:ends[b] + 1])
-    ratios, ratio_se = _ratios(fit[0], fit[1])
-    ratios = ratios.reshape(len(set_ups), n_g, n_vehicles)
-    ratio_se = ratio_se.reshape(ratios.shape)
+    fit = _sweep_fits(v, batch, periods)
+    ratios, ratio_se = (r.reshape(len(set_ups), grid.size, n_vehicles)
+                        for r in _ratios(fit[0], fit[1]))
     gain_per_omega = np.array([np.nanmax(r) if np.isfinite(r).any() else np.nan
-                               for r in ratios[0, :n_w]])
+                               for r in ratios[0, :omegas.size]])
     if not np.isfinite(gain_per_omega).any():
         raise RuntimeError("string_stability: no amplitude ratio could be formed (every "
                            "follower's amplitude is below 0.05 m/s); use a larger amplitude")
-    members = {}
-    for s, (label, _, _) in enumerate(set_ups):
-        members[f"{label}, grid"] = _peak(ratios[s, :n_w], ratio_se[s, :n_w], fit_sigmas)
-        if n_g > n_w:
-            members[f"{label}, midpoints"] = _peak(ratios[s, n_w:], ratio_se[s, n_w:],
-                                                   fit_sigmas)
+    members = _members(ratios, ratio_se, set_ups, omegas.size, fit_sigmas)
     bounds = np.array([m for m in members.values() if math.isfinite(m[0])])
-    gain_low, gain_high = float(bounds[:, 1].min()), float(bounds[:, 2].max())
-
-    # --- time headways of the nominal sine platoons while they run ------------------------------
-    k = np.arange(steps + 1)[:, None]
-    running = (k >= SETTLE_S) & (k <= ends[nominal_rows][None, :])
-    headway = platoons.headways[running]
-    settings["time_gap_range_s"] = [round(float(np.nanmin(headway)), 3),
-                                    round(float(np.nanmax(headway)), 3)]
-    if "tpacc" in kwargs:                   # share of follower-steps outside TPACC's band
-        settings["outside_band_share"] = round(float(np.mean(
-            headway > kwargs["tpacc"].tau_g)), 4)
-
-    # --- braking pulse and safe-speed caps -----------------------------------------------------
-    vp = v[:prof.size, -1, :]
-    err = vp - pulse_speed
-    l2 = np.sqrt((err ** 2).sum(axis=0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        l2_ratios = l2[1:] / l2[:-1]
-    caps, follower_steps, override = platoons.caps(np.append(nominal_rows, w.size))
-
+    gain_low, gain_high = float(bounds[:, 1].min()), float(bounds[:, 0].max())
+    caps, follower_steps, override = (int(c) for c in caps[np.append(nominal, -1)].sum(axis=0))
+    settings = {"n_vehicles": n_vehicles, "v_star_mps": v_star, "amplitude_mps": amplitude,
+                "periods": periods, "time_gap_s": time_gap, "ensemble": bool(ensemble),
+                "fit_sigmas": float(fit_sigmas),
+                **_headway_settings(headways, batch.ends[nominal], kwargs.get("tpacc"))}
     return StringStabilityReport(
-        controller=name, omegas=omegas, amplitudes=fit[0, :n_w], ratios=ratios[0, :n_w],
-        gain_per_omega=gain_per_omega, gain=members["nominal, grid"][0],
-        gain_low=gain_low, gain_high=gain_high,
-        member_gains={k_: m[0] for k_, m in members.items()},
-        stable=gain_low <= 1.0,
-        verdict="stable" if gain_high <= 1.0 else "marginal" if gain_low <= 1.0 else "unstable",
-        pulse_min_speed=vp.min(axis=0), pulse_l2=l2, pulse_l2_ratios=l2_ratios,
-        pulse_head_to_tail=float(l2[-1] / l2[0]), interventions=caps,
+        controller=name, omegas=omegas, amplitudes=fit[0, nominal],
+        ratios=ratios[0, :omegas.size], gain_per_omega=gain_per_omega,
+        gain=members["nominal, grid"][0], gain_low=gain_low, gain_high=gain_high,
+        member_gains={k: m[0] for k, m in members.items()}, stable=gain_low <= 1.0,
+        verdict=_verdict(gain_low, gain_high), interventions=caps,
         follower_steps=follower_steps, cap_share=caps / follower_steps,
         override_mean_mps=override / caps / 100.0 if caps else math.nan, settings=settings,
+        **_pulse_figures(v[:prof.size, -1, :], pulse_speed),
     )
