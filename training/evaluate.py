@@ -133,8 +133,8 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
               f"README \"How agents are ranked\"): throttles (a throttled point) > loses (P(B) "
               f"worse at a point by Fisher's exact test at 0.05, bottleneck throughput below "
               f"99 % of the reference's, or gain interval above the reference's) > leans on "
-              f"safety (cap share in traffic above the reference's + 0.01) > beats (P(B) better "
-              f"at one point at least) > ties. "
+              f"safety (cap share in traffic above 1.5 x the reference's + 0.01) > beats (P(B) "
+              f"better at one point at least) > ties. "
               f"Env: {settings.env_seeds} episodes of TPACC-OnRamp-v0 (seeds 0 .. "
               f"{settings.env_seeds - 1}), returns and reward terms summed per episode.")
     write_tables(results, out, settings.shares, q_sums, header)

@@ -1,6 +1,6 @@
 """Which reward terms and weights lead to string-stable agents with low P(B) and full
 throughput (issue "Training"): train each variant, evaluate its best model with the harness,
-tabulate beside TPACC and human-only.
+tabulate beside TPACC and human-only with the leaderboard's verdicts (training.leaderboard).
 
     python results/reward_study/make_reward_study.py --runs-dir runs/   # trains what is missing
     python results/reward_study/make_reward_study.py --plot-only        # table from the data
@@ -25,6 +25,7 @@ from tpacc_gym.files import write_json_atomic  # noqa: E402
 from training.config import TrainConfig  # noqa: E402
 from training.eval_runs import Settings  # noqa: E402
 from training.evaluate import evaluate  # noqa: E402
+from training.leaderboard import cap_share_traffic, verdicts  # noqa: E402
 from training.train import train  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -86,47 +87,41 @@ def make(args) -> dict:
     return {"train_wall_s": {n: t["wall_s"] for n, t in trained.items()}}
 
 
-def meets_criteria(res: dict, human: dict, tpacc: dict) -> bool:
-    """The issue's bar: string-stable, P(B) at 20 % not above human-only at any flow,
-    throughput not below TPACC's, and no reliance on the safety layer (no safe-speed caps in
-    the platoon probe, env interventions not above TPACC's)."""
-    ss, env = res.get("string_stability"), res.get("env")
-    if ss is None or env is None:
-        return False
-    pb = {(r["share"], r["q_sum"]): r["p"] for r in res["breakdown"]}
-    pb_h = {(r["share"], r["q_sum"]): r["p"] for r in human["breakdown"]}
-    return (ss["stable"] and all(pb[k] <= pb_h[k] for k in pb if k[0] == 0.2)
-            and res["bottleneck"]["throughput_veh_h"] >= tpacc["bottleneck"]["throughput_veh_h"]
-            and ss["interventions"] == 0
-            and env["interventions_mean"] <= tpacc["env"]["interventions_mean"])
-
-
-def _row(res: dict, label: str, meets: bool) -> str:
+def _row(res: dict, label: str, v: dict) -> str:
+    """One table row: the verdicts, what the headline point served, string stability."""
     ss, bn, env = res.get("string_stability"), res["bottleneck"], res.get("env")
     pb = {(r["share"], r["q_sum"]): r for r in res["breakdown"]}
-    cell = lambda r: f"{r['p']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"    # noqa: E731
-    gain = "—" if ss is None else f"{ss['gain']:.3f} ({'yes' if ss['stable'] else 'no'})"
+    head = pb[(0.2, 2320.0)]
+    cell = lambda r: (f"{r['p']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"        # noqa: E731
+                      + (" T" if r["throttled"] else ""))
+    gain = "—" if ss is None else (f"{ss['gain']:.3f} [{ss['gain_low']:.3f}, "
+                                   f"{ss['gain_high']:.3f}] ({'yes' if ss['stable'] else 'no'})")
+    cap = cap_share_traffic(res)
     return "| " + " | ".join([
-        label, gain, "—" if ss is None else f"{ss['interventions']}",
-        f"{bn['throughput_veh_h']:.0f}", f"{bn['largest_drop_main_mps']:.2f}",
-        cell(pb[(0.02, 2320.0)]), cell(pb[(0.2, 2300.0)]), cell(pb[(0.2, 2320.0)]),
-        "—" if env is None else f"{env['return_mean']:.1f}",
-        "—" if env is None else f"{env['interventions_mean']:.1f}",
-        "yes" if meets else "no"]) + " |"
+        label, v["vs_tpacc"] or "—", v["vs_human"] or "—",
+        "—" if cap != cap else f"{cap:.1%}", gain,
+        f"{bn['throughput_veh_h']:.0f} ({bn['throughput_share']:.0%})",
+        cell(pb[(0.02, 2320.0)]), cell(pb[(0.2, 2300.0)]), cell(head),
+        f"{head['realised_q_sum']:.0f}", str(head["queue_max"]),
+        "—" if env is None else f"{env['return_mean']:.1f}"]) + " |"
 
 
 def report(args) -> str:
     study = json.loads((args.out / "study.json").read_text())
     results = study["results"]
-    human, tpacc = results[0], results[1]
-    lines = ["| agent | gain (stable?) | safe-speed caps in the platoon probe | throughput "
-             "veh/h (100 %) | merge drop m/s | P(B) 2 % @2320 | P(B) 20 % @2300 | "
-             "P(B) 20 % @2320 | env return | env interventions / episode | meets the bar |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    vrows = verdicts(results)
+    lines = ["Verdicts by the leaderboard's rule (README \"How agents are ranked\"); T: a "
+             "throttled point (a starved bottleneck); realised flow and queue at 20 % share, "
+             "q_sum 2320 veh/h.", "",
+             "| agent | vs TPACC K_dv=0.6 | vs human only | AV-steps capped (traffic) | "
+             "gain [interval] (stable?) | throughput veh/h at 100 % (of demand) | "
+             "P(B) 2 % @2320 | P(B) 20 % @2300 | P(B) 20 % @2320 | realised flow veh/h | "
+             "largest entrance queue | env return |",
+             "|---" * 12 + "|"]
     names = list(BASELINES) + list(study["variants"])
-    for name, res in zip(names, results, strict=True):
+    for name, res, v in zip(names, results, vrows, strict=True):
         why = study["variants"].get(name, {}).get("why", "baseline")
-        lines.append(_row(res, f"{name} ({why})", meets_criteria(res, human, tpacc)))
+        lines.append(_row(res, f"{name} ({why})", v))
     text = "\n".join(lines) + "\n"
     (args.out / "table.md").write_text(text)
     return text

@@ -42,7 +42,10 @@ TPACC = _s([6, 37, 83])
 def test_every_verdict():
     assert verdict(_s([0, 0, 0], throttled=True, cap=0.009), TPACC) == "throttles"
     assert verdict(_s([0, 0, 0], cap=0.132), TPACC) == "leans_on_safety"
-    assert verdict(_s([0, 0, 0], cap=0.06), TPACC) == "beats"     # within the 0.01 margin
+    assert verdict(_s([0, 0, 0], cap=0.084), TPACC) == "beats"    # <= 1.5 · 0.05 + 0.01
+    assert verdict(_s([0, 0, 0], cap=0.086), TPACC) == "leans_on_safety"
+    assert verdict(_s([0, 0, 0], cap=0.065), TPACC, VerdictRule(cap_ratio=0.0)) == \
+        "leans_on_safety"
     assert verdict(_s([6, 70, 83], cap=0.132), TPACC) == "loses"   # worse anyway
     assert verdict(_s([6, 37, 83]), TPACC) == "ties"
     assert verdict(_s([8, 40, 80]), TPACC) == "ties"               # indistinguishable
@@ -62,12 +65,13 @@ def test_against_human_only_cap_share_and_gain_are_skipped_but_stability_counts(
 
 def test_reasons_say_why():
     why = reasons(_s([0, 0, 0], cap=0.132), TPACC)
-    assert "cap share 0.132 > 0.050 + 0.01" in why[0]
+    assert "cap share 0.132 > 1.5 × 0.050 + 0.01" in why[0]
     assert any(w.startswith("P(B) better at 20% @2320") for w in why)
     assert reasons(_s([6, 37, 83]), TPACC) == []
 
 
 @pytest.mark.parametrize("field, value", [("alpha", 0.0), ("alpha", 0.7), ("cap_margin", -0.1),
+                                          ("cap_ratio", -1.0), ("cap_ratio", math.nan),
                                           ("throughput_tolerance", 1.0),
                                           ("cap_margin", math.inf)])
 def test_bad_thresholds_name_the_field(field, value):

@@ -82,3 +82,23 @@ def test_highway_world_table(tmp_path):
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[6] == "0"                                 # the ego never collides
     assert json.loads((tmp_path / "highway" / "acc-k2-0.6.json").read_text())["episodes"] == 2
+
+
+def test_a_board_never_ranks_floor_it_or_hang_back_above_tpacc(tmp_path):
+    """The adversarial presets: floor-it (the safety layer alone) leans on safety, hang-back
+    (a starved bottleneck) throttles; TPACC beats human only. Read back from leaderboard.csv."""
+    import csv
+
+    s = Settings(runs=4, duration=1800, shares=(0.2,), q_ons=(320.0,),
+                 bottleneck_duration=600, env_seeds=2, platoon=2, workers=1)
+    evaluate(["human", "tpacc-kdv-0.6", "floor-it", "hang-back"], s, tmp_path, progress=False)
+    with open(tmp_path / "leaderboard.csv", newline="") as fh:
+        rows = {r["agent"]: r for r in csv.DictReader(fh)}
+    assert rows["floor-it"]["vs_tpacc"] == "leans_on_safety"
+    assert rows["hang-back"]["vs_tpacc"] == "throttles"
+    assert rows["hang-back"]["pb_0.2_2320_throttled"] == "True"
+    assert rows["TPACC K_dv=0.6"]["vs_human"] in ("beats", "ties")
+    assert float(rows["floor-it"]["cap_share_traffic"]) > 2 * float(
+        rows["TPACC K_dv=0.6"]["cap_share_traffic"])
+    text = (tmp_path / "leaderboard.md").read_text()
+    assert text.index("### Verdicts") < text.index("### Traffic")

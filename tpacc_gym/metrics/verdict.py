@@ -10,9 +10,12 @@ The rule (docs/verdict.md, README "How agents are ranked"), applied in this orde
    uncertainty (A's gain_low > B's gain_high); against an agent without a gain (human only) A's
    platoon must be string-stable.
 3. `leans_on_safety` if A's share of automated vehicle-steps capped by the safe speed in
-   traffic exceeds B's by more than `cap_margin` (absolute): whatever A would win, the safety
+   traffic exceeds (1 + `cap_ratio`) × B's + `cap_margin`: whatever A would win, the safety
    layer, not the policy, would be doing the car-following. Skipped when either has no value
-   (human only).
+   (human only). The relative part is there because the safe speed is part of every automated
+   vehicle's law (C3) and laws differ in how often they touch it: the paper's TPACC (K_dv 0.6)
+   is capped on 5.2 % of its steps, ACC (K2 0.6) on 3.5 %, by design; a controller that leaves
+   its car-following to the cap (`floor-it`) on 20.9 %.
 4. `beats` if at one point at least A's P(B) is better (the same test), else `ties`.
 
 Every point is tested at `alpha` (no correction for the 6 points of the board: with it, a win
@@ -34,21 +37,28 @@ class VerdictRule:
     """Thresholds of `verdict`.
 
     alpha: in (0, 0.5], level of the two-sided Fisher test per point (default 0.05).
-    cap_margin: in [0, 1], how much more of its AV-steps A may have capped than B (default
+    cap_ratio, cap_margin: A may have up to (1 + cap_ratio) × B's cap share + cap_margin of its
+        AV-steps capped; cap_ratio in [0, 10] (default 0.5), cap_margin in [0, 1] (default
         0.01, one percentage point).
     throughput_tolerance: in [0, 1), how far A's bottleneck throughput may fall below B's
         (default 0.01, 1 %).
     """
 
     alpha: float = 0.05
+    cap_ratio: float = 0.5
     cap_margin: float = 0.01
     throughput_tolerance: float = 0.01
 
     def __post_init__(self):
         check_number("VerdictRule", "alpha", self.alpha, 0.0, 0.5, low_open=True)
+        check_number("VerdictRule", "cap_ratio", self.cap_ratio, 0.0, 10.0)
         check_number("VerdictRule", "cap_margin", self.cap_margin, 0.0, 1.0)
         check_number("VerdictRule", "throughput_tolerance", self.throughput_tolerance, 0.0,
                      0.999)
+
+    def cap_limit(self, b_cap_share: float) -> float:
+        """The largest cap share (0..1) A may have against a B with `b_cap_share`."""
+        return (1.0 + self.cap_ratio) * b_cap_share + self.cap_margin
 
 
 DEFAULT_RULE = VerdictRule()
@@ -131,8 +141,8 @@ def verdict(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> str:
                 and a.throughput < (1.0 - rule.throughput_tolerance) * b.throughput)
     if 1 in outcomes or worse_gain or unstable or low_flow:
         return "loses"
-    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > b.cap_share + \
-            rule.cap_margin:
+    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > rule.cap_limit(
+            b.cap_share):
         return "leans_on_safety"
     return "beats" if -1 in outcomes else "ties"
 
@@ -144,9 +154,10 @@ def reasons(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> list[str]
     for key, p in sorted(a.points.items()):
         if p[2]:
             out.append(f"throttled at {key[0]:.0%} @{key[1]:g}")
-    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > b.cap_share + \
-            rule.cap_margin:
-        out.append(f"cap share {a.cap_share:.3f} > {b.cap_share:.3f} + {rule.cap_margin:g}")
+    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > rule.cap_limit(
+            b.cap_share):
+        out.append(f"cap share {a.cap_share:.3f} > {1 + rule.cap_ratio:g} × "
+                   f"{b.cap_share:.3f} + {rule.cap_margin:g}")
     for key in sorted(set(a.points) & set(b.points)):
         pa, pb = a.points[key], b.points[key]
         c = compare_point(pa, pb, rule.alpha)
