@@ -35,6 +35,15 @@ def test_probability_json():
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
     assert result["runs"] == 3 and result["breakdowns"] == 0 and result["high"] > 0
+    # what traffic the point saw: 2000 veh/h on the main road only, no AVs (cap share null)
+    assert 1950 <= result["realised_q_sum"] <= 2000 and result["queue_max"] == 0   # 33 in 60 s
+    assert result["cap_share"] is None and result["throttled"] is False
+
+
+def test_probability_text_says_what_was_served(capsys):
+    assert main(["probability", "--q-on", "0", "--duration", "60", "--runs", "2"]) == 0
+    assert "realised 1980 of 2000 veh/h downstream, largest entrance queue 0" in \
+        capsys.readouterr().out                     # 33 vehicles passed in the one minute
 
 
 @pytest.mark.parametrize(("args", "words"), [
