@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+
+import numpy as np
 
 TMP_SUFFIX = ".tmp"
 
@@ -67,8 +70,23 @@ def write_atomic(path, text: str) -> None:
 
 
 def write_json_atomic(path, obj, **dumps_kwargs) -> None:
-    """`obj` as JSON (json.dumps with `dumps_kwargs`, then a newline), atomically."""
-    write_atomic(path, json.dumps(obj, **dumps_kwargs) + "\n")
+    """`obj` as strict JSON (json.dumps with `dumps_kwargs`, then a newline), atomically; NaN
+    and ±inf floats are written as null (JSON has no NaN: other tools could not read it)."""
+    write_atomic(path, json.dumps(without_nan(obj), allow_nan=False, **dumps_kwargs) + "\n")
+
+
+def without_nan(obj):
+    """`obj` with every non-finite float (also numpy scalars, and in nested dicts, lists and
+    tuples) as None; numpy scalars become Python numbers."""
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: without_nan(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [without_nan(v) for v in obj]
+    return obj
 
 
 def read_json(path, what: str, advice: str = ""):

@@ -23,8 +23,9 @@ SPEC_FILE = "spec.json"
 JOURNAL_FILE = "journal.csv"
 INT_FIELDS = ("flow_index", "run", "seed_key", "queue_max_main", "queue_max_ramp", "due",
               "av_steps", "av_capped")
-FLOAT_FIELDS = ("q_in", "q_on", "q_sum", "av_share_in", "av_share_on",
-                *(f for f in SERVED_FIELDS if f not in INT_FIELDS))     # "nan" where undefined
+FLOAT_FIELDS = ("q_in", "q_on", "q_sum", "av_share_in", "av_share_on")
+# Served-traffic figures that may be undefined (nothing to divide by): "" -> None.
+OPTIONAL_FLOAT_FIELDS = tuple(f for f in SERVED_FIELDS if f not in INT_FIELDS)
 
 
 def prepare(out: Path, spec: SweepSpec) -> None:
@@ -51,6 +52,8 @@ def _parse(row: dict) -> dict:
         out[k] = int(row[k])
     for k in FLOAT_FIELDS:
         out[k] = float(row[k])
+    for k in OPTIONAL_FLOAT_FIELDS:
+        out[k] = float(row[k]) if row[k] else None
     if row["breakdown"] not in ("True", "False"):
         raise ValueError(f"breakdown = {row['breakdown']!r}")
     out["breakdown"] = row["breakdown"] == "True"

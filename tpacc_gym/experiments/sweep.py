@@ -21,6 +21,7 @@ import numpy as np
 from tpacc_gym.experiments import storage
 from tpacc_gym.experiments.spec import SweepSpec, scenario_seed
 from tpacc_gym.experiments.tasks import ROW_FIELDS, Task, run_task
+from tpacc_gym.files import without_nan
 from tpacc_gym.metrics.probability import fit_logistic, wilson_interval
 from tpacc_gym.metrics.served import POINT_FIELDS, SERVED_FIELDS, summarise_point
 from tpacc_gym.progress import progress_bar
@@ -248,9 +249,9 @@ def summarise(rows: list[dict]) -> list[dict]:
                                      "av_model")},
             "runs": len(rs), "breakdowns": n_b, "p": n_b / len(rs), "low": low, "high": high,
             "mean_breakdown_time_s": float(np.mean(times)) if times else None,
-            **summarise_point({f: [r[f] for r in rs] for f in SERVED_FIELDS},
-                              [r["breakdown"] for r in rs], first["q_sum"],
-                              breakdown_time=[r["breakdown_time_s"] for r in rs]),
+            **without_nan(summarise_point(
+                {f: [r[f] for r in rs] for f in SERVED_FIELDS}, [r["breakdown"] for r in rs],
+                first["q_sum"], breakdown_time=[r["breakdown_time_s"] for r in rs])),
         })
     return out
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 
@@ -46,6 +47,13 @@ def _policy(spec: str):
     return resolve_policy(spec)
 
 
+def _value(x):
+    """A numpy scalar as a Python number; NaN (nothing to divide by) as None, like a missing
+    breakdown time (an empty CSV cell)."""
+    x = x.item()
+    return None if isinstance(x, float) and math.isnan(x) else x
+
+
 def run_task(task: Task) -> list[dict]:
     """One batch: rows (ROW_FIELDS) of every realisation of the task, in run order; the
     external vehicles (if any) are driven by the task's policy, one predict per step."""
@@ -73,6 +81,6 @@ def run_task(task: Task) -> list[dict]:
             "av_share_in": sc.share_in, "av_share_on": sc.share_on, "av_model": sc.av_model,
             "seed_key": task.seed_key, "breakdown": bool(flags[k]),
             "breakdown_time_s": None if np.isnan(times[k]) else float(times[k]),
-            **{f: served[f][k].item() for f in SERVED_FIELDS},
+            **{f: _value(served[f][k]) for f in SERVED_FIELDS},
         })
     return rows
