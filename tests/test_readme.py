@@ -28,3 +28,4 @@ def test_using_it_examples_run(tmp_path, monkeypatch):
     namespace: dict = {"__name__": "readme"}            # the sweep example stays guarded
     exec(compile(code, "README using it", "exec"), namespace)
     assert namespace["est"].runs == 2
+    assert namespace["est"].queue_max == 0 and not namespace["est"].throttled

@@ -23,6 +23,7 @@ from tpacc_gym.metrics.probability import wilson_interval
 from tpacc_gym.metrics.served import (
     DEFAULT_THROTTLE,
     ThrottleRule,
+    demand_downstream,
     served_traffic,
     summarise_point,
     vehicles_due_in_observation,
@@ -261,7 +262,8 @@ def _served(sim: BatchSimulator, positions: list[float], criterion, scenario: Sc
         rec.det_count, rec.det_vsum, rec.traffic,
         positions.index(criterion.detector_position(scenario.road.x_on)),
         positions.index(_downstream(scenario, positions)),
-        vehicles_due_in_observation(scenario.q_in, scenario.q_on, sim.kp.n_warm, int(duration)))
+        vehicles_due_in_observation(scenario.q_in, scenario.q_on, sim.kp.n_warm, int(duration)),
+        demand_downstream(scenario, int(duration), _downstream(scenario, positions)))
 
 
 def _downstream(scenario: Scenario, positions: list[float]) -> float:

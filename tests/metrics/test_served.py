@@ -12,6 +12,7 @@ from tpacc_gym.metrics.served import (
     POINT_FIELDS,
     SERVED_FIELDS,
     ThrottleRule,
+    demand_downstream,
     served_traffic,
     summarise_point,
     vehicles_due_in_observation,
@@ -25,9 +26,10 @@ def test_served_traffic_by_hand():
     traffic = np.zeros((2, len(TRAFFIC_FIELDS)), np.int64)
     traffic[0] = [200, 10, 1500, 120, 30, 7, 2, 40, 15]   # steps, capped, override cm/s,
     traffic[1, 7:] = -1                                    # queue sums, maxima, first queue
-    s = served_traffic(count, vsum, traffic, 0, 1, due=150)
+    s = served_traffic(count, vsum, traffic, 0, 1, due=150, demand_down=2311.0)
     assert s["flow_detector_veh_h"].tolist() == [64 * 30.0, 0.0]      # 64 vehicles in 2 min
     assert s["flow_down_veh_h"].tolist() == [75 * 30.0, 0.0]
+    assert s["demand_down_veh_h"].tolist() == [2311.0, 2311.0]
     assert s["speed_detector_mps"][0] == pytest.approx((30 * 25 + 34 * 20) / 64)
     assert math.isnan(s["speed_detector_mps"][1])
     assert s["queue_max_main"].tolist() == [7, 0] and s["queue_max_ramp"].tolist() == [2, 0]
@@ -43,9 +45,20 @@ def test_vehicles_due_in_observation_by_hand():
     assert vehicles_due_in_observation(2000.0, 320.0, 800, 1800) == 1160
 
 
+def test_demand_downstream_by_hand():
+    # the on-ramp's first vehicle needs 500 m / 22.2 m/s + 800 m / 30 m/s = 49.19 s from the
+    # lane's start to x_on + L_m + 500 m = 10800 m: 2000 + 320 · (1800 − 49.19) / 1800 veh/h
+    sc = tg.Scenario(q_in=2000, q_on=320)
+    travel = 500 / 22.2 + 800 / 30.0
+    assert demand_downstream(sc, 1800, 10800.0) == pytest.approx(
+        2000 + 320 * (1800 - travel) / 1800)
+    assert demand_downstream(sc, 30, 10800.0) == 2000.0          # none arrives in 30 s
+
+
 def _runs(n, flow, queue, broke, due=1160, queue_start=100.0):
     z = np.zeros(n)
     return ({"flow_detector_veh_h": z + flow, "flow_down_veh_h": z + flow,
+             "demand_down_veh_h": z + 2320.0,
              "speed_detector_mps": z + 28.0, "queue_max_main": z + queue,
              "queue_start_s": z + (queue_start if queue else np.nan),
              "queue_max_ramp": z, "due": z + due, "entrance_delay_s": z, "av_steps": z + 100,
@@ -105,6 +118,9 @@ def test_breakdown_probability_reports_what_traffic_it_served():
     assert est.served["av_steps"].shape == (3,) and (est.served["av_steps"] > 0).all()
     assert 0 < est.cap_share < 0.5 and est.queue_max == 0 and not est.throttled
     assert 0.97 * est.point["demand_net"] < est.realised_q_sum < 1.01 * 2320
+    short = tg.breakdown_probability(tg.Scenario(q_in=2000, q_on=320), runs=3, duration=120,
+                                     progress=False)
+    assert not short.throttled                  # the on-ramp's start-up is not a deficit
     human = tg.breakdown_probability(tg.Scenario(q_in=2000, q_on=320), runs=2, duration=600,
                                      progress=False)
     assert math.isnan(human.cap_share) and (human.served["av_steps"] == 0).all()

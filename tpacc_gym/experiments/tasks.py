@@ -18,7 +18,12 @@ from tpacc_gym.core.runner import BatchSimulator, default_detectors
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import BreakdownCriterion, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_series
-from tpacc_gym.metrics.served import SERVED_FIELDS, served_traffic, vehicles_due_in_observation
+from tpacc_gym.metrics.served import (
+    SERVED_FIELDS,
+    demand_downstream,
+    served_traffic,
+    vehicles_due_in_observation,
+)
 
 # Columns of one realisation's row, in order: the point, the breakdown, and what traffic the
 # run saw and served (metrics.served).
@@ -72,7 +77,8 @@ def run_task(task: Task) -> list[dict]:
     served = served_traffic(
         rec.det_count, rec.det_vsum, rec.traffic, detectors.index(crit_x),
         detectors.index(default_detectors(sc)[-1]),
-        vehicles_due_in_observation(sc.q_in, sc.q_on, sim.kp.n_warm, task.duration))
+        vehicles_due_in_observation(sc.q_in, sc.q_on, sim.kp.n_warm, task.duration),
+        demand_downstream(sc, task.duration, default_detectors(sc)[-1]))
     rows = []
     for k, run in enumerate(task.runs):
         rows.append({

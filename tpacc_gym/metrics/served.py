@@ -38,8 +38,8 @@ from tpacc_gym.core.step import (
 )
 
 # Per-realisation columns of `served_traffic`, in the order sweeps write them.
-SERVED_FIELDS = ("flow_detector_veh_h", "flow_down_veh_h", "speed_detector_mps",
-                 "queue_max_main", "queue_max_ramp", "queue_start_s", "due",
+SERVED_FIELDS = ("flow_detector_veh_h", "flow_down_veh_h", "demand_down_veh_h",
+                 "speed_detector_mps", "queue_max_main", "queue_max_ramp", "queue_start_s", "due",
                  "entrance_delay_s", "av_steps", "av_capped", "cap_share", "override_mps")
 # Per-point columns of `summarise_point`.
 POINT_FIELDS = ("realised_q_detector", "realised_q_sum", "demand_net", "queue_max",
@@ -58,19 +58,19 @@ class ThrottleRule:
       paper's road it never does within 30 min, so a queue there is a starved road whether or
       not the bottleneck broke down too), or
     - the realised flow downstream, averaged over all runs, is below `flow_share` × the demand
-      net of what breakdown explains (the mean over runs of q_sum for a free run and of its own
-      realised flow for a broken-down one).
+      net of what breakdown explains: the mean over runs of the demand a free road brings past
+      the detector in the window (`demand_downstream`: q_sum less the on-ramp's start-up, whose
+      vehicles enter only after the warm-up) for a free run, and of its own realised flow for a
+      broken-down one.
 
     queue_share: in (0, 1], default 0.01; flow_share: in (0, 1], default 0.97.
 
-    Why 0.97 and not 0.99: a road that serves its whole demand still delivers less than q_sum
-    downstream over a finite window, because it stores vehicles. At T_ob = 30 min human-only
-    runs without breakdown carry 98.5-98.8 % of q_sum = 2300-2340 veh/h past x_on + L_m +
-    500 m (merging slows the main road upstream of the merge, and the on-ramp's first vehicles,
-    which enter only after the warm-up, need about a minute to reach the detector); with
-    0.99 human-only would be "throttled" at q_sum 2300. Shorter windows store a larger share
-    (about 96.5 % at 10 min): lower flow_share there. A starved bottleneck (ACC with long time
-    headways at 20 %) shows far larger deficits and a growing entrance queue.
+    Why 0.97 and not 0.99: a road that admits its whole demand still delivers less downstream
+    over a finite window while it stores vehicles: merging slows the main road upstream of the
+    merge, so human-only runs without breakdown carry about 98.5 % of q_sum = 2300-2340 veh/h
+    past x_on + L_m + 500 m in 30 min (1.6 % of the main road's 2000 veh/h stays on the road);
+    with 0.99 human-only would be "throttled" at q_sum 2300. A starved bottleneck (ACC with long
+    time headways at 20 %) shows far larger deficits and a growing entrance queue.
     """
 
     queue_share: float = 0.01
@@ -99,14 +99,26 @@ def vehicles_due_in_observation(q_in: float, q_on: float, n_warm: int, duration:
     return int(main + vehicles_due(q_on, duration))
 
 
+def demand_downstream(scenario, duration: int, x_down_m: float) -> float:
+    """The flow (veh/h) a free road would bring past x_down_m (m) in the observation window
+    of `duration` s: q_in, plus q_on over the part of the window that the on-ramp's vehicles,
+    which enter only from the end of the warm-up, can reach the detector in at free speed
+    (v_free,on on the on-ramp lane up to x_on, then v_free)."""
+    road, v_free = scenario.road, scenario.kk.v_free
+    travel = road.ramp_length / road.v_free_on + max(0.0, x_down_m - road.x_on) / v_free
+    return float(scenario.q_in + scenario.q_on * max(0.0, duration - travel) / duration)
+
+
 def served_traffic(det_count, det_vsum, traffic, k_detector: int, k_down: int,
-                   due: int) -> dict[str, np.ndarray]:
+                   due: int, demand_down: float = math.nan) -> dict[str, np.ndarray]:
     """Per-realisation `SERVED_FIELDS` (arrays (B,)) from the recorders of a batch.
 
     det_count, det_vsum: (B, M, D) vehicles and summed speeds (cm/s) per minute and detector;
     traffic: (B, 7) `core.step.TRAFFIC_FIELDS`; k_detector, k_down: detector indices of the
     breakdown detector and the downstream one; due: vehicles due in the observation (both
-    inflows, `vehicles_due_in_observation`). NaN where a ratio has nothing to divide by.
+    inflows, `vehicles_due_in_observation`); demand_down: veh/h a free road would bring past
+    the downstream detector in the window (`demand_downstream`). NaN where a ratio has nothing
+    to divide by.
     """
     count = np.asarray(det_count)
     minutes = count.shape[1]
@@ -121,6 +133,7 @@ def served_traffic(det_count, det_vsum, traffic, k_detector: int, k_down: int,
     return {
         "flow_detector_veh_h": n_det * per_hour,
         "flow_down_veh_h": count[:, :, k_down].sum(axis=1) * per_hour,
+        "demand_down_veh_h": np.full(t.shape[0], float(demand_down)),
         "speed_detector_mps": _ratio(vsum, n_det * 100.0),
         "queue_max_main": qmax[:, 0].copy(), "queue_max_ramp": qmax[:, 1].copy(),
         "queue_start_s": np.where(np.isinf(start), np.nan, start),
@@ -157,7 +170,8 @@ def summarise_point(served: dict, breakdown, q_sum: float,
     s = {k: np.asarray(served[k], float) for k in SERVED_FIELDS}
     down = s["flow_down_veh_h"]
     queue = np.maximum(s["queue_max_main"], s["queue_max_ramp"])
-    demand_net = float(np.mean(np.where(broke, down, q_sum))) if broke.size else math.nan
+    demand = np.where(np.isnan(s["demand_down_veh_h"]), q_sum, s["demand_down_veh_h"])
+    demand_net = float(np.mean(np.where(broke, down, demand))) if broke.size else math.nan
     t_b = (np.full(broke.shape, np.inf) if breakdown_time is None else
            np.array([np.nan if t is None else t for t in breakdown_time], float))
     explained = broke & (s["queue_start_s"] > t_b)        # NaN start (no queue): False
