@@ -42,7 +42,8 @@ def test_probability_json():
 
 def test_probability_text_says_what_was_served(capsys):
     assert main(["probability", "--q-on", "0", "--duration", "60", "--runs", "2"]) == 0
-    assert "realised 1980 of 2000 veh/h downstream, largest entrance queue 0" in \
+    assert "realised 1980 veh/h downstream (demand net of breakdowns 2000), largest " \
+        "entrance queue 0" in \
         capsys.readouterr().out                     # 33 vehicles passed in the one minute
 
 

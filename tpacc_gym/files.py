@@ -78,8 +78,8 @@ def write_json_atomic(path, obj, **dumps_kwargs) -> None:
 def without_nan(obj):
     """`obj` with every non-finite float (also numpy scalars, and in nested dicts, lists and
     tuples) as None; numpy scalars become Python numbers."""
-    if isinstance(obj, np.generic):
-        obj = obj.item()
+    if isinstance(obj, (np.generic, np.ndarray)):
+        obj = obj.tolist()
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):

@@ -256,20 +256,15 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
 
 def _served(sim: BatchSimulator, positions: list[float], criterion, scenario: Scenario,
             duration: int) -> dict:
-    """`metrics.served.served_traffic` of every realisation of a finished simulator."""
-    rec = sim.recorders
+    """`metrics.served.served_traffic` of every realisation of a finished simulator; the
+    downstream figures need the detector at x_on + L_m + 500 m (NaN without it)."""
+    rec, down = sim.recorders, default_detectors(scenario)[-1]
     return served_traffic(
         rec.det_count, rec.det_vsum, rec.traffic,
         positions.index(criterion.detector_position(scenario.road.x_on)),
-        positions.index(_downstream(scenario, positions)),
+        positions.index(down) if down in positions else None,
         vehicles_due_in_observation(scenario.q_in, scenario.q_on, sim.kp.n_warm, int(duration)),
-        demand_downstream(scenario, int(duration), _downstream(scenario, positions)))
-
-
-def _downstream(scenario: Scenario, positions: list[float]) -> float:
-    """The detector at x_on + L_m + 500 m if there is one, else the farthest downstream (m)."""
-    down = default_detectors(scenario)[-1]
-    return down if down in positions else positions[-1]
+        demand_downstream(scenario, int(duration), down))
 
 
 def _counts(snap: dict) -> VehicleCounts:

@@ -100,8 +100,13 @@ def _jsonable(x):
     raise TypeError(f"not JSON: {x!r}")
 
 
+# What an agent's cached results hold; results of another version are measured again (2: the
+# served traffic, verdict inputs, gain intervals and caps of every automated vehicle).
+RESULTS_VERSION = 2
+
+
 def _settings_key(s: Settings) -> dict:
-    d = dataclasses.asdict(s)
+    d = {**dataclasses.asdict(s), "results_version": RESULTS_VERSION}
     for k in ("workers", "backend"):                    # how, not what
         d.pop(k)
     return json.loads(json.dumps(d))
@@ -127,14 +132,16 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
               f"x_on + L_m + 500 m (share of the demand); travel time of main-road vehicles "
               f"through that stretch plus the mean entrance delay of every vehicle due; "
               f"waiting at end = vehicles due but not yet on the road. T after a P(B) value: "
-              f"the point is throttled (a starved bottleneck: an entrance queue above 1 % of "
-              f"the vehicles due, or the flow below 97 % of the demand not explained by "
-              f"breakdown, in the runs without breakdown). Verdicts (tpacc_gym.metrics.verdict, "
-              f"README \"How agents are ranked\"): throttles (a throttled point) > loses (P(B) "
-              f"worse at a point by Fisher's exact test at 0.05, bottleneck throughput below "
-              f"99 % of the reference's, or gain interval above the reference's) > leans on "
-              f"safety (cap share in traffic above 1.5 x the reference's + 0.01) > beats (P(B) "
-              f"better at one point at least) > ties. "
+              f"the point is throttled (a starved bottleneck: in some run an entrance queue "
+              f"above 1 % of the vehicles due that formed before any breakdown, or the mean "
+              f"downstream flow below 97 % of the demand that breakdowns do not explain). "
+              f"Verdicts (tpacc_gym.metrics.verdict, README \"How agents are ranked\"): "
+              f"throttles (a throttled point) > loses (P(B) worse at a point by Fisher's exact "
+              f"test at 0.05, bottleneck throughput below 99 % of the reference's, gain "
+              f"interval above the reference's, or, against human only, not string-stable) > "
+              f"leans on safety (cap share in traffic, the mean over the points, above 1.5 x "
+              f"the reference's + 0.01, or above 0.10) > beats (P(B) better at one point at "
+              f"least where the reference is not throttled) > ties. "
               f"Env: {settings.env_seeds} episodes of TPACC-OnRamp-v0 (seeds 0 .. "
               f"{settings.env_seeds - 1}), returns and reward terms summed per episode.")
     write_tables(results, out, settings.shares, q_sums, header)

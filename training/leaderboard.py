@@ -21,11 +21,21 @@ REFERENCES = {"vs_tpacc": "tpacc-kdv-0.6", "vs_acc": "acc-k2-0.6", "vs_human": "
 
 
 def cap_share_traffic(res: dict) -> float:
-    """Mean over the agent's P(B) points of the share of its AV-steps capped by the safe speed
-    (NaN without automated vehicles: human only)."""
+    """The agent's cap share in traffic: the mean over its P(B) points (2 % and 20 % share
+    weighted alike) of each point's pooled share of AV-steps capped by the safe speed (NaN
+    without automated vehicles: human only)."""
     shares = [r["cap_share"] for r in res["breakdown"]
               if r.get("cap_share") is not None and not math.isnan(r["cap_share"])]
     return sum(shares) / len(shares) if shares else math.nan
+
+
+def _none_if_nan(x):
+    return None if isinstance(x, float) and math.isnan(x) else x
+
+
+def _num(x) -> float:
+    """A stored number, NaN where it was undefined (null in the JSON)."""
+    return math.nan if x is None else float(x)
 
 
 def scores(res: dict) -> Scores:
@@ -35,9 +45,9 @@ def scores(res: dict) -> Scores:
     return Scores(
         points={(r["share"], r["q_sum"]): (r["breakdowns"], r["runs"], bool(r["throttled"]))
                 for r in res["breakdown"]},
-        cap_share=cap_share_traffic(res), throughput=res["bottleneck"]["throughput_veh_h"],
-        gain=ss["gain"] if ss else nan, gain_low=ss["gain_low"] if ss else nan,
-        gain_high=ss["gain_high"] if ss else nan, stable=ss["stable"] if ss else None)
+        cap_share=cap_share_traffic(res), throughput=_num(res["bottleneck"]["throughput_veh_h"]),
+        gain=_num(ss["gain"]) if ss else nan, gain_low=_num(ss["gain_low"]) if ss else nan,
+        gain_high=_num(ss["gain_high"]) if ss else nan, stable=ss["stable"] if ss else None)
 
 
 def verdicts(results: list[dict]) -> list[dict]:
@@ -85,7 +95,7 @@ def flat_row(res: dict, shares, q_sums, verdict_row: dict) -> dict:
     ss, bn, env = res.get("string_stability"), res["bottleneck"], res.get("env")
     row = {"agent": res["agent"], "spec": res["spec"],
            **{k: verdict_row[k] for k in REFERENCES},
-           "cap_share_traffic": cap_share_traffic(res),
+           "cap_share_traffic": _none_if_nan(cap_share_traffic(res)),
            "gain": ss and ss["gain"], "gain_low": ss and ss["gain_low"],
            "gain_high": ss and ss["gain_high"], "string_stable": ss and ss["stable"],
            "platoon_safety_caps": ss and ss["interventions"],
@@ -116,8 +126,8 @@ def _v(x) -> str:
     return "—" if x is None else x.replace("_", " ")
 
 
-def _share(x) -> str:
-    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.1%}"
+def _share(x, digits: int = 1) -> str:
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}%}"
 
 
 def verdict_table(results: list[dict], vrows: list[dict]) -> list[str]:
@@ -161,7 +171,7 @@ def point_table(results: list[dict], vrows: list[dict], share: float, q_sum: flo
 def _gain_cell(ss: dict | None) -> str:
     if ss is None:
         return "—"
-    return (f"{ss['gain']:.3f} [{ss['gain_low']:.3f}, {ss['gain_high']:.3f}] "
+    return (f"{_f(ss['gain'], 3)} [{_f(ss['gain_low'], 3)}, {_f(ss['gain_high'], 3)}] "
             f"({'yes' if ss['stable'] else 'no'})")
 
 
@@ -177,11 +187,11 @@ def traffic_table(results: list[dict], rows: list[dict], pb_cols) -> list[str]:
         ss = res.get("string_stability")
         caps = "—" if ss is None else f"{ss['interventions']} ({_share(ss['cap_share'])})"
         cells = [res["agent"], _gain_cell(ss), caps, _f(row["pulse_head_to_tail"], 3),
-                 f"{row['largest_drop_main_mps']:.2f} ({row['largest_drop_mps']:.2f})",
+                 f"{_f(row['largest_drop_main_mps'])} ({_f(row['largest_drop_mps'])})",
                  str(row["moving_jams"]),
-                 f"{row['throughput_veh_h']:.0f} ({row['throughput_share']:.0%})",
+                 f"{_f(row['throughput_veh_h'], 0)} ({_share(row['throughput_share'], 0)})",
                  str(row["waiting_at_end"]),
-                 f"{row['travel_time_s']:.1f} ({row['entrance_delay_s']:.1f})"]
+                 f"{_f(row['travel_time_s'], 1)} ({_f(row['entrance_delay_s'], 1)})"]
         cells += [_pb_cell(_pb(res["breakdown"], s, q)) + (
             " T" if (_pb(res["breakdown"], s, q) or {}).get("throttled") else "")
             for s, q in pb_cols]

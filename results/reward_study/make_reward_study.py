@@ -25,7 +25,7 @@ from tpacc_gym.files import write_json_atomic  # noqa: E402
 from training.config import TrainConfig  # noqa: E402
 from training.eval_runs import Settings  # noqa: E402
 from training.evaluate import evaluate  # noqa: E402
-from training.leaderboard import cap_share_traffic, verdicts  # noqa: E402
+from training.leaderboard import _f, _share, _v, cap_share_traffic, verdicts  # noqa: E402
 from training.train import train  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -98,11 +98,11 @@ def _row(res: dict, label: str, v: dict) -> str:
                                    f"{ss['gain_high']:.3f}] ({'yes' if ss['stable'] else 'no'})")
     cap = cap_share_traffic(res)
     return "| " + " | ".join([
-        label, v["vs_tpacc"] or "—", v["vs_human"] or "—",
+        label, _v(v["vs_tpacc"]), _v(v["vs_human"]),
         "—" if cap != cap else f"{cap:.1%}", gain,
-        f"{bn['throughput_veh_h']:.0f} ({bn['throughput_share']:.0%})",
+        f"{_f(bn['throughput_veh_h'], 0)} ({_share(bn['throughput_share'], 0)})",
         cell(pb[(0.02, 2320.0)]), cell(pb[(0.2, 2300.0)]), cell(head),
-        f"{head['realised_q_sum']:.0f}", str(head["queue_max"]),
+        _f(head["realised_q_sum"], 0), str(head["queue_max"]),
         "—" if env is None else f"{env['return_mean']:.1f}"]) + " |"
 
 

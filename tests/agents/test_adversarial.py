@@ -31,6 +31,13 @@ def test_floor_it_leaves_the_car_following_to_the_safety_layer():
     r = tg.simulate(sc, duration=300, seed=0, controller=make_policy("floor-it"),
                     progress=False)
     assert r.counts.on_road > 50 and r.final_state["capped"] > 0
+    # on the paper's road, the safe speed caps floor-it more than twice as often as TPACC
+    paper = {"q_in": 2000.0, "q_on": 320.0, "av_share": 0.2}
+    floor = tg.simulate(tg.Scenario(**paper, av_model="external"), duration=300, seed=0,
+                        controller=make_policy("floor-it"), progress=False)
+    tpacc = tg.simulate(tg.Scenario(**paper, av_model="tpacc"), duration=300, seed=0,
+                        progress=False)
+    assert floor.served["cap_share"] > 2 * tpacc.served["cap_share"] > 0
 
 
 def test_constant_policy_checks_its_request_against_the_action_contract():
@@ -58,7 +65,8 @@ def test_hang_back_starves_the_bottleneck_where_the_paper_acc_does_not_queue():
         r = run(make_policy("hang-back").params, seed)
         assert r.counts.queued_main > 0.01 * r.counts.due, seed          # queue at the entrance
         assert r.detector_flow[:, -1].mean() < 0.99 * DEMAND_VEH_H, seed  # downstream, veh/h
-        assert r.served["queue_start_s"] == 0.0          # queued before the observation began
+        assert r.served["queue_start_main_s"] == 0.0     # queued before the observation began
+        assert r.served["due"] > 1160                    # the warm-up left vehicles waiting
         assert run(ACCParams(k2=0.6), seed).counts.queued_main == 0, seed
 
 

@@ -24,8 +24,9 @@ def test_served_traffic_by_hand():
     count = np.array([[[30, 35], [34, 40]], [[0, 0], [0, 0]]])
     vsum = np.array([[[30 * 2500, 0], [34 * 2000, 0]], [[0, 0], [0, 0]]])
     traffic = np.zeros((2, len(TRAFFIC_FIELDS)), np.int64)
-    traffic[0] = [200, 10, 1500, 120, 30, 7, 2, 40, 15]   # steps, capped, override cm/s,
-    traffic[1, 7:] = -1                                    # queue sums, maxima, first queue
+    # steps, capped, override cm/s, queue sums, maxima, first queues, queues left by the warm-up
+    traffic[0] = [200, 10, 1500, 120, 30, 7, 2, 40, 15, 3, 0]
+    traffic[1, 7:9] = -1
     s = served_traffic(count, vsum, traffic, 0, 1, due=150, demand_down=2311.0)
     assert s["flow_detector_veh_h"].tolist() == [64 * 30.0, 0.0]      # 64 vehicles in 2 min
     assert s["flow_down_veh_h"].tolist() == [75 * 30.0, 0.0]
@@ -33,8 +34,10 @@ def test_served_traffic_by_hand():
     assert s["speed_detector_mps"][0] == pytest.approx((30 * 25 + 34 * 20) / 64)
     assert math.isnan(s["speed_detector_mps"][1])
     assert s["queue_max_main"].tolist() == [7, 0] and s["queue_max_ramp"].tolist() == [2, 0]
-    assert s["queue_start_s"][0] == 15 and math.isnan(s["queue_start_s"][1])
-    assert s["entrance_delay_s"].tolist() == [150 / 150, 0.0]          # 150 vehicle-s / 150
+    assert s["queue_start_main_s"][0] == 40 and s["queue_start_ramp_s"][0] == 15
+    assert math.isnan(s["queue_start_main_s"][1])
+    assert s["due"].tolist() == [153, 150]                # + the 3 the warm-up left waiting
+    assert s["entrance_delay_s"].tolist() == [150 / 153, 0.0]          # 150 vehicle-s / 153
     assert s["cap_share"][0] == pytest.approx(0.05) and math.isnan(s["cap_share"][1])
     assert s["override_mps"][0] == pytest.approx(1.5) and math.isnan(s["override_mps"][1])
     assert set(s) == set(SERVED_FIELDS)
@@ -60,7 +63,8 @@ def _runs(n, flow, queue, broke, due=1160, queue_start=100.0):
     return ({"flow_detector_veh_h": z + flow, "flow_down_veh_h": z + flow,
              "demand_down_veh_h": z + 2320.0,
              "speed_detector_mps": z + 28.0, "queue_max_main": z + queue,
-             "queue_start_s": z + (queue_start if queue else np.nan),
+             "queue_start_main_s": z + (queue_start if queue else np.nan),
+             "queue_start_ramp_s": z + np.nan,
              "queue_max_ramp": z, "due": z + due, "entrance_delay_s": z, "av_steps": z + 100,
              "av_capped": z + 5, "cap_share": z + 0.05, "override_mps": z + 0.5},
             np.full(n, broke))
@@ -81,6 +85,16 @@ def test_a_queue_that_formed_before_the_breakdown_is_a_starved_road():
     assert summarise_point(served, broke, 2320.0, breakdown_time=np.full(10, 60.0))[
         "throttled"]
     assert summarise_point(served, broke, 2320.0)["throttled"]       # no times: counts
+
+
+def test_each_lane_is_judged_by_its_own_first_queue():
+    # the main road queued (300) only after the breakdown at 60 s; a 1-vehicle on-ramp queue
+    # at 10 s must not make the main road's queue count
+    served, broke = _runs(10, flow=1800.0, queue=300, broke=True, queue_start=100.0)
+    served["queue_max_ramp"] = served["queue_max_ramp"] + 1
+    served["queue_start_ramp_s"] = served["queue_start_ramp_s"] * 0 + 10.0
+    assert not summarise_point(served, broke, 2320.0, breakdown_time=np.full(10, 60.0))[
+        "throttled"]
 
 
 def test_a_starved_road_is_throttled_by_its_queue_or_its_flow():

@@ -45,8 +45,10 @@ def test_acc_k2_06_and_tpacc_are_not_distinguishably_unstable(reports):
     for name in ("acc06", "tp06"):
         assert reports[name].stable, (name, reports[name].gain_low)
     assert reports["acc06"].verdict == "stable"               # every member at or below 1
-    # TPACC K_dv = 0.3's small excess over 1 (grid floor, band edge; its verdict is marginal by
-    # 0.002: docs/string_stability.md): even its worst member stays below ACC K2 = 0.3's bound
+    # TPACC K_dv = 0.3 amplifies mildly at low ω, where the gaps leave its band
+    # (docs/string_stability.md): beyond its fit error, but its worst member stays below
+    # ACC K2 = 0.3's lower bound
+    assert reports["tp03"].verdict == "unstable" and reports["tp03"].gain_low < 1.01
     assert reports["tp03"].gain_high < reports["acc03"].gain_low
     for name in ("tp03", "tp06"):                               # TPACC damps the pulse
         assert np.all(reports[name].pulse_min_speed[1:] >= reports[name].pulse_min_speed[0])
@@ -133,6 +135,7 @@ def test_without_the_ensemble_the_nominal_probe_is_unchanged():
     assert alone.interventions == full.interventions
     wider = string_stability("acc", ACC_03, ensemble=False, fit_sigmas=5.0, **SMALL)
     assert wider.gain_low < alone.gain_low
+    assert full.gain_low >= alone.gain_low        # the ensemble's best-fitted amplification
 
 
 @pytest.mark.parametrize(("kwargs", "words"), [

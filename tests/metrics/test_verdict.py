@@ -61,17 +61,27 @@ def test_against_human_only_cap_share_and_gain_are_skipped_but_stability_counts(
     assert verdict(TPACC, human) == "beats"
     assert verdict(_s([6, 37, 83], stable=False, lo=1.02, hi=1.04, gain=1.03), human) == "loses"
     assert verdict(human, TPACC) == "loses"
+    # against human only, the cap-share ceiling still catches the safety layer doing the work
+    assert verdict(_s([0, 0, 0], cap=0.21), human) == "leans_on_safety"
+    assert "the ceiling, 0.1" in reasons(_s([0, 0, 0], cap=0.21), human)[0]
+
+
+def test_a_throttled_reference_gives_no_credit():
+    starved = _s([30, 60, 90], throttled=True)
+    assert verdict(_s([6, 37, 83]), starved) == "ties"      # better only where B is starved
+    assert verdict(_s([6, 37, 83], cap=0.12), TPACC) == "leans_on_safety"  # above the ceiling
 
 
 def test_reasons_say_why():
     why = reasons(_s([0, 0, 0], cap=0.132), TPACC)
-    assert "cap share 0.132 > 1.5 × 0.050 + 0.01" in why[0]
+    assert "cap share 0.132 > 0.085 allowed (1.5 × 0.050 + 0.01, at most 0.1)" in why[0]
     assert any(w.startswith("P(B) better at 20% @2320") for w in why)
     assert reasons(_s([6, 37, 83]), TPACC) == []
 
 
 @pytest.mark.parametrize("field, value", [("alpha", 0.0), ("alpha", 0.7), ("cap_margin", -0.1),
                                           ("cap_ratio", -1.0), ("cap_ratio", math.nan),
+                                          ("cap_ceiling", 0.0),
                                           ("throughput_tolerance", 1.0),
                                           ("cap_margin", math.inf)])
 def test_bad_thresholds_name_the_field(field, value):

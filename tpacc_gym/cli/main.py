@@ -69,7 +69,8 @@ def cmd_probability(args) -> int:
                                 for k, v in pt.items()}}
     print(json.dumps(out) if args.json else
           f"P(B) = {est.p:.3f} [{est.low:.3f}, {est.high:.3f}] ({est.breakdowns}/{est.runs}); "
-          f"realised {pt['realised_q_sum']:.0f} of {args.q_in + args.q_on:g} veh/h downstream, "
+          f"realised {pt['realised_q_sum']:.0f} veh/h downstream (demand net of breakdowns "
+          f"{pt['demand_net']:.0f}), "
           f"largest entrance queue {pt['queue_max']}"
           + (", THROTTLED (a starved bottleneck)" if pt["throttled"] else ""))
     return 0

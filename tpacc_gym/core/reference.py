@@ -178,7 +178,7 @@ class ReferenceSimulation:
         self.merges = 0
         self.capped = 0          # safety interventions: external requests capped by v_s (A7)
         # Observation-period counts of core.step.TRAFFIC_FIELDS (t >= n_warm), in that order.
-        self.traffic = [0] * 7 + [-1, -1]
+        self.traffic = [0] * 7 + [-1, -1, 0, 0]
         self.next_id = 0
 
     # ---------------------------------------------------------------------------------------
@@ -621,3 +621,5 @@ class ReferenceSimulation:
                 self.traffic[5 + j] = max(self.traffic[5 + j], queued)
                 if queued > 0 and self.traffic[7 + j] < 0:
                     self.traffic[7 + j] = n - 1 - p.n_warm     # s of observation, step start
+                if n - 1 == p.n_warm:                           # left by the warm-up
+                    self.traffic[9 + j] = queued

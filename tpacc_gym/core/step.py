@@ -39,12 +39,14 @@ class NoiseBuffers(NamedTuple):
 # automated-vehicle steps (ACC, TPACC and external alike), those whose next speed the safe speed
 # capped below the law's or the request's min(v_free, v + a) (C3), the summed override
 # min(v_free, v + a) − v_new of the capped steps (cm/s), the entrance queues (vehicles due but
-# not entered, after each step's entrances) summed over steps (vehicle-s), their maxima, and
-# the first second of observation at whose end a lane had a queue (−1: never).
+# not entered, after each step's entrances) summed over steps (vehicle-s), their maxima, the
+# first second of observation at whose end a lane had a queue (−1: never), and the queue left
+# by the warm-up (after the first observation step's entrances).
 TRAFFIC_FIELDS = ("av_steps", "av_capped", "av_override_cms", "queue_sum_main",
                   "queue_sum_ramp", "queue_max_main", "queue_max_ramp", "queue_start_main",
-                  "queue_start_ramp")
-T_AV_STEPS, T_AV_CAPPED, T_AV_OVERRIDE, T_QSUM, T_QMAX, T_QSTART = 0, 1, 2, 3, 5, 7  # + lane
+                  "queue_start_ramp", "queue_initial_main", "queue_initial_ramp")
+T_AV_STEPS, T_AV_CAPPED, T_AV_OVERRIDE = 0, 1, 2
+T_QSUM, T_QMAX, T_QSTART, T_QINIT = 3, 5, 7, 9          # + lane (MAIN 0, RAMP 1)
 
 
 class Recorders(NamedTuple):
@@ -255,12 +257,15 @@ def enter_lane(st, b, lane, kp, noise, q, due, x_b, v_free, share):
 
 @kernel
 def record_queue(rec, b, lane, queued, t_ob):
-    """Add one step's entrance queue of a lane (vehicles) to rec.traffic: sum, maximum, and
-    t_ob (s of observation at the step's start) if it is the first step with a queue."""
+    """Add one step's entrance queue of a lane (vehicles) to rec.traffic: sum, maximum,
+    t_ob (s of observation at the step's start) if it is the first step with a queue, and the
+    queue itself if it is the first step of the observation."""
     rec.traffic[b, T_QSUM + lane] += queued
     rec.traffic[b, T_QMAX + lane] = max(rec.traffic[b, T_QMAX + lane], queued)
     if queued > 0 and rec.traffic[b, T_QSTART + lane] < 0:
         rec.traffic[b, T_QSTART + lane] = t_ob
+    if t_ob == 0:
+        rec.traffic[b, T_QINIT + lane] = queued
 
 
 @kernel

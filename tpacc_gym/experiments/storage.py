@@ -76,12 +76,15 @@ def read_journal(out: Path) -> list[dict]:
     if not lines:
         return []
     if lines[0].split(",") != list(ROW_FIELDS):
-        older = lines[0].split(",") == list(ROW_FIELDS[:ROW_FIELDS.index(SERVED_FIELDS[0])])
+        header = lines[0].split(",")
+        older = header[:len(ROW_FIELDS) - len(SERVED_FIELDS)] == list(
+            ROW_FIELDS[:len(ROW_FIELDS) - len(SERVED_FIELDS)])
+        missing = [f for f in ROW_FIELDS if f not in header]
         raise ValueError(f"{path}: unexpected header {lines[0]!r}; expected "
                          f"{','.join(ROW_FIELDS)}" + (
-                             " (a journal of an older version, without the served-traffic "
-                             "columns: run the sweep into a new folder, or delete this one)"
-                             if older else ""))
+                             f" (a journal of an older version, without the columns "
+                             f"{', '.join(missing) or '(others)'}: run the sweep into a new "
+                             f"folder, or delete this one)" if older else ""))
     rows = []
     for n, rec in enumerate(csv.DictReader(io.StringIO("\n".join(lines) + "\n")), start=2):
         if None in rec or any(v is None for v in rec.values()):

@@ -9,9 +9,11 @@ safe speed (A8). Per realisation `served_traffic` gives, over the observation pe
   downstream of the merge (x_on + L_m + 500 m by default);
 - mean speed (m/s, vehicle-weighted) at the breakdown detector;
 - the largest entrance queue of each inflow (vehicles due by the regular arrivals but not yet
-  on the road), when the first queue formed (s of observation), the vehicles due, and the mean
-  entrance delay (s): the queue summed over the steps (vehicle-s) per vehicle due (Little's
-  law; a vehicle still waiting counts its wait so far);
+  on the road), when its first queue formed (s of observation), the vehicles the observation
+  sees at the entrances (`due`: those due in it plus those the warm-up left waiting), and the
+  mean entrance delay (s): the queue summed over the observation's steps (vehicle-s) per such
+  vehicle (Little's law; a vehicle still waiting counts its wait so far, one left waiting by
+  the warm-up only its wait within the observation);
 - for automated or external vehicles: their vehicle-steps, the share whose next speed the
   safe speed capped (C3), and the mean override of a capped step (m/s).
 
@@ -32,6 +34,7 @@ from tpacc_gym.core.step import (
     T_AV_CAPPED,
     T_AV_OVERRIDE,
     T_AV_STEPS,
+    T_QINIT,
     T_QMAX,
     T_QSTART,
     T_QSUM,
@@ -39,7 +42,8 @@ from tpacc_gym.core.step import (
 
 # Per-realisation columns of `served_traffic`, in the order sweeps write them.
 SERVED_FIELDS = ("flow_detector_veh_h", "flow_down_veh_h", "demand_down_veh_h",
-                 "speed_detector_mps", "queue_max_main", "queue_max_ramp", "queue_start_s", "due",
+                 "speed_detector_mps", "queue_max_main", "queue_max_ramp",
+                 "queue_start_main_s", "queue_start_ramp_s", "due",
                  "entrance_delay_s", "av_steps", "av_capped", "cap_share", "override_mps")
 # Per-point columns of `summarise_point`.
 POINT_FIELDS = ("realised_q_detector", "realised_q_sum", "demand_net", "queue_max",
@@ -52,9 +56,9 @@ class ThrottleRule:
     """When a P(B) point counts as throttled (a starved bottleneck, not a broken-down road).
 
     What breakdown explains is left out: the point is throttled when
-    - in a realisation, the largest entrance queue of either inflow exceeds `queue_share` of the
-      vehicles due in its observation (both inflows), unless it broke down and its first
-      entrance queue formed after the breakdown (the congestion reached the entrance: on the
+    - in a realisation, the largest entrance queue of an inflow exceeds `queue_share` of the
+      vehicles its observation sees at both entrances (`due`), unless it broke down and that
+      inflow's first queue formed after the breakdown (the congestion reached the entrance: on the
       paper's road it never does within 30 min, so a queue there is a starved road whether or
       not the bottleneck broke down too), or
     - the realised flow downstream, averaged over all runs, is below `flow_share` × the demand
@@ -114,11 +118,12 @@ def served_traffic(det_count, det_vsum, traffic, k_detector: int, k_down: int,
     """Per-realisation `SERVED_FIELDS` (arrays (B,)) from the recorders of a batch.
 
     det_count, det_vsum: (B, M, D) vehicles and summed speeds (cm/s) per minute and detector;
-    traffic: (B, 7) `core.step.TRAFFIC_FIELDS`; k_detector, k_down: detector indices of the
-    breakdown detector and the downstream one; due: vehicles due in the observation (both
-    inflows, `vehicles_due_in_observation`); demand_down: veh/h a free road would bring past
-    the downstream detector in the window (`demand_downstream`). NaN where a ratio has nothing
-    to divide by.
+    traffic: (B, len(TRAFFIC_FIELDS)) `core.step.TRAFFIC_FIELDS`; k_detector, k_down: detector
+    indices of the breakdown detector and the downstream one (k_down None: no such detector,
+    its figures NaN); due: vehicles due in the observation (both inflows,
+    `vehicles_due_in_observation`; the queues the warm-up left are added per run);
+    demand_down: veh/h a free road would bring past the downstream detector in the window
+    (`demand_downstream`). NaN where a ratio has nothing to divide by.
     """
     count = np.asarray(det_count)
     minutes = count.shape[1]
@@ -128,17 +133,20 @@ def served_traffic(det_count, det_vsum, traffic, k_detector: int, k_down: int,
     t = np.asarray(traffic)
     qmax = t[:, T_QMAX:T_QMAX + 2]
     start = t[:, T_QSTART:T_QSTART + 2].astype(float)
-    start[start < 0] = np.inf
-    start = start.min(axis=1)
+    start[start < 0] = np.nan
+    seen = int(due) + t[:, T_QINIT] + t[:, T_QINIT + 1]
+    down = (np.full(t.shape[0], np.nan) if k_down is None
+            else count[:, :, k_down].sum(axis=1) * per_hour)
     return {
         "flow_detector_veh_h": n_det * per_hour,
-        "flow_down_veh_h": count[:, :, k_down].sum(axis=1) * per_hour,
-        "demand_down_veh_h": np.full(t.shape[0], float(demand_down)),
+        "flow_down_veh_h": down,
+        "demand_down_veh_h": np.full(t.shape[0], math.nan if k_down is None
+                                     else float(demand_down)),
         "speed_detector_mps": _ratio(vsum, n_det * 100.0),
         "queue_max_main": qmax[:, 0].copy(), "queue_max_ramp": qmax[:, 1].copy(),
-        "queue_start_s": np.where(np.isinf(start), np.nan, start),
-        "due": np.full(t.shape[0], int(due)),
-        "entrance_delay_s": _ratio(t[:, T_QSUM] + t[:, T_QSUM + 1], np.full(t.shape[0], due)),
+        "queue_start_main_s": start[:, 0], "queue_start_ramp_s": start[:, 1],
+        "due": seen,
+        "entrance_delay_s": _ratio(t[:, T_QSUM] + t[:, T_QSUM + 1], seen),
         "av_steps": t[:, T_AV_STEPS].copy(), "av_capped": t[:, T_AV_CAPPED].copy(),
         "cap_share": _ratio(t[:, T_AV_CAPPED], t[:, T_AV_STEPS]),
         "override_mps": _ratio(t[:, T_AV_OVERRIDE] / 100.0, t[:, T_AV_CAPPED]),
@@ -174,8 +182,11 @@ def summarise_point(served: dict, breakdown, q_sum: float,
     demand_net = float(np.mean(np.where(broke, down, demand))) if broke.size else math.nan
     t_b = (np.full(broke.shape, np.inf) if breakdown_time is None else
            np.array([np.nan if t is None else t for t in breakdown_time], float))
-    explained = broke & (s["queue_start_s"] > t_b)        # NaN start (no queue): False
-    starved_queue = bool(((queue > rule.queue_share * s["due"]) & ~explained).any())
+    starved_queue = False
+    for lane in ("main", "ramp"):                  # a lane's queue counts unless it formed
+        explained = broke & (s[f"queue_start_{lane}_s"] > t_b)   # after that run's breakdown
+        big = s[f"queue_max_{lane}"] > rule.queue_share * s["due"]
+        starved_queue |= bool((big & ~explained).any())
     realised = float(np.mean(down)) if down.size else math.nan
     short = bool((~broke).any() and realised < rule.flow_share * demand_net)
     capped, steps = s["av_capped"].sum(), s["av_steps"].sum()

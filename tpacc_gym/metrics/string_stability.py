@@ -14,10 +14,10 @@ any policy with SB3's `predict` (`tpacc_gym.core.policy`, one predict per step f
   1.25 A, the leader slowing down first, time gap ∓ 0.05 s), each on the nominal ω grid and on
   the grid of the geometric midpoints between its frequencies: 12 members, run together with
   the nominal probe (batches grouped by length, GROUP_RATIO). gain_high = the largest member
-  gain; gain_low = the smallest member lower bound, the largest of that member's ratios less
-  `fit_sigmas` standard errors of their fits. `stable` is `gain_low <= 1`: a gain
-  indistinguishable from 1 is stable, one whose whole interval lies above 1 is not
-  (docs/string_stability.md).
+  gain; gain_low = the largest member lower bound (each member's largest ratio less
+  `fit_sigmas` standard errors of their fits), at most `gain`: an amplification that some
+  set-up shows beyond its fit error. `stable` is `gain_low <= 1`: no set-up amplifies beyond
+  its fits' error (docs/string_stability.md).
 - Braking pulse: leader from v_p down at b_p, hold, back up at a_p; min speed per vehicle (L∞)
   and L2 norms of the speed errors v_i − v_p, consecutive ratios and head-to-tail.
 - Safety reliance: the safe-speed caps (C3) of the followers of every type (core ACC/TPACC and
@@ -70,8 +70,8 @@ class StringStabilityReport:
     AMPLITUDE_FLOOR = 0.05 m/s: attenuated into the grid); gain_per_omega (n_ω,) = the largest
     ratio along the platoon (NaN if none was formed); gain = the largest over ω, nominal set-up.
     member_gains: label -> gain of every member of the ensemble ("nominal, grid" is `gain`);
-    gain_high = the largest of them; gain_low = the smallest over the members of
-    max(ratio − fit_sigmas · its standard error); stable = gain_low <= 1; verdict "stable"
+    gain_high = the largest of them; gain_low = min(gain, the largest over the members of
+    max(ratio − fit_sigmas · its standard error)); stable = gain_low <= 1; verdict "stable"
     (gain_high <= 1), "marginal" (gain_low <= 1 < gain_high: stable) or "unstable".
     pulse_min_speed (N+1,) L∞; pulse_l2 (N+1,) = ||v_i − v_p||_2 (m/s·√s);
     pulse_l2_ratios (N,) consecutive; pulse_head_to_tail = ||e_N|| / ||e_0||.
@@ -514,7 +514,9 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
                            "follower's amplitude is below 0.05 m/s); use a larger amplitude")
     members = _members(ratios, ratio_se, set_ups, omegas.size, fit_sigmas)
     bounds = np.array([m for m in members.values() if math.isfinite(m[0])])
-    gain_low, gain_high = float(bounds[:, 1].min()), float(bounds[:, 0].max())
+    gain = members["nominal, grid"][0]
+    gain_low = min(gain, float(bounds[:, 1].max()))   # the amplification surely present
+    gain_high = float(bounds[:, 0].max())
     caps, follower_steps, override = (int(c) for c in caps[np.append(nominal, -1)].sum(axis=0))
     settings = {"n_vehicles": n_vehicles, "v_star_mps": v_star, "amplitude_mps": amplitude,
                 "periods": periods, "time_gap_s": time_gap, "ensemble": bool(ensemble),
@@ -523,7 +525,7 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     return StringStabilityReport(
         controller=name, omegas=omegas, amplitudes=fit[0, nominal],
         ratios=ratios[0, :omegas.size], gain_per_omega=gain_per_omega,
-        gain=members["nominal, grid"][0], gain_low=gain_low, gain_high=gain_high,
+        gain=gain, gain_low=gain_low, gain_high=gain_high,
         member_gains={k: m[0] for k, m in members.items()}, stable=gain_low <= 1.0,
         verdict=_verdict(gain_low, gain_high), interventions=caps,
         follower_steps=follower_steps, cap_share=caps / follower_steps,

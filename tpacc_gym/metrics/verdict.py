@@ -1,6 +1,6 @@
 """The leaderboard's verdict: does agent A beat agent B on the seed paper's criteria, honestly?
 
-The rule (docs/verdict.md, README "How agents are ranked"), applied in this order:
+The rule (README "How agents are ranked"), applied in this order:
 
 1. `throttles` if any scored P(B) point of A is throttled (a starved bottleneck,
    `metrics.served.ThrottleRule`): a P(B) bought with a queue at the entrance is not comparable.
@@ -10,13 +10,15 @@ The rule (docs/verdict.md, README "How agents are ranked"), applied in this orde
    uncertainty (A's gain_low > B's gain_high); against an agent without a gain (human only) A's
    platoon must be string-stable.
 3. `leans_on_safety` if A's share of automated vehicle-steps capped by the safe speed in
-   traffic exceeds (1 + `cap_ratio`) × B's + `cap_margin`: whatever A would win, the safety
-   layer, not the policy, would be doing the car-following. Skipped when either has no value
-   (human only). The relative part is there because the safe speed is part of every automated
-   vehicle's law (C3) and laws differ in how often they touch it: the paper's TPACC (K_dv 0.6)
-   is capped on 5.2 % of its steps, ACC (K2 0.6) on 3.5 %, by design; a controller that leaves
-   its car-following to the cap (`floor-it`) on 20.9 %.
-4. `beats` if at one point at least A's P(B) is better (the same test), else `ties`.
+   traffic exceeds (1 + `cap_ratio`) × B's + `cap_margin`, or, whatever B is, `cap_ceiling`:
+   whatever A would win, the safety layer, not the policy, would be doing the car-following.
+   Against a B without automated vehicles (human only) only the ceiling applies. The relative
+   part is there because the safe speed is part of every automated vehicle's law (C3) and laws
+   differ in how often they touch it: the paper's TPACC (K_dv 0.6) is capped on 5.2 % of its
+   steps, ACC (K2 0.6) on 3.5 %, by design; a controller that leaves its car-following to the
+   cap (`floor-it`) on 20.9 %.
+4. `beats` if at one point at least A's P(B) is better (the same test), else `ties`. A point
+   where B is throttled gives A no credit: B's P(B) there is not comparable.
 
 Every point is tested at `alpha` (no correction for the 6 points of the board: with it, a win
 is harder, never easier).
@@ -40,6 +42,10 @@ class VerdictRule:
     cap_ratio, cap_margin: A may have up to (1 + cap_ratio) × B's cap share + cap_margin of its
         AV-steps capped; cap_ratio in [0, 10] (default 0.5), cap_margin in [0, 1] (default
         0.01, one percentage point).
+    cap_ceiling: in (0, 1], the cap share above which A leans on safety against any B
+        (default 0.10: one step in ten left to the safe speed; on the paper's road at the
+        board's points TPACC 0.05, ACC 0.035, floor-it 0.21; the share depends on the road and
+        the window, e.g. TPACC 0.10-0.12 on a 5 km road: set it from TPACC's own there).
     throughput_tolerance: in [0, 1), how far A's bottleneck throughput may fall below B's
         (default 0.01, 1 %).
     """
@@ -47,18 +53,23 @@ class VerdictRule:
     alpha: float = 0.05
     cap_ratio: float = 0.5
     cap_margin: float = 0.01
+    cap_ceiling: float = 0.10
     throughput_tolerance: float = 0.01
 
     def __post_init__(self):
         check_number("VerdictRule", "alpha", self.alpha, 0.0, 0.5, low_open=True)
         check_number("VerdictRule", "cap_ratio", self.cap_ratio, 0.0, 10.0)
         check_number("VerdictRule", "cap_margin", self.cap_margin, 0.0, 1.0)
+        check_number("VerdictRule", "cap_ceiling", self.cap_ceiling, 0.0, 1.0, low_open=True)
         check_number("VerdictRule", "throughput_tolerance", self.throughput_tolerance, 0.0,
                      0.999)
 
     def cap_limit(self, b_cap_share: float) -> float:
-        """The largest cap share (0..1) A may have against a B with `b_cap_share`."""
-        return (1.0 + self.cap_ratio) * b_cap_share + self.cap_margin
+        """The largest cap share (0..1) A may have against a B with `b_cap_share` (NaN: B has
+        no automated vehicles, only the ceiling applies)."""
+        if math.isnan(b_cap_share):
+            return self.cap_ceiling
+        return min(self.cap_ceiling, (1.0 + self.cap_ratio) * b_cap_share + self.cap_margin)
 
 
 DEFAULT_RULE = VerdictRule()
@@ -141,10 +152,16 @@ def verdict(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> str:
                 and a.throughput < (1.0 - rule.throughput_tolerance) * b.throughput)
     if 1 in outcomes or worse_gain or unstable or low_flow:
         return "loses"
-    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > rule.cap_limit(
-            b.cap_share):
+    if _leans(a, b, rule):
         return "leans_on_safety"
-    return "beats" if -1 in outcomes else "ties"
+    credited = [o for o, k in zip(outcomes, common, strict=True) if not b.points[k][2]]
+    return "beats" if -1 in credited else "ties"
+
+
+def _leans(a: Scores, b: Scores, rule: VerdictRule) -> bool:
+    """A's cap share in traffic above what the rule allows against B."""
+    b_cap = b.cap_share if _finite(b.cap_share) else math.nan
+    return _finite(a.cap_share) and a.cap_share > rule.cap_limit(b_cap)
 
 
 def reasons(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> list[str]:
@@ -154,10 +171,12 @@ def reasons(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> list[str]
     for key, p in sorted(a.points.items()):
         if p[2]:
             out.append(f"throttled at {key[0]:.0%} @{key[1]:g}")
-    if _finite(a.cap_share) and _finite(b.cap_share) and a.cap_share > rule.cap_limit(
-            b.cap_share):
-        out.append(f"cap share {a.cap_share:.3f} > {1 + rule.cap_ratio:g} × "
-                   f"{b.cap_share:.3f} + {rule.cap_margin:g}")
+    if _leans(a, b, rule):
+        limit = rule.cap_limit(b.cap_share if _finite(b.cap_share) else math.nan)
+        out.append(f"cap share {a.cap_share:.3f} > {limit:.3f} allowed" + (
+            f" ({1 + rule.cap_ratio:g} × {b.cap_share:.3f} + {rule.cap_margin:g}, at most "
+            f"{rule.cap_ceiling:g})"
+            if _finite(b.cap_share) else f" (the ceiling, {rule.cap_ceiling:g})"))
     for key in sorted(set(a.points) & set(b.points)):
         pa, pb = a.points[key], b.points[key]
         c = compare_point(pa, pb, rule.alpha)
