@@ -1,6 +1,6 @@
 """Copy trained models from their run folders into results/models/<name>/: model.zip (the run's
 best_model.zip), config.json (resolved config, hyperparameters, commit, seed), train.json,
-best.json and eval_history.json.
+best.json, eval_history.json and the TensorBoard event files (tb/).
 
     python results/models/collect_models.py --runs-dir runs ppo-h15-safe sac-h15-w1-safe5
 
@@ -32,6 +32,8 @@ def collect(runs_dir: Path, names: list[str], out: Path = HERE) -> list[Path]:
         shutil.copy2(run / "best_model.zip", dest / "model.zip")
         for f in FILES:
             shutil.copy2(run / f, dest / f)
+        if (run / "tb").is_dir():                       # TensorBoard event files (< 1 MB)
+            shutil.copytree(run / "tb", dest / "tb", dirs_exist_ok=True)
         done.append(dest / "model.zip")
         cfg = json.loads((run / "config.json").read_text())
         print(f"{name}: {cfg['algo']}, {cfg['total_timesteps']} steps, seed {cfg['seed']}, "
