@@ -78,3 +78,22 @@ def test_the_throttle_flag_catches_hang_back_and_not_the_papers_acc():
     hang_back, paper = point(make_policy("hang-back").params), point(ACCParams(k2=0.6))
     assert hang_back.throttled and hang_back.queue_max > 0.01 * 1160
     assert not paper.throttled and paper.queue_max == 0    # broken down, not starved
+
+
+@pytest.mark.parametrize("accel", [2.7, 0.5])          # floor-it disguised: 0.9 a_max, gentle
+def test_a_disguised_floor_it_still_leans_on_safety(accel):
+    """A constant request below a_max still leaves every deceleration to the safe speed; its
+    cap share in traffic exceeds what the verdict allows against TPACC."""
+    from tpacc_gym.metrics.verdict import Scores, verdict
+
+    def point(model, controller=None):
+        sc = tg.Scenario(q_in=2000, q_on=320, av_share=0.2, av_model=model)
+        est = tg.breakdown_probability(sc, runs=4, duration=1800, controller=controller,
+                                       progress=False)
+        return Scores(points={(0.2, 2320.0): (est.breakdowns, est.runs, est.throttled)},
+                      cap_share=est.cap_share)
+
+    disguised = point("external", ConstantPolicy(accel))
+    tpacc = point("tpacc")
+    assert disguised.cap_share > 2 * tpacc.cap_share
+    assert verdict(disguised, tpacc) == "leans_on_safety"
