@@ -133,7 +133,7 @@ def _same(a, b) -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class BreakdownEstimate:
-    """P(B) over `runs` realisations with its Wilson interval [low, high] (MODEL_SPEC.md 5),
+    """P(B) over `runs` realisations with its Wilson interval [low, high] (docs/equations.md 5),
     and what traffic the point saw and served (`tpacc_gym.metrics.served`).
 
     breakdown_times: s of observation per run, NaN where no breakdown occurred.
@@ -219,8 +219,8 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
 
     scenario: the experiment; duration: observation time after the warm-up, s; seed: the noise
     seed (realisation 0 of that seed, the same as run 0 of `breakdown_probability`);
-    detectors: main-road detector positions, m (default MODEL_SPEC.md 5; the breakdown detector is
-    always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
+    detectors: main-road detector positions, m (default docs/equations.md 5; the breakdown detector
+    is always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
     vehicle every step; criterion: the breakdown rule; controller: drives the externally
     controlled vehicles (batched: observation rows -> accelerations in m/s², see
     `tpacc_gym.core.control`, or a policy with SB3's `predict`, `tpacc_gym.core.policy`), needed

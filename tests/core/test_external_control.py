@@ -1,4 +1,5 @@
-"""External control (MODEL_SPEC.md 4.3): observations, requests through (C2)-(C3), interventions."""
+"""External control (docs/equations.md 4.3): observations, requests through (C2)-(C3),
+interventions."""
 
 import numpy as np
 import pytest

@@ -2,7 +2,7 @@
 call per step: apply its requested acceleration, advance, find it again, write its observation
 row and stacked observation frames, and measure the terms of its reward.
 
-One ego per realisation: an externally controlled vehicle (VTYPE_EXTERNAL, MODEL_SPEC.md 4.3)
+One ego per realisation: an externally controlled vehicle (VTYPE_EXTERNAL, docs/equations.md 4.3)
 known by its id. The reward terms are documented where the env is (`envs.onramp_env`); here they
 are computed in SI units from the ego's control row (`control.OBS_FIELDS`).
 """

@@ -1,4 +1,4 @@
-"""What must hold after every step, counted per realisation (STYLE.md 9c; MODEL_SPEC.md 3).
+"""What must hold after every step, counted per realisation (STYLE.md 9c; docs/equations.md 3).
 
 `count_violations` checks the whole batch in one pass, cheap enough to run after every step of a
 fuzzing run of 10^8 vehicle-steps:

@@ -1,4 +1,4 @@
-"""On-ramp rules (MODEL_SPEC.md 3.2, 3.3): speed adaptation to the main road and merging.
+"""On-ramp rules (docs/equations.md 3.2, 3.3): speed adaptation to the main road and merging.
 
 Numba kernels over a `TrafficState`; integer cm and cm/s; order and details: docs/model.md.
 """
@@ -14,7 +14,7 @@ from tpacc_gym.core.state import MAIN, RAMP
 @kernel
 def adaptation_target(x_plus, v_plus, has_plus, x, kp):
     """(B1) Gap g⁺ (cm) and speed v̂⁺ (cm/s) that an on-ramp vehicle at x adapts to; v_free is
-    the on-ramp lane's (MODEL_SPEC 3.2: "v_free → v_free,on")."""
+    the on-ramp lane's (docs/equations.md 3.2: "v_free → v_free,on")."""
     if not has_plus:
         return INF, kp.v_free_on
     v_hat = max(0, min(kp.v_free_on, v_plus + kp.dv_r2))

@@ -1,6 +1,6 @@
 """Slow, plain-Python, scalar reference of one realisation of the KK on-ramp simulation.
 
-Used only by parity tests against the fast (numba) path. It follows `MODEL_SPEC.md` sections 1-4
+Used only by parity tests against the fast (numba) path. It follows `docs/equations.md` sections 1-4
 (equations A1-A18, B1-B3, boundaries 3.4, automated vehicles C1-C4) and every implementation
 decision of `docs/model.md` line by line: the order of one step (merges last), the order in which
 noise is consumed, the integer formulas, the end-of-lane obstacle, the entrance rule, the merge
@@ -453,8 +453,8 @@ class ReferenceSimulation:
                 # (A7) v_s = min(v^(safe), g + v_ℓ^(a))
                 v_s = min(v_safes[i], g + v_lead_a)
             # Gap and speed ahead for the laws. The end-of-lane obstacle acts only through the
-            # safe speed (A7) (MODEL_SPEC 3.1: "see via (A7)"): the first vehicle of a lane has
-            # g = ∞ and v_ℓ = the lane's v_free.
+            # safe speed (A7) (docs/equations.md 3.1: "see via (A7)"): the first vehicle of a lane
+            # has g = ∞ and v_ℓ = the lane's v_free.
             if i > 0:
                 g_law, v_law, leader = g, v_lead, vehicles[i - 1]
             else:

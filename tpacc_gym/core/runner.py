@@ -32,7 +32,7 @@ NOISE_AHEAD_STEPS = 32
 
 
 def default_detectors(scenario: Scenario) -> tuple[float, ...]:
-    """MODEL_SPEC.md section 5: x_on − 500 m, middle of the merging region, end + 500 m (m)."""
+    """docs/equations.md section 5: x_on − 500 m, middle of the merging region, end + 500 m (m)."""
     road = scenario.road
     return (road.x_on - 500.0, road.x_on + road.merge_length / 2.0,
             road.x_on + road.merge_length + 500.0)

@@ -1,9 +1,9 @@
 """TPACC-OnRamp-v0: one controllable vehicle in Kerner–Klenov mixed traffic at an on-ramp.
 
 ## Description
-A single-lane road with an on-ramp bottleneck (seed paper; MODEL_SPEC.md 3): human drivers follow
-the stochastic KK model, a share of automated vehicles classical ACC or TPACC. After the warm-up
-the vehicle nearest to `ego_start` m upstream of the merge (main road, or on-ramp with
+A single-lane road with an on-ramp bottleneck (seed paper; docs/equations.md 3): human drivers
+follow the stochastic KK model, a share of automated vehicles classical ACC or TPACC. After the
+warm-up the vehicle nearest to `ego_start` m upstream of the merge (main road, or on-ramp with
 `ego_lane="ramp"`) becomes the ego, an externally controlled vehicle whose acceleration the agent
 sets each 1-s step.
 
