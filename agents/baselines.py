@@ -1,5 +1,5 @@
 """Baseline policies: classical ACC, TPACC and the Intelligent Driver Model, batched, with
-stable-baselines3's `predict` (`tpacc_gym.core.policy.Policy`).
+stable-baselines3's `predict` (`tpacc_gym.control.policy.Policy`).
 
 ACC and TPACC evaluate the very core functions that simulated ACC and TPACC vehicles use
 (`core.acc_tpacc.acc_accelerations` / `tpacc_accelerations`, numba loops over the batch) on the
@@ -11,7 +11,7 @@ Two sets of limits, kept apart:
   maximum acceleration `a` and b_max; ACC / TPACC: their parameters' a_max, b_max);
 - the action contract [-b_max, a_max] of `ACTION_LIMITS` (`ExternalParams()`, 3 / 3 m/s²): the
   linear map between actions in [-1, 1] and accelerations that every reader of an action uses
-  (`core.policy.PolicyController`, the env). Actions are always built with these, so that a
+  (`control.policy.PolicyController`, the env). Actions are always built with these, so that a
   reader gets back the law's (clipped) acceleration (tests/agents/test_round_trip.py).
 """
 
@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from tpacc_gym.core import observation as obs_layout
+from tpacc_gym.control import observation as obs_layout
 from tpacc_gym.core.acc_tpacc import acc_accelerations, tpacc_accelerations
 from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams, check_group, check_number
-from tpacc_gym.core.policy import DEFAULT_LAYOUT, accel_to_action, expected_shape
+from tpacc_gym.control.policy import DEFAULT_LAYOUT, accel_to_action, expected_shape
 
 # The action contract: actions in [-1, 1] <-> accelerations in [-b_max, a_max] m/s², the limits
 # PolicyController and the env map actions back with (ExternalParams defaults, 3 / 3 m/s²).

@@ -8,7 +8,7 @@ import zipfile
 import zlib
 from pathlib import Path
 
-from tpacc_gym.core.policy import check_policy
+from tpacc_gym.control.policy import check_policy
 
 # Algorithm of a saved model by the module of its policy class (SB3's own layout); PPO and A2C
 # share `common.policies`: loaded as PPO (prediction is the same).

@@ -79,7 +79,7 @@ def fuzz_settings(request):
 
 def pytest_configure(config):
     if config.getoption("--fuzz-report") is not None:
-        from tpacc_gym.bench import git_commit, machine_info
+        from tpacc_gym.provenance import git_commit, machine_info
 
         _TALLY.commit, _TALLY.machine = git_commit(), machine_info()   # the code that runs
 

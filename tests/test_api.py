@@ -8,7 +8,8 @@ import pytest
 
 import tpacc_gym as tg
 from tpacc_gym.core.noise import realisation_rng
-from tpacc_gym.core.runner import BatchSimulator, snapshot
+from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.runner import snapshot
 
 SHORT_ROAD = tg.RoadParams(length=3000.0, x_on=2000.0, merge_length=300.0, ramp_length=500.0)
 
@@ -166,9 +167,9 @@ def test_same_seed_same_result_different_seed_differs():
 
 def test_realisation_does_not_depend_on_batch_or_chunking():
     sc = tg.Scenario(q_in=2100, q_on=700, road=SHORT_ROAD, warmup=30)
-    batch = BatchSimulator(sc, [realisation_rng(9, i) for i in range(3)], duration=400)
+    batch = ControlledSimulator(sc, [realisation_rng(9, i) for i in range(3)], duration=400)
     batch.advance(430)
-    alone = BatchSimulator(sc, [realisation_rng(9, 2)], duration=400)
+    alone = ControlledSimulator(sc, [realisation_rng(9, 2)], duration=400)
     for _ in range(43):
         alone.advance(10)
     for key, value in snapshot(batch, 2).items():

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import platform
 import statistics
-import subprocess
 import time
 
 import numpy as np
@@ -19,6 +17,7 @@ import numpy as np
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import CHUNK_STEPS, BatchSimulator
 from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.provenance import git_commit, machine_info
 
 
 def _timed_updates(sim: BatchSimulator, n_steps: int) -> tuple[float, float]:
@@ -183,34 +182,3 @@ def bench_env(steps: int = 20000, vector_envs: int = 32, vector_steps: int = 400
             "env": round(single / highway, 1), "vector_env": round(vector / highway, 1)},
         "machine": machine_info(), "commit": git_commit(),
     }
-
-
-def machine_info() -> str:
-    """One line: CPU model, cores, Python."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"{cpu}; {os.cpu_count()} cores; Python {platform.python_version()}"
-
-
-def git_commit() -> str:
-    """Short commit of the working tree, '+dirty' if code (anything outside results/, whose
-    files the result scripts themselves rewrite) is modified, or 'unknown'."""
-    here = os.path.dirname(os.path.abspath(__file__))
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here,
-                             capture_output=True, text=True, check=True).stdout.strip()
-        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=here,
-                             capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
-                                ".", ":(exclude)results"], cwd=top, capture_output=True,
-                               text=True).stdout.strip()
-        return rev + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"

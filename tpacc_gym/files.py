@@ -120,3 +120,17 @@ def save_npz_atomic(path, **arrays) -> None:
 
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, **arrays)
+
+
+def json_object(option: str, text: str | None) -> dict | None:
+    """A JSON object given on the command line (None if text is empty); ValueError naming the
+    option otherwise."""
+    if not text:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{option} is not valid JSON ({exc}): {text!r}") from exc
+    if not isinstance(value, dict):
+        raise ValueError(f"{option} must be a JSON object, got {text!r}")
+    return value

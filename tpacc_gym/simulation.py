@@ -14,11 +14,18 @@ import numpy as np
 
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import check_group, check_number
-from tpacc_gym.core.policy import Policy, as_controller
-from tpacc_gym.core.runner import BatchSimulator, Controller, default_detectors, snapshot
+from tpacc_gym.control.policy import Policy, as_controller
+from tpacc_gym.control.simulator import Controller, ControlledSimulator
+from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
-from tpacc_gym.metrics.detectors import detector_series, speed_map
+from tpacc_gym.metrics.detectors import (
+    DetectorLayout,
+    default_detectors,
+    detector_layout,
+    detector_series,
+    speed_map,
+)
 from tpacc_gym.metrics.probability import wilson_interval
 from tpacc_gym.metrics.served import (
     DEFAULT_THROTTLE,
@@ -176,23 +183,11 @@ def _check_run_args(scenario, duration, seed, criterion, controller) -> None:
 
 
 def _controller(controller, scenario: Scenario):
-    """A policy as a controller within the scenario's external limits (core.policy)."""
+    """A policy as a controller within the scenario's external limits (control.policy)."""
     return as_controller(controller, scenario.external.a_max, scenario.external.b_max)
 
 
-def _detectors_with_criterion(scenario: Scenario, detectors, criterion) -> list[float]:
-    """The detector positions (m), always including the breakdown detector."""
-    positions = list(default_detectors(scenario) if detectors is None else detectors)
-    for i, p in enumerate(positions):
-        check_number("simulate", f"detectors[{i}]", p, 0.0, scenario.road.length)
-    crit = criterion.detector_position(scenario.road.x_on)
-    check_number("simulate", "criterion detector position", crit, 0.0, scenario.road.length)
-    if crit not in positions:
-        positions.append(crit)
-    return sorted(positions)
-
-
-def _run(sim: BatchSimulator, progress, desc: str, controller=None) -> None:
+def _run(sim: ControlledSimulator, progress, desc: str, controller=None) -> None:
     bar = progress_bar(sim.total_steps, progress, desc, "s", unit_scale=True, leave=False)
     try:
         sim.run(bar.update if bar is not None else None, controller=controller)
@@ -201,12 +196,11 @@ def _run(sim: BatchSimulator, progress, desc: str, controller=None) -> None:
             bar.close()
 
 
-def _breakdowns(sim: BatchSimulator, positions: list[float], criterion, scenario):
+def _breakdowns(sim: ControlledSimulator, layout: DetectorLayout, criterion):
     """Breakdown flags and times (s) of every realisation from its detector speeds."""
     rec = sim.recorders
     _, speed = detector_series(rec.det_count, rec.det_vsum)
-    k = positions.index(criterion.detector_position(scenario.road.x_on))
-    return detect_breakdowns(speed[:, :, k], criterion)
+    return detect_breakdowns(speed[:, :, layout.breakdown], criterion)
 
 
 def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
@@ -223,27 +217,28 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
     is always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
     vehicle every step; criterion: the breakdown rule; controller: drives the externally
     controlled vehicles (batched: observation rows -> accelerations in m/s², see
-    `tpacc_gym.core.control`, or a policy with SB3's `predict`, `tpacc_gym.core.policy`), needed
+    `tpacc_gym.control.external`, or a policy with SB3's `predict`, `tpacc_gym.control.policy`), needed
     when av_model = "external"; progress: show a progress bar
     (None: only on a terminal).
     """
     _check_run_args(scenario, duration, seed, criterion, controller)
     check_number("simulate", "map_dt", map_dt, 1, MAX_DURATION_S, integer=True)
     check_number("simulate", "map_dx", map_dx, 0.01, scenario.road.length)
-    positions = _detectors_with_criterion(scenario, detectors, criterion)
-    sim = BatchSimulator(scenario, [realisation_rng(int(seed), 0)], duration=int(duration),
-                         detectors_m=positions, map_dt=int(map_dt), map_dx_m=float(map_dx),
-                         trajectories=bool(trajectories))
+    layout = detector_layout(scenario, criterion, detectors, owner="simulate")
+    sim = ControlledSimulator(scenario, [realisation_rng(int(seed), 0)], duration=int(duration),
+                              detectors_m=layout.positions_m, map_dt=int(map_dt),
+                              map_dx_m=float(map_dx), trajectories=bool(trajectories))
     _run(sim, progress, "simulate", _controller(controller, scenario))
-    flags, times = _breakdowns(sim, positions, criterion, scenario)
+    flags, times = _breakdowns(sim, layout, criterion)
     rec = sim.recorders
     flow, speed = detector_series(rec.det_count[0], rec.det_vsum[0])
     final = snapshot(sim, 0)
-    served = _served(sim, positions, criterion, scenario, duration)
+    served = _served(sim, layout, scenario, duration)
     return SimResult(
         scenario=scenario, seed=int(seed), duration=int(duration), breakdown=bool(flags[0]),
         breakdown_time=None if math.isnan(times[0]) else float(times[0]),
-        detector_positions=np.array(positions), detector_times=60.0 * np.arange(flow.shape[0]),
+        detector_positions=np.array(layout.positions_m),
+        detector_times=60.0 * np.arange(flow.shape[0]),
         detector_flow=flow, detector_speed=speed,
         speed_map=speed_map(rec.map_vsum[0], rec.map_count[0]),
         map_times=float(map_dt) * np.arange(rec.map_count.shape[1]),
@@ -254,15 +249,13 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
     )
 
 
-def _served(sim: BatchSimulator, positions: list[float], criterion, scenario: Scenario,
+def _served(sim: ControlledSimulator, layout: DetectorLayout, scenario: Scenario,
             duration: int) -> dict:
     """`metrics.served.served_traffic` of every realisation of a finished simulator; the
     downstream figures need the detector at x_on + L_m + 500 m (NaN without it)."""
     rec, down = sim.recorders, default_detectors(scenario)[-1]
     return served_traffic(
-        rec.det_count, rec.det_vsum, rec.traffic,
-        positions.index(criterion.detector_position(scenario.road.x_on)),
-        positions.index(down) if down in positions else None,
+        rec.det_count, rec.det_vsum, rec.traffic, layout.breakdown, layout.downstream,
         vehicles_due_in_observation(scenario.q_in, scenario.q_on, sim.kp.n_warm, int(duration)),
         demand_downstream(scenario, int(duration), down))
 
@@ -300,14 +293,15 @@ def breakdown_probability(scenario: Scenario, runs: int = 100, duration: int = 1
     check_number("breakdown_probability", "runs", runs, 1, MAX_RUNS, integer=True)
     check_number("breakdown_probability", "confidence", confidence, 0.0, 0.999999,
                  low_open=True)
-    positions = _detectors_with_criterion(scenario, None, criterion)
+    layout = detector_layout(scenario, criterion, owner="breakdown_probability")
     rngs = [realisation_rng(int(seed), i) for i in range(int(runs))]
-    sim = BatchSimulator(scenario, rngs, duration=int(duration), detectors_m=positions)
+    sim = ControlledSimulator(scenario, rngs, duration=int(duration),
+                              detectors_m=layout.positions_m)
     _run(sim, progress, f"P(B) q_sum={scenario.q_sum:g}", _controller(controller, scenario))
-    flags, times = _breakdowns(sim, positions, criterion, scenario)
+    flags, times = _breakdowns(sim, layout, criterion)
     n_b = int(flags.sum())
     low, high = wilson_interval(n_b, int(runs), confidence)
-    served = _served(sim, positions, criterion, scenario, duration)
+    served = _served(sim, layout, scenario, duration)
     point = summarise_point(served, flags, scenario.q_sum, throttle, breakdown_time=times)
     return BreakdownEstimate(scenario=scenario, p=n_b / int(runs), low=float(low),
                              high=float(high), runs=int(runs), breakdowns=n_b,

@@ -80,7 +80,7 @@ class Agent:
         return {"av_model": "external"}
 
     def policy_spec(self) -> str | None:
-        """The sweep's policy spec (core.policy.resolve_policy) when driven externally."""
+        """The sweep's policy spec (control.policy.resolve_policy) when driven externally."""
         if self.policy is None or self.native is not None:
             return None
         spec = self.spec if self.spec in PRESETS else str(Path(self.spec).resolve())

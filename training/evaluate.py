@@ -236,7 +236,7 @@ def settings_from(args) -> Settings:
 
 def run(args) -> int:
     """The command: evaluate, write meta.json (command, runtime, commit), print the table."""
-    from tpacc_gym.bench import git_commit, machine_info
+    from tpacc_gym.provenance import git_commit, machine_info
 
     t0 = time.perf_counter()
     if args.world == "highway":

@@ -99,7 +99,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from tpacc_gym.bench import git_commit, machine_info
+    from tpacc_gym.provenance import git_commit, machine_info
     from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
     from tpacc_gym.progress import wanted
     from training.callbacks import (
@@ -179,7 +179,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from(args) -> TrainConfig:
-    from tpacc_gym.cli.main import json_object
+    from tpacc_gym.files import json_object
 
     weights = json_object("--reward-weights", args.reward_weights)
     return TrainConfig(algo=args.algo, out=args.out, seed=args.seed,

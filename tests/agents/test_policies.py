@@ -9,8 +9,9 @@ import agents
 from agents import ACCPolicy, IDMPolicy, TPACCPolicy, load_policy, make_policy
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams
-from tpacc_gym.core.policy import PolicyController, expected_shape
-from tpacc_gym.core.runner import BatchSimulator, snapshot
+from tpacc_gym.control.policy import PolicyController, expected_shape
+from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
 
@@ -24,9 +25,9 @@ def run_pair(policy, model, params, steps=500, batch=3):
     kw = {model: params}
     base = dict(q_in=2100.0, q_on=500.0, av_share=0.3, road=RoadParams(**SHORT_ROAD),
                 external=ExternalParams(a_max=params.a_max, b_max=params.b_max), **kw)
-    native = BatchSimulator(Scenario(av_model=model, **base),
+    native = ControlledSimulator(Scenario(av_model=model, **base),
                             [realisation_rng(7, i) for i in range(batch)], duration=steps)
-    ext = BatchSimulator(Scenario(av_model="external", **base),
+    ext = ControlledSimulator(Scenario(av_model="external", **base),
                          [realisation_rng(7, i) for i in range(batch)], duration=steps)
     controller = PolicyController(policy, params.a_max, params.b_max)
     native.run()

@@ -10,10 +10,11 @@ import pytest
 
 from agents import PRESETS, IDMPolicy, PolicyController, make_policy
 from tpacc_gym.core.acc_tpacc import grid_acceleration
-from tpacc_gym.core.control import N_OBS, OBS_INDEX
+from tpacc_gym.control.external import N_OBS, OBS_INDEX
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import RoadParams
-from tpacc_gym.core.runner import BatchSimulator, snapshot
+from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, VTYPE_EXTERNAL, VTYPE_HUMAN
 
@@ -34,7 +35,7 @@ def one_step(policy):
     the followers one step with `policy` through PolicyController. Returns (rows before the
     step (K, N_OBS), the followers' new speeds (K,) cm/s, kernel params)."""
     sc = Scenario(q_in=0.0, q_on=0.0, warmup=0.0, road=RoadParams(length=3000.0, x_on=2500.0))
-    sim = BatchSimulator(sc, [realisation_rng(0, b) for b in range(len(STATES))], duration=5)
+    sim = ControlledSimulator(sc, [realisation_rng(0, b) for b in range(len(STATES))], duration=5)
     d = sc.kk.d
     for b, (gap, v, v_leader) in enumerate(STATES):
         sim.place_vehicle(b, MAIN, X_FOLLOWER_M + d + gap, v_leader, VTYPE_HUMAN)

@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 
 import tpacc_gym as tg
-from tpacc_gym.core.control import N_OBS, OBS_FIELDS, OBS_INDEX
+from tpacc_gym.control.external import N_OBS, OBS_FIELDS, OBS_INDEX
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams
-from tpacc_gym.core.runner import PLACED_ID_BASE, BatchSimulator, snapshot
+from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.runner import PLACED_ID_BASE, snapshot
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
 
 G, V, VL = OBS_INDEX["gap"], OBS_INDEX["v"], OBS_INDEX["v_leader"]
@@ -45,9 +46,9 @@ def test_controller_driving_every_automated_vehicle_equals_the_simulated_law(mod
     road = tg.RoadParams(length=6000.0, x_on=4000.0)
     common = dict(q_in=2002.6, q_on=400, av_share=0.5, acc=ACC, tpacc=TPACC, road=road,
                   warmup=60, external=ExternalParams(a_max=3.0, b_max=3.0))
-    simulated = BatchSimulator(tg.Scenario(av_model=model, **common),
+    simulated = ControlledSimulator(tg.Scenario(av_model=model, **common),
                                [realisation_rng(4, i) for i in range(3)], duration=900)
-    driven = BatchSimulator(tg.Scenario(av_model="external", **common),
+    driven = ControlledSimulator(tg.Scenario(av_model="external", **common),
                             [realisation_rng(4, i) for i in range(3)], duration=900)
     simulated.run()
     driven.run(controller=controller)
@@ -64,7 +65,7 @@ def test_controller_driving_every_automated_vehicle_equals_the_simulated_law(mod
 
 def test_observation_rows_name_every_column_and_match_the_state():
     sc = tg.Scenario(q_in=2000, q_on=500, av_share=0.3, av_model="external", warmup=100)
-    sim = BatchSimulator(sc, [realisation_rng(2, 0), realisation_rng(2, 1)], duration=300)
+    sim = ControlledSimulator(sc, [realisation_rng(2, 0), realisation_rng(2, 1)], duration=300)
     sim.run(controller=lambda obs: np.zeros(obs.shape[0]))
     obs, where = sim.external_observations()
     assert obs.shape[1] == N_OBS == len(OBS_FIELDS) and where.shape == (obs.shape[0], 4)
@@ -88,7 +89,7 @@ def test_requests_are_floored_clipped_and_capped_by_the_safe_speed():
     road = tg.RoadParams(length=3000.0, x_on=2000.0)
     sc = tg.Scenario(q_in=0, q_on=0, road=road, warmup=0,
                      external=ExternalParams(a_max=2.0, b_max=1.0))
-    sim = BatchSimulator(sc, [realisation_rng(0, 0)], duration=10)
+    sim = ControlledSimulator(sc, [realisation_rng(0, 0)], duration=10)
     sim.place_vehicle(0, MAIN, 500.0, 10.0, 0)                 # a human leader 500 m ...
     ego = sim.place_vehicle(0, MAIN, 100.0, 10.0, VTYPE_EXTERNAL)  # ... ahead of the ego
     obs, _ = sim.external_observations()
@@ -106,7 +107,7 @@ def test_requests_are_floored_clipped_and_capped_by_the_safe_speed():
     assert snapshot(sim, 0)["main"][1, 1] == 1144 - 100
     # now put the ego right behind a standing vehicle: the request is capped (intervention)
     sc2 = tg.Scenario(q_in=0, q_on=0, road=road, warmup=0)
-    sim2 = BatchSimulator(sc2, [realisation_rng(0, 0)], duration=10)
+    sim2 = ControlledSimulator(sc2, [realisation_rng(0, 0)], duration=10)
     sim2.place_vehicle(0, MAIN, 120.0, 0.0, 0)
     sim2.place_vehicle(0, MAIN, 100.0, 10.0, VTYPE_EXTERNAL)   # gap 12.5 m, closing at 10 m/s
     obs, _ = sim2.external_observations()
@@ -126,7 +127,7 @@ def test_caps_of_core_acc_and_tpacc_are_counted_like_external_ones():
     in recorders.traffic (not in state.capped, the env's count of external interventions)."""
     road = tg.RoadParams(length=3000.0, x_on=2000.0)
     for vtype in (VTYPE_ACC, VTYPE_TPACC):
-        sim = BatchSimulator(tg.Scenario(q_in=0, q_on=0, road=road, warmup=0),
+        sim = ControlledSimulator(tg.Scenario(q_in=0, q_on=0, road=road, warmup=0),
                              [realisation_rng(0, 0)], duration=10)
         sim.place_vehicle(0, MAIN, 120.0, 0.0, 0)
         sim.place_vehicle(0, MAIN, 100.0, 10.0, vtype)          # gap 12.5 m at 10 m/s
@@ -140,7 +141,7 @@ def test_caps_of_core_acc_and_tpacc_are_counted_like_external_ones():
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_non_finite_requests_are_rejected_and_change_nothing(bad):
     sc = tg.Scenario(q_in=2000, q_on=300, av_share=0.5, av_model="external", warmup=100)
-    sim = BatchSimulator(sc, [realisation_rng(1, 0)], duration=100)
+    sim = ControlledSimulator(sc, [realisation_rng(1, 0)], duration=100)
     sim.run(controller=lambda obs: np.full(obs.shape[0], 0.1))
     obs, _ = sim.external_observations()
     before = sim.state.a_ext.copy()
@@ -155,7 +156,7 @@ def test_non_finite_requests_are_rejected_and_change_nothing(bad):
 
 def test_observation_buffer_grows_with_many_external_vehicles():
     sc = tg.Scenario(q_in=2400, q_on=0, av_share=1.0, av_model="external", warmup=0)
-    sim = BatchSimulator(sc, [realisation_rng(3, i) for i in range(2)], duration=700)
+    sim = ControlledSimulator(sc, [realisation_rng(3, i) for i in range(2)], duration=700)
     sim.run(controller=lambda obs: np.full(obs.shape[0], 0.5))
     obs, where = sim.external_observations()
     assert obs.shape[0] == int(sim.state.count.sum()) > 500
@@ -163,8 +164,8 @@ def test_observation_buffer_grows_with_many_external_vehicles():
 
 def test_fused_step_with_requests_equals_set_advance_gather():
     sc = tg.Scenario(q_in=2000, q_on=500, av_share=0.3, av_model="external", warmup=100)
-    a = BatchSimulator(sc, [realisation_rng(8, i) for i in range(2)], duration=400)
-    b = BatchSimulator(sc, [realisation_rng(8, i) for i in range(2)], duration=400)
+    a = ControlledSimulator(sc, [realisation_rng(8, i) for i in range(2)], duration=400)
+    b = ControlledSimulator(sc, [realisation_rng(8, i) for i in range(2)], duration=400)
     a.advance(100)
     b.advance(100)
     rng = np.random.default_rng(0)

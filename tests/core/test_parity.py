@@ -9,7 +9,8 @@ import pytest
 
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.reference import ReferenceSimulation
-from tpacc_gym.core.runner import BatchSimulator, snapshot
+from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.step import TRAFFIC_FIELDS
 
@@ -21,7 +22,7 @@ def assert_same_state(fast: dict, ref: dict, where: str) -> None:
             f"{where}: '{key}' differs\nfast={fast[key]}\nref={ref[key]}")
 
 
-def assert_same_traffic(fast: BatchSimulator, ref: ReferenceSimulation, where: str) -> None:
+def assert_same_traffic(fast: ControlledSimulator, ref: ReferenceSimulation, where: str) -> None:
     """The observation-period counts (safe-speed caps of every automated vehicle, overrides,
     entrance queues) of the fast path's recorders equal the reference's."""
     assert fast.recorders.traffic[0].tolist() == ref.traffic, (
@@ -31,7 +32,7 @@ def assert_same_traffic(fast: BatchSimulator, ref: ReferenceSimulation, where: s
 
 def run_parity(scenario: Scenario, seed: int, steps: int, every: int) -> dict:
     """Advance both for `steps` steps, comparing every `every` steps; returns the last state."""
-    fast = BatchSimulator(scenario, [realisation_rng(seed, 0)], duration=steps)
+    fast = ControlledSimulator(scenario, [realisation_rng(seed, 0)], duration=steps)
     ref = ReferenceSimulation(scenario, realisation_rng(seed, 0))
     done = 0
     while done < steps:
@@ -60,7 +61,7 @@ def test_parity_with_blocked_main_entrance():
 
     road = RoadParams(length=2000.0, x_on=1000.0, merge_length=200.0, ramp_length=300.0)
     scenario = Scenario(q_in=2400, q_on=1500, road=road, warmup=0)
-    fast = BatchSimulator(scenario, [realisation_rng(11, 0)], duration=1200)
+    fast = ControlledSimulator(scenario, [realisation_rng(11, 0)], duration=1200)
     ref = ReferenceSimulation(scenario, realisation_rng(11, 0))
     queued_main = 0
     for _ in range(60):
@@ -126,7 +127,7 @@ def test_parity_with_automated_vehicles(model):
 
     scenario = Scenario(q_in=2000, q_on=900, av_share=0.5, av_model=model, warmup=200,
                         acc=ACCParams(k2=0.3), tpacc=TPACCParams(k_dv=0.3, k2=0.3))
-    fast = BatchSimulator(scenario, [realisation_rng(7, 0)], duration=1300)
+    fast = ControlledSimulator(scenario, [realisation_rng(7, 0)], duration=1300)
     ref = ReferenceSimulation(scenario, realisation_rng(7, 0))
     requests = controllers_with_extremes(1)
     for step in range(1500):
@@ -158,14 +159,14 @@ def test_a_realisation_reset_mid_batch_runs_like_a_fresh_one():
     """Per-realisation reset (vector envs): realisation 1 restarted with a new generator
     equals realisation 0 of a fresh simulator with that generator; the others go on untouched."""
     sc = Scenario(q_in=2000, q_on=600, av_share=0.3, av_model="acc", warmup=100)
-    batch = BatchSimulator(sc, [realisation_rng(1, i) for i in range(3)], duration=600)
+    batch = ControlledSimulator(sc, [realisation_rng(1, i) for i in range(3)], duration=600)
     batch.advance(250)
-    other = BatchSimulator(sc, [realisation_rng(1, i) for i in range(3)], duration=600)
+    other = ControlledSimulator(sc, [realisation_rng(1, i) for i in range(3)], duration=600)
     other.advance(250)
     batch.reset_realisation(1, realisation_rng(42, 0))
     only_1 = np.array([False, True, False])
     batch.advance(120, only_1)
-    fresh = BatchSimulator(sc, [realisation_rng(42, 0)], duration=600)
+    fresh = ControlledSimulator(sc, [realisation_rng(42, 0)], duration=600)
     fresh.advance(120)
     for key, value in snapshot(fresh, 0).items():
         assert np.array_equal(value, snapshot(batch, 1)[key]), key

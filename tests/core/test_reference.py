@@ -565,7 +565,7 @@ def test_set_vehicle_type():
 # ---------------------------------------------------------------------------------------------
 
 def test_observation_fields_match_the_fast_path_layout():
-    from tpacc_gym.core.control import OBS_FIELDS as FAST_OBS_FIELDS  # names only
+    from tpacc_gym.control.external import OBS_FIELDS as FAST_OBS_FIELDS  # names only
     assert OBS_FIELDS == FAST_OBS_FIELDS
 
 

@@ -465,7 +465,7 @@ def test_damaged_sweep_spec_is_an_error_and_is_kept(tmp_path, how):
                                              ("\x00\xff", "is not valid JSON"),
                                              ("[2]", "must be a JSON object")])
 def test_command_line_json_errors_name_the_option(text, words):
-    from tpacc_gym.cli.main import json_object
+    from tpacc_gym.files import json_object
 
     with pytest.raises(ValueError, match="--reward-weights") as info:
         json_object("--reward-weights", text)

@@ -15,7 +15,8 @@ import pytest
 
 import tpacc_gym as tg
 from tpacc_gym.core.noise import realisation_rng
-from tpacc_gym.core.runner import BatchSimulator, snapshot
+from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.runner import snapshot
 from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 from tpacc_gym.experiments import Curve, SweepSpec, run_sweep
 
@@ -64,8 +65,8 @@ def test_same_results_in_subprocesses_with_cold_warm_or_no_numba_cache_and_witho
 def test_a_realisation_is_the_same_alone_or_in_a_batch_of_five():
     sc = tg.Scenario(q_in=2000, q_on=900, av_share=0.3, av_model="tpacc", road=ROAD,
                      warmup=100)
-    batch = BatchSimulator(sc, [realisation_rng(4, i) for i in range(5)], duration=600)
-    alone = BatchSimulator(sc, [realisation_rng(4, 3)], duration=600)
+    batch = ControlledSimulator(sc, [realisation_rng(4, i) for i in range(5)], duration=600)
+    alone = ControlledSimulator(sc, [realisation_rng(4, 3)], duration=600)
     for _ in range(14):
         batch.advance(50)
         alone.advance(50)
@@ -81,8 +82,8 @@ def test_externally_driven_realisations_do_not_depend_on_their_batch():
     def controller(rows):                              # a batched law, row by row
         return np.clip(0.5 * rows[:, 3] - 0.1 * (rows[:, 0] - 20.0), -3.0, 3.0)
 
-    batch = BatchSimulator(sc, [realisation_rng(2, i) for i in range(4)], duration=400)
-    alone = BatchSimulator(sc, [realisation_rng(2, 1)], duration=400)
+    batch = ControlledSimulator(sc, [realisation_rng(2, i) for i in range(4)], duration=400)
+    alone = ControlledSimulator(sc, [realisation_rng(2, 1)], duration=400)
     batch.run(controller=controller)
     alone.run(controller=controller)
     a, b = snapshot(batch, 1), snapshot(alone, 0)

@@ -19,7 +19,7 @@ import tpacc_gym  # noqa: F401  (registers the env ids)
 from tpacc_gym.core.invariants import count_violations, describe
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import ACCParams, ExternalParams, KKParams, RoadParams, TPACCParams
-from tpacc_gym.core.runner import BatchSimulator
+from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 
@@ -109,14 +109,14 @@ def assert_invariants(sim, where: str) -> None:
 
 
 def test_fuzz_core(fuzz_settings, fuzz_tally):
-    """BatchSimulator: extreme scenarios, two realisations, adversarial external requests."""
+    """ControlledSimulator: extreme scenarios, two realisations, adversarial external requests."""
 
     @fuzz_settings
     @given(scenario=extreme_scenarios(), seed=st.integers(0, 2**32 - 1),
            plan=st.lists(st.tuples(st.sampled_from(ATTACKS), st.integers(1, 80)), min_size=1,
                          max_size=12))
     def run(scenario, seed, plan):
-        sim = BatchSimulator(scenario, [realisation_rng(seed, 0), realisation_rng(seed, 1)],
+        sim = ControlledSimulator(scenario, [realisation_rng(seed, 0), realisation_rng(seed, 1)],
                              duration=3600)
         rng = np.random.default_rng(seed)
         ext = scenario.external

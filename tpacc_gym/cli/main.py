@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tpacc_gym.core.params import KKParams, RoadParams
 from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.files import json_object
 
 
 def _scenario(args) -> Scenario:
@@ -149,20 +150,6 @@ def cmd_bench_sweep(args) -> int:
     return 0
 
 
-def json_object(option: str, text: str | None) -> dict | None:
-    """A JSON object given on the command line (None if text is empty); ValueError naming the
-    option otherwise."""
-    if not text:
-        return None
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{option} is not valid JSON ({exc}): {text!r}") from exc
-    if not isinstance(value, dict):
-        raise ValueError(f"{option} must be a JSON object, got {text!r}")
-    return value
-
-
 def _checked_json(option: str, text: str) -> dict:
     try:
         return json_object(option, text) or {}
@@ -192,7 +179,7 @@ def cmd_bench_env(args) -> int:
 
 
 def cmd_soak(args) -> int:
-    from tpacc_gym.bench import git_commit, machine_info
+    from tpacc_gym.provenance import git_commit, machine_info
     from tpacc_gym.soak import plot_soak, soak
 
     config = _checked_json("--config", args.config)

@@ -12,13 +12,18 @@ from tpacc_gym.core.state import MAIN, RAMP
 
 
 @kernel
+def adapted_speed(v_plus, kp):
+    """(B1) v̂⁺ = max(0, min(v_free,on, v⁺ + Δv_r^(2))) (cm/s) for the "+" vehicle's speed v⁺."""
+    return max(0, min(kp.v_free_on, v_plus + kp.dv_r2))
+
+
+@kernel
 def adaptation_target(x_plus, v_plus, has_plus, x, kp):
     """(B1) Gap g⁺ (cm) and speed v̂⁺ (cm/s) that an on-ramp vehicle at x adapts to; v_free is
     the on-ramp lane's (docs/equations.md 3.2: "v_free → v_free,on")."""
     if not has_plus:
         return INF, kp.v_free_on
-    v_hat = max(0, min(kp.v_free_on, v_plus + kp.dv_r2))
-    return x_plus - x - kp.d, v_hat
+    return x_plus - x - kp.d, adapted_speed(v_plus, kp)
 
 
 @kernel

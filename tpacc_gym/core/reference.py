@@ -43,7 +43,7 @@ SNAPSHOT_COLUMNS = ("x", "v", "S", "vtype", "vid", "x_prev")
 VTYPES = (VTYPE_HUMAN, VTYPE_ACC, VTYPE_TPACC, VTYPE_EXTERNAL)
 
 # Columns of one observation row of an external vehicle; the same names and order as
-# `tpacc_gym.core.control.OBS_FIELDS` (written down here again so the reference stays independent
+# `tpacc_gym.control.external.OBS_FIELDS` (written down here again so the reference stays independent
 # of the fast path; a parity test compares the two).
 OBS_FIELDS = (
     "v", "gap", "v_leader", "v_safe", "x_rel_merge", "lane", "in_merge",

@@ -76,6 +76,21 @@ def vehicles_due(q_veh_h, steps):
 
 
 @kernel
+def set_vehicle(st, b, lane, slot, x, v, vtype, vid):
+    """A new vehicle in `slot`: at x (cm) with speed v (cm/s) and that speed as its whole
+    history, no previous move (x_prev = x), state S = 0, no external request."""
+    st.x[b, lane, slot] = x
+    st.x_prev[b, lane, slot] = x
+    st.v[b, lane, slot] = v
+    st.s[b, lane, slot] = 0
+    st.vtype[b, lane, slot] = vtype
+    st.vid[b, lane, slot] = vid
+    st.a_ext[b, lane, slot] = 0.0
+    for k in range(st.v_hist.shape[2]):
+        st.v_hist[b, lane, k, slot] = v
+
+
+@kernel
 def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, av_type, next_id):
     """Entrance of one lane (docs/equations.md 3.4, docs/model.md): let at most one due vehicle in.
 
@@ -98,14 +113,6 @@ def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, av_type, next
         x_new = x_b
         v_new = v_free
     slot = open_slot(st, b, lane, c)
-    st.x[b, lane, slot] = x_new
-    st.x_prev[b, lane, slot] = x_new
-    st.v[b, lane, slot] = v_new
-    st.s[b, lane, slot] = 0
-    st.vtype[b, lane, slot] = av_type if u < share else VTYPE_HUMAN
-    st.vid[b, lane, slot] = next_id
-    st.a_ext[b, lane, slot] = 0.0
-    for k in range(st.v_hist.shape[2]):
-        st.v_hist[b, lane, k, slot] = v_new
+    set_vehicle(st, b, lane, slot, x_new, v_new, av_type if u < share else VTYPE_HUMAN, next_id)
     st.entered[b, lane] += 1
     return 1

@@ -11,16 +11,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from tpacc_gym.core.control import N_OBS, apply_external, control_advance, gather_external
 from tpacc_gym.core.noise import NoiseStreams, draws_bound
 from tpacc_gym.core.params import to_grid
-from tpacc_gym.core.road import open_slot, vehicles_due
+from tpacc_gym.core.road import open_slot, set_vehicle, vehicles_due
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, RAMP, TrafficState, allocate_state, lane_capacity, lane_table
 from tpacc_gym.core.step import T_QSTART, TRAFFIC_FIELDS, Recorders, advance
-
-# A batched policy: observation rows (K, N_OBS) -> accelerations (K,), m/s².
-Controller = Callable[[np.ndarray], np.ndarray]
 
 # Ids of vehicles put on the road by `place_vehicle` (entering vehicles count up from 0).
 PLACED_ID_BASE = 1 << 40
@@ -29,13 +25,6 @@ PLACED_ID_BASE = 1 << 40
 CHUNK_STEPS = 30
 # Step-by-step callers (envs) top the noise up for this many steps at a time.
 NOISE_AHEAD_STEPS = 32
-
-
-def default_detectors(scenario: Scenario) -> tuple[float, ...]:
-    """docs/equations.md section 5: x_on − 500 m, middle of the merging region, end + 500 m (m)."""
-    road = scenario.road
-    return (road.x_on - 500.0, road.x_on + road.merge_length / 2.0,
-            road.x_on + road.merge_length + 500.0)
 
 
 def empty_traffic(batch: int) -> np.ndarray:
@@ -70,7 +59,7 @@ class BatchSimulator:
     """A batch of independent realisations of one scenario, each with its own generator."""
 
     def __init__(self, scenario: Scenario, rngs: Sequence[np.random.Generator], *,
-                 duration: int, detectors_m: Sequence[float] | None = None, map_dt: int = 0,
+                 duration: int, detectors_m: Sequence[float] = (), map_dt: int = 0,
                  map_dx_m: float = 100.0, trajectories: bool = False):
         self.scenario = scenario
         self.kp = scenario.kernel_params()
@@ -79,13 +68,8 @@ class BatchSimulator:
         self.state: TrafficState = allocate_state(
             batch, lane_capacity(self.kp.length, self.kp.d))
         self.noise = NoiseStreams(rngs)
-        if detectors_m is None:
-            detectors_m = default_detectors(scenario)
         self.recorders = make_recorders(batch, scenario, self.duration, detectors_m, map_dt,
                                         map_dx_m, trajectories)
-        self._obs = np.zeros((max(4, batch), N_OBS))
-        self._where = np.zeros((max(4, batch), 4), np.int64)
-        self._n_ext = 0
         self._placed = 0
         self._all = np.ones(batch, np.bool_)
         self._noise_ahead = 0          # steps the noise buffers are guaranteed to cover
@@ -144,75 +128,23 @@ class BatchSimulator:
         return self.noise.buffers
 
     def run(self, progress: Callable[[int], None] | None = None,
-            controller: Controller | None = None) -> None:
+            step: Callable[[], None] | None = None) -> None:
         """Run from the current step to warm-up + duration; progress(n) after each chunk.
 
-        controller: maps the observation rows of the external vehicles (K, N_OBS) to their
-        accelerations (K,) in m/s², called once per step for the whole batch (see `control`).
+        step: makes one step when given (the control layer's drivers, `control.simulator`);
+        without it the kernels run CHUNK_STEPS steps per call.
         """
         left = self.total_steps - int(self.state.t[0])
         while left > 0:
             n = min(CHUNK_STEPS, left)
-            if controller is None:
+            if step is None:
                 self.advance(n)
             else:
                 for _ in range(n):
-                    self.control_step(controller)
+                    step()
             left -= n
             if progress is not None:
                 progress(n)
-
-    # ------------------------------------------------------------------ external control -----
-
-    def external_observations(self) -> tuple[np.ndarray, np.ndarray]:
-        """Rows (K, N_OBS) float64 of `control.OBS_FIELDS` for every external vehicle of every
-        realisation, and where each is (K, 4) int64 [batch, lane, slot, vid]. Views into reused
-        buffers: valid until the next step."""
-        n = gather_external(self.state, self.kp, self._obs, self._where)
-        if n < 0:
-            self._obs = np.zeros((2 * -n, N_OBS))
-            self._where = np.zeros((2 * -n, 4), np.int64)
-            n = gather_external(self.state, self.kp, self._obs, self._where)
-        self._n_ext = n
-        return self._obs[:n], self._where[:n]
-
-    def _checked_requests(self, accel) -> np.ndarray:
-        a = np.asarray(accel, dtype=np.float64).reshape(-1)
-        if a.shape[0] != self._n_ext:
-            raise ValueError(f"accelerations: got {a.shape[0]} values for {self._n_ext} "
-                             f"externally controlled vehicles")
-        if not np.isfinite(a).all():
-            bad = np.flatnonzero(~np.isfinite(a))
-            raise ValueError(f"accelerations must be finite m/s²; got {a[bad[:5]].tolist()} at "
-                             f"rows {bad[:5].tolist()}")
-        return a
-
-    def set_external_accelerations(self, accel) -> None:
-        """Requested accelerations (m/s²) for the rows of the last `external_observations()`;
-        used by the next step. NaN or inf raises ValueError and changes nothing."""
-        a = self._checked_requests(accel)
-        apply_external(self.state, self._where, a, a.shape[0])
-
-    def step_with_requests(self, accel) -> tuple[np.ndarray, np.ndarray]:
-        """Set the requests (m/s²) of the last `external_observations()` rows, advance one step
-        and gather again, in one kernel call; returns the new (rows, where) like
-        `external_observations()`. NaN or inf raises ValueError and changes nothing."""
-        a = self._checked_requests(accel)
-        buffers = self.noise_for_one_step()
-        self._grow_trajectories(1)
-        n = control_advance(self.state, self.kp, buffers, self.recorders, self._all,
-                            self._where, a, a.shape[0], self._obs, self._where)
-        if n < 0:
-            return self.external_observations()
-        self._n_ext = n
-        return self._obs[:n], self._where[:n]
-
-    def control_step(self, controller: Controller) -> None:
-        """One step with the external vehicles driven by `controller` (batched)."""
-        obs, _ = self.external_observations()
-        if obs.shape[0]:
-            self.set_external_accelerations(controller(obs))
-        self.advance(1)
 
     def place_vehicle(self, b: int, lane: int, x_m: float, v_mps: float, vtype: int) -> int:
         """Put a vehicle upstream of all others of a lane of realisation b (tests, platoons).
@@ -228,14 +160,7 @@ class BatchSimulator:
         vid = PLACED_ID_BASE + self._placed
         self._placed += 1
         self._noise_ahead = 0          # more vehicles than draws_bound allowed for
-        slot = open_slot(st, b, lane, c)
-        st.x[b, lane, slot] = st.x_prev[b, lane, slot] = x
-        st.v[b, lane, slot] = v
-        st.v_hist[b, lane, :, slot] = v
-        st.s[b, lane, slot] = 0
-        st.vtype[b, lane, slot] = vtype
-        st.vid[b, lane, slot] = vid
-        st.a_ext[b, lane, slot] = 0.0
+        set_vehicle(st, b, lane, open_slot(st, b, lane, c), x, v, vtype, vid)
         return vid
 
     def set_vehicle_type(self, b: int, vid: int, vtype: int) -> None:

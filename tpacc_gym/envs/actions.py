@@ -8,7 +8,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from tpacc_gym.core.policy import accel_to_action, action_to_accel
+from tpacc_gym.control.policy import accel_to_action, action_to_accel
 
 __all__ = ["accel_to_action", "action_space", "action_to_accel", "parse_action",
            "parse_actions"]

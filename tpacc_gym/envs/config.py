@@ -9,7 +9,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 
-from tpacc_gym.core.ego import MAX_FOLLOWERS, REWARD_TERMS
+from tpacc_gym.control.episode import MAX_FOLLOWERS
+from tpacc_gym.control.reward import DEFAULT_WEIGHTS, REWARD_TERMS
 from tpacc_gym.core.params import (
     GRID,
     ACCParams,
@@ -49,9 +50,8 @@ def default_config() -> dict:
         # action
         "action": "continuous",          # or "discrete"
         "discrete_actions": [-3.0, -1.5, -0.5, 0.0, 0.5, 1.5, 3.0],   # m/s²
-        # reward: weighted sum of named terms (see the env docstring for why each is there)
-        "reward_weights": {"efficiency": 1.0, "comfort": 0.1, "speed_dip": 0.5,
-                           "disturbance": 0.5, "headway": 0.5, "safety": 1.0},
+        # reward: weighted sum of named terms (tpacc_gym.control.reward says why each is there)
+        "reward_weights": dict(DEFAULT_WEIGHTS),
         "headway_max": 2.5,              # s, time headway beyond which hanging back costs
         "disturbance_followers": 3,      # followers whose speed drops count
     }

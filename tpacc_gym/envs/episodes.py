@@ -6,7 +6,7 @@ never run, or when its traffic has run `traffic_horizon` s past the warm-up; oth
 episode continues its traffic with a new ego. The ego is the vehicle nearest to `ego_start` m
 upstream of the merge; the previous ego, if still on the road, gets its own type back.
 
-Stepping: one kernel call (`core.ego.ego_step`) applies every ego's request, advances all
+Stepping: one kernel call (`control.episode.ego_step`) applies every ego's request, advances all
 realisations, finds the egos again, writes their observations and measures their reward terms.
 Traffic at the detectors (breakdown flag and time) is recomputed when a minute completes.
 """
@@ -15,24 +15,25 @@ from __future__ import annotations
 
 import numpy as np
 
-from tpacc_gym.core import observation as obs_layout
+from tpacc_gym.control import observation as obs_layout
 from tpacc_gym.core._jit import compiled_entry
-from tpacc_gym.core.control import NO_LEADER_GAP_M, OBS_INDEX
-from tpacc_gym.core.ego import (
+from tpacc_gym.control.external import OBS_INDEX
+from tpacc_gym.control.episode import (
     MERGE_ZONE_M,
-    REWARD_TERMS,
     EgoParams,
     allocate_egos,
     begin_episodes,
     ego_step,
 )
+from tpacc_gym.control.reward import REWARD_TERMS, time_headway, time_headways, weight_vector
 from tpacc_gym.core.noise import realisation_rng
-from tpacc_gym.core.runner import BatchSimulator, default_detectors
+from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL
 from tpacc_gym.envs.config import scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, detect_breakdowns
-from tpacc_gym.metrics.detectors import detector_series
+from tpacc_gym.metrics.detectors import detector_layout, detector_series
 
+_V, _GAP, _X_REL, _LANE = (OBS_INDEX[k] for k in ("v", "gap", "x_rel_merge", "lane"))
 # Map of the speeds kept for `plot_episode` (config record_episode): s x m per bin.
 MAP_DT_S, MAP_DX_M = 10, 50.0
 
@@ -43,7 +44,7 @@ def make_simulator(config: dict, batch: int) -> BatchSimulator:
     sc = scenario(config)
     duration = int(np.ceil(config["traffic_horizon"])) + config["max_steps"] + 60
     return BatchSimulator(sc, [realisation_rng(0, i) for i in range(batch)], duration=duration,
-                          detectors_m=default_detectors(sc),
+                          detectors_m=detector_layout(sc, DEFAULT_CRITERION).positions_m,
                           map_dt=MAP_DT_S if config["record_episode"] else 0, map_dx_m=MAP_DX_M)
 
 
@@ -52,7 +53,7 @@ def ego_params(config: dict, sc) -> EgoParams:
     src, scale, low, high = obs_layout.plan(config["follower"])
     road = sc.road
     return EgoParams(
-        weights=np.array([config["reward_weights"][t] for t in REWARD_TERMS], np.float64),
+        weights=weight_vector(config["reward_weights"]),
         v_free=float(sc.kk.v_free), a_max=float(config["a_max"]),
         headway_max=float(config["headway_max"]),
         n_followers=int(config["disturbance_followers"]), max_steps=int(config["max_steps"]),
@@ -171,16 +172,16 @@ class EgoBatch:
         exist: no leader, not yet in the merge zone, no whole minute of traffic yet)."""
         eg = self.egos
         row = eg.row[i]
-        v, gap = float(row[0]), float(row[1])
+        v, gap = float(row[_V]), float(row[_GAP])
         min_merge = float(eg.min_merge[i])
         breakdown, t_b, speeds = self._traffic.of(i)
         return {
             "rewards": dict(zip(REWARD_TERMS, eg.terms[i].tolist(), strict=True)),
             "safety_interventions": int(eg.capped[i]),
             "safety_interventions_total": int(eg.interventions[i]),
-            "ego": {"vid": int(eg.vid[i]), "v": v, "x_rel_merge": float(row[4]),
-                    "lane": int(row[5]),
-                    "time_headway": gap / v if v > 0.1 and gap < NO_LEADER_GAP_M / 2 else None,
+            "ego": {"vid": int(eg.vid[i]), "v": v, "x_rel_merge": float(row[_X_REL]),
+                    "lane": int(row[_LANE]),
+                    "time_headway": _or_none(time_headway(gap, v)),
                     "min_speed_merge": None if min_merge == np.inf else min_merge},
             "ego_observation": row.copy(),
             "detectors": {"positions_m": self._traffic.positions_m,
@@ -194,9 +195,8 @@ class EgoBatch:
         each key with its mask "_key"; NaN where `info` has None."""
         eg = self.egos
         row, terms = eg.row.copy(), eg.terms.copy()
-        v, gap = row[:, 0], row[:, 1]
-        headway = np.full(self.n, np.nan)
-        np.divide(gap, v, out=headway, where=(v > 0.1) & (gap < NO_LEADER_GAP_M / 2))
+        v, gap = row[:, _V], row[:, _GAP]
+        headway = time_headways(gap, v)
         min_merge = eg.min_merge.copy()
         min_merge[min_merge == np.inf] = np.nan
         breakdown, t_b, speeds = self._traffic.all()
@@ -204,8 +204,8 @@ class EgoBatch:
             "rewards": {t: terms[:, k] for k, t in enumerate(REWARD_TERMS)},
             "safety_interventions": eg.capped.copy(),
             "safety_interventions_total": eg.interventions.copy(),
-            "ego": {"vid": eg.vid.copy(), "v": v, "x_rel_merge": row[:, 4],
-                    "lane": row[:, 5].astype(np.int64), "time_headway": headway,
+            "ego": {"vid": eg.vid.copy(), "v": v, "x_rel_merge": row[:, _X_REL],
+                    "lane": row[:, _LANE].astype(np.int64), "time_headway": headway,
                     "min_speed_merge": min_merge},
             "ego_observation": row,
             "detectors": {"positions_m": self._traffic.positions_array(self.n),
@@ -213,6 +213,11 @@ class EgoBatch:
             "breakdown": breakdown, "breakdown_time": t_b, "t": eg.steps.copy(),
             "traffic_t": self.sim.state.t - self.scenario.warmup_steps,
         }, self._mask)
+
+
+def _or_none(x: float) -> float | None:
+    """NaN (undefined) as None, for the single-env info."""
+    return None if x != x else float(x)
 
 
 def _masked(info: dict, mask: np.ndarray) -> dict:
@@ -230,6 +235,7 @@ class TrafficInfo:
 
     def __init__(self, sim: BatchSimulator):
         self.sim = sim
+        self.k_breakdown = detector_layout(sim.scenario, DEFAULT_CRITERION).breakdown
         n, d = sim.state.t.shape[0], sim.recorders.det_pos.size
         self.positions_m = (sim.recorders.det_pos / 100.0).tolist()
         self.minutes = np.full(n, -1, np.int64)
@@ -253,7 +259,7 @@ class TrafficInfo:
             return
         _, speed = detector_series(rec.det_count[i: i + 1, :minutes],
                                    rec.det_vsum[i: i + 1, :minutes])
-        flags, times = detect_breakdowns(speed[:, :, 0], DEFAULT_CRITERION)
+        flags, times = detect_breakdowns(speed[:, :, self.k_breakdown], DEFAULT_CRITERION)
         self.breakdown[i], self.t_b[i], self.speeds[i] = bool(flags[0]), times[0], speed[0, -1]
 
     def _now(self) -> np.ndarray:

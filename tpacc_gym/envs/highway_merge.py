@@ -14,7 +14,7 @@ highway-env's `RoadNetwork` and `StraightLane`; the other traffic is highway-env
 throughout an episode. The ego is a kinematic `Vehicle` that keeps the main lane; each 1-s step
 holds the agent's acceleration for `substeps` sub-steps of the road.
 
-Observation and action are those of TPACC-OnRamp-v0 (default layout, `core.observation`; Box(-1,
+Observation and action are those of TPACC-OnRamp-v0 (default layout, `control.observation`; Box(-1,
 1) mapped to [-b_max, a_max]), so every agent of `agents/` and every trained model drives it
 unchanged. The gap is front-to-front distance minus d = 7.5 m as in the KK world (the core's
 vehicle length holds the mean standing gap); v_safe is the KK safe speed (A8) of that gap.
@@ -33,10 +33,11 @@ from collections import deque
 import gymnasium as gym
 import numpy as np
 
-from tpacc_gym.core.control import NO_LEADER_GAP_M, OBS_FIELDS
+from tpacc_gym.control.external import C_GAP, C_V, C_X_REL, NO_LEADER_GAP_M, OBS_FIELDS
+from tpacc_gym.control.reward import time_headway
 from tpacc_gym.core.kk import safe_speed
 from tpacc_gym.core.params import KKParams, check_number, to_grid
-from tpacc_gym.core.policy import observations_from_rows
+from tpacc_gym.control.policy import observations_from_rows
 from tpacc_gym.core.state import HISTORY_STEPS
 from tpacc_gym.envs.actions import parse_action
 from tpacc_gym.envs.config import default_config as onramp_defaults
@@ -250,7 +251,7 @@ class TPACCHighwayMergeEnv(gym.Env):
         return drop
 
     def _row(self) -> np.ndarray:
-        """The ego's control row (core.control.OBS_FIELDS, SI)."""
+        """The ego's control row (control.external.OBS_FIELDS, SI)."""
         c, ego = self.config, self.ego
         row = np.zeros(len(OBS_FIELDS))
         lead = self._leader()
@@ -282,10 +283,10 @@ class TPACCHighwayMergeEnv(gym.Env):
         return observations_from_rows(row[None])[0].astype(np.float32)
 
     def _info(self, row: np.ndarray, dv: float, drop: float) -> dict:
-        v, gap = float(row[0]), float(row[1])
-        return {"ego": {"v": v, "x_rel_merge": float(row[4]), "acceleration": dv,
-                        "time_headway": gap / v if v > 0.1 and gap < NO_LEADER_GAP_M / 2
-                        else None,
+        v, gap = float(row[C_V]), float(row[C_GAP])
+        h = time_headway(gap, v)
+        return {"ego": {"v": v, "x_rel_merge": float(row[C_X_REL]), "acceleration": dv,
+                        "time_headway": None if h != h else float(h),
                         "min_speed_merge": None if self.min_merge_speed == np.inf
                         else float(self.min_merge_speed)},
                 "follower_speed_drop": drop, "collision": bool(self.ego.crashed),

@@ -72,7 +72,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from tpacc_gym.core import observation as obs_layout
+from tpacc_gym.control import observation as obs_layout
 from tpacc_gym.envs.actions import (
     accel_to_action,
     action_space,

@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from tpacc_gym.bench import git_commit, machine_info
+from tpacc_gym.provenance import git_commit, machine_info
 from tpacc_gym.files import write_json_atomic
 
 

@@ -14,11 +14,11 @@ import dataclasses
 import numpy as np
 
 from tpacc_gym.core.noise import realisation_rng
-from tpacc_gym.core.runner import BatchSimulator, default_detectors
+from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import AV_MODELS, MAIN
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
-from tpacc_gym.metrics.detectors import detector_series
+from tpacc_gym.metrics.detectors import detector_layout, detector_series
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,10 +50,9 @@ class SingleVehicleRuns:
 
 def _batch(scenario: Scenario, seed_key: int, seeds, duration: int, criterion, model,
            offset_m: float, trajectories: bool):
-    crit_x = criterion.detector_position(scenario.road.x_on)
-    detectors = sorted(set(default_detectors(scenario)) | {crit_x})
+    layout = detector_layout(scenario, criterion)
     sim = BatchSimulator(scenario, [realisation_rng(seed_key, int(s)) for s in seeds],
-                         duration=duration, detectors_m=detectors, map_dt=10,
+                         duration=duration, detectors_m=layout.positions_m, map_dt=10,
                          map_dx_m=50.0, trajectories=trajectories)
     sim.advance(scenario.warmup_steps)
     vids = np.full(len(seeds), -1)
@@ -67,7 +66,7 @@ def _batch(scenario: Scenario, seed_key: int, seeds, duration: int, criterion, m
             sim.set_vehicle_type(b, int(vids[b]), AV_MODELS[model])
     sim.run()
     _, speed = detector_series(sim.recorders.det_count, sim.recorders.det_vsum)
-    flags, times = detect_breakdowns(speed[:, :, detectors.index(crit_x)], criterion)
+    flags, times = detect_breakdowns(speed[:, :, layout.breakdown], criterion)
     return sim, vids, flags, times
 
 

@@ -35,7 +35,7 @@ class Curve:
     """One P(B)(q_sum) curve: `base` with `axis` ("q_on" or "q_in") set to each of `flows`.
 
     policy: for av_model = "external", the policy that drives the automated vehicles, as a spec
-    "module:function:argument" (`core.policy.resolve_policy`, e.g. "agents:make_policy:idm").
+    "module:function:argument" (`control.policy.resolve_policy`, e.g. "agents:make_policy:idm").
     """
 
     label: str

@@ -13,11 +13,11 @@ import math
 import numpy as np
 
 from tpacc_gym.core.noise import realisation_rng
-from tpacc_gym.core.policy import as_controller, resolve_policy
-from tpacc_gym.core.runner import BatchSimulator, default_detectors
+from tpacc_gym.control.policy import as_controller, resolve_policy
+from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import BreakdownCriterion, detect_breakdowns
-from tpacc_gym.metrics.detectors import detector_series
+from tpacc_gym.metrics.detectors import default_detectors, detector_layout, detector_series
 from tpacc_gym.metrics.served import (
     SERVED_FIELDS,
     demand_downstream,
@@ -63,20 +63,18 @@ def run_task(task: Task) -> list[dict]:
     """One batch: rows (ROW_FIELDS) of every realisation of the task, in run order; the
     external vehicles (if any) are driven by the task's policy, one predict per step."""
     sc = task.scenario
-    crit_x = task.criterion.detector_position(sc.road.x_on)
-    detectors = sorted(set(default_detectors(sc)) | {crit_x})
-    sim = BatchSimulator(sc, [realisation_rng(task.seed_key, i) for i in task.runs],
-                         duration=task.duration, detectors_m=detectors)
+    layout = detector_layout(sc, task.criterion)
+    sim = ControlledSimulator(sc, [realisation_rng(task.seed_key, i) for i in task.runs],
+                              duration=task.duration, detectors_m=layout.positions_m)
     controller = None
     if task.policy is not None:
         controller = as_controller(_policy(task.policy), sc.external.a_max, sc.external.b_max)
     sim.run(controller=controller)
     rec = sim.recorders
     _, speed = detector_series(rec.det_count, rec.det_vsum)
-    flags, times = detect_breakdowns(speed[:, :, detectors.index(crit_x)], task.criterion)
+    flags, times = detect_breakdowns(speed[:, :, layout.breakdown], task.criterion)
     served = served_traffic(
-        rec.det_count, rec.det_vsum, rec.traffic, detectors.index(crit_x),
-        detectors.index(default_detectors(sc)[-1]),
+        rec.det_count, rec.det_vsum, rec.traffic, layout.breakdown, layout.downstream,
         vehicles_due_in_observation(sc.q_in, sc.q_on, sim.kp.n_warm, task.duration),
         demand_downstream(sc, task.duration, default_detectors(sc)[-1]))
     rows = []

@@ -8,8 +8,48 @@ counted.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
+
+from tpacc_gym.core.params import check_number
+from tpacc_gym.metrics.breakdown import BreakdownCriterion
+
+
+# Offset (m) of the default upstream and downstream detectors from the merging region.
+DETECTOR_OFFSET_M = 500.0
+
+
+class DetectorLayout(NamedTuple):
+    """Main-road detector positions of a run and which of them does which job."""
+
+    positions_m: tuple[float, ...]   # m, sorted ascending
+    breakdown: int                   # index of the breakdown detector (the criterion's)
+    downstream: int | None           # index of the one at x_on + L_m + 500 m (None: not there)
+
+
+def default_detectors(scenario) -> tuple[float, float, float]:
+    """docs/model.md section 5: x_on − 500 m, middle of the merging region, end + 500 m (m)."""
+    road = scenario.road
+    return (road.x_on - DETECTOR_OFFSET_M, road.x_on + road.merge_length / 2.0,
+            road.x_on + road.merge_length + DETECTOR_OFFSET_M)
+
+
+def detector_layout(scenario, criterion: BreakdownCriterion,
+                    positions_m=None, owner: str = "detectors") -> DetectorLayout:
+    """The one answer to "which detector is the breakdown detector": `positions_m` (m; default
+    `default_detectors`) with the criterion's detector added, sorted, and the indices of the
+    breakdown and downstream detectors. Positions off the road raise ValueError naming them."""
+    length = scenario.road.length
+    positions = list(default_detectors(scenario) if positions_m is None else positions_m)
+    for i, x in enumerate(positions):
+        check_number(owner, f"detectors[{i}]", x, 0.0, length)
+    crit = criterion.detector_position(scenario.road.x_on)
+    check_number(owner, "criterion detector position", crit, 0.0, length)
+    ordered = tuple(sorted(set(positions) | {crit}))
+    down = default_detectors(scenario)[-1]
+    return DetectorLayout(ordered, ordered.index(crit),
+                          ordered.index(down) if down in ordered else None)
 
 
 def _as_array(owner: str, name: str, values, *, counts: bool) -> np.ndarray:

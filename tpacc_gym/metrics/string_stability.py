@@ -3,8 +3,8 @@
 The platoon runs in the core itself (same safe speed, same grid, same (C2)–(C3) as in traffic) on
 a long empty road: the leader is an externally controlled vehicle that follows the script, the
 followers are ACC or TPACC vehicles of the core, or external vehicles driven by any batched
-controller `obs (K, N_OBS) -> accel (K,)` in m/s² (`tpacc_gym.core.control.OBS_FIELDS`) or by
-any policy with SB3's `predict` (`tpacc_gym.core.policy`, one predict per step for all).
+controller `obs (K, N_OBS) -> accel (K,)` in m/s² (`tpacc_gym.control.external.OBS_FIELDS`) or by
+any policy with SB3's `predict` (`tpacc_gym.control.policy`, one predict per step for all).
 
 - Sine sweep: leader v_0(t) = v* + A sin(ωt) for each ω (one realisation per ω, one batch);
   per vehicle the steady-state amplitude from a least-squares fit over whole periods, the ratio
@@ -32,11 +32,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from tpacc_gym.core.control import OBS_INDEX
+from tpacc_gym.control.external import OBS_INDEX
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import ACCParams, ExternalParams, RoadParams, TPACCParams, check_number
-from tpacc_gym.core.policy import Policy, PolicyController
-from tpacc_gym.core.runner import BatchSimulator
+from tpacc_gym.control.policy import Policy, PolicyController
+from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
 from tpacc_gym.core.step import TRAFFIC_FIELDS
@@ -248,7 +248,7 @@ class _Platoons:
         road = RoadParams(length=length, x_on=length - 400.0, merge_length=300.0,
                           ramp_length=0.0)
         scenario = Scenario(q_in=0.0, q_on=0.0, road=road, warmup=0.0, **scenario_kwargs)
-        self.sim = BatchSimulator(scenario, [realisation_rng(0, i) for i in range(v0.size)],
+        self.sim = ControlledSimulator(scenario, [realisation_rng(0, i) for i in range(v0.size)],
                                   duration=duration, detectors_m=[length - 1.0])
         d = scenario.kk.d
         self.vids = np.empty((v0.size, n_vehicles + 1), np.int64)

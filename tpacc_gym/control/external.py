@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.kk import INF
+from tpacc_gym.core.onramp import adapted_speed
 from tpacc_gym.core.state import HISTORY_STEPS, MAIN, RAMP, VTYPE_EXTERNAL
 from tpacc_gym.core.step import advance, gap_and_safe_speed, main_ahead_count, speed_inputs
 
@@ -31,6 +32,11 @@ OBS_FIELDS = (
 ) + tuple(f"v_leader_lag{k}" for k in range(1, HISTORY_STEPS))   # m/s, leader's speed k s ago
 OBS_INDEX = {name: i for i, name in enumerate(OBS_FIELDS)}
 N_OBS = len(OBS_FIELDS)
+# Column of each field (numba reads these module constants as compile-time integers).
+(C_V, C_GAP, C_V_LEADER, C_V_SAFE, C_X_REL, C_LANE, C_IN_MERGE, C_OTHER_DX, C_OTHER_V,
+ C_HAS_OTHER) = range(10)
+C_LAG1 = C_HAS_OTHER + 1       # v_leader_lag1; lag k sits at C_LAG1 + k − 1
+assert OBS_FIELDS[C_HAS_OTHER] == "has_other" and OBS_FIELDS[C_LAG1] == "v_leader_lag1"
 # Where a row's vehicle is: realisation, lane, slot, vehicle id.
 WHERE_FIELDS = ("batch", "lane", "slot", "vid")
 # "No leader" gap in observations, m (INF cm / 100).
@@ -69,29 +75,29 @@ def write_observation(st, b, lane, i, kp, row):
     g_l, vs_l = gap_and_safe_speed(st, b, lane, max(i - 1, 0), kp)
     g_law, v_l, v_s = speed_inputs(st, b, lane, i, kp, g, vs_self, g_l, vs_l)
     x = st.x[b, lane, j]
-    row[0] = st.v[b, lane, j] / 100.0
-    row[1] = g_law / 100.0
-    row[2] = v_l / 100.0
-    row[3] = v_s / 100.0
-    row[4] = (x - kp.x_on) / 100.0
-    row[5] = lane
-    row[6] = 1.0 if kp.x_on <= x <= kp.merge_end else 0.0
+    row[C_V] = st.v[b, lane, j] / 100.0
+    row[C_GAP] = g_law / 100.0
+    row[C_V_LEADER] = v_l / 100.0
+    row[C_V_SAFE] = v_s / 100.0
+    row[C_X_REL] = (x - kp.x_on) / 100.0
+    row[C_LANE] = lane
+    row[C_IN_MERGE] = 1.0 if kp.x_on <= x <= kp.merge_end else 0.0
     found, x_o, v_o = nearest_other(st, b, lane, x)
-    row[7] = (x_o - x) / 100.0 if found else 0.0
-    row[8] = v_o / 100.0 if found else 0.0
-    row[9] = 1.0 if found else 0.0
+    row[C_OTHER_DX] = (x_o - x) / 100.0 if found else 0.0
+    row[C_OTHER_V] = v_o / 100.0 if found else 0.0
+    row[C_HAS_OTHER] = 1.0 if found else 0.0
     hist = st.v_hist.shape[2]
     t = st.t[b]
-    b1 = lane == RAMP and row[6] == 1.0
+    b1 = lane == RAMP and row[C_IN_MERGE] == 1.0
     for k in range(1, hist):
         if b1 and found:               # (B1): v̂⁺ of the "+" vehicle k s ago
             plus = main_ahead_count(st, b, x) - 1 + st.head[b, MAIN]
-            v_hat = st.v_hist[b, MAIN, (t - k) % hist, plus] + kp.dv_r2
-            row[9 + k] = max(0, min(kp.v_free_on, v_hat)) / 100.0
+            v_hat = adapted_speed(st.v_hist[b, MAIN, (t - k) % hist, plus], kp)
+            row[C_LAG1 + k - 1] = v_hat / 100.0
         elif i > 0 and not b1:
-            row[9 + k] = st.v_hist[b, lane, (t - k) % hist, j - 1] / 100.0
+            row[C_LAG1 + k - 1] = st.v_hist[b, lane, (t - k) % hist, j - 1] / 100.0
         else:
-            row[9 + k] = row[2]        # no leader (or the standing obstacle): v_leader
+            row[C_LAG1 + k - 1] = row[C_V_LEADER]      # no leader (or the obstacle): v_leader
 
 
 @kernel

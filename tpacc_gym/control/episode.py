@@ -3,8 +3,8 @@ call per step: apply its requested acceleration, advance, find it again, write i
 row and stacked observation frames, and measure the terms of its reward.
 
 One ego per realisation: an externally controlled vehicle (VTYPE_EXTERNAL, docs/equations.md 4.3)
-known by its id. The reward terms are documented where the env is (`envs.onramp_env`); here they
-are computed in SI units from the ego's control row (`control.OBS_FIELDS`).
+known by its id. The reward terms are defined in `control.reward`; here their inputs are
+gathered in SI units from the ego's control row (`control.external.OBS_FIELDS`).
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ from typing import NamedTuple
 import numpy as np
 
 from tpacc_gym.core._jit import kernel
-from tpacc_gym.core.control import N_OBS, NO_LEADER_GAP_M, write_observation
+from tpacc_gym.control.external import N_OBS, OBS_INDEX, write_observation
+from tpacc_gym.control.reward import REWARD_TERMS, R_SAFETY, safety, weighted_sum, write_terms
 from tpacc_gym.core.state import MAIN, RAMP
 from tpacc_gym.core.step import advance
 
-REWARD_TERMS = ("efficiency", "comfort", "speed_dip", "disturbance", "headway", "safety")
 # Frame feature sources beyond the control-row columns (which are >= 0):
 SRC_DV = -1              # v_leader - v, m/s
 SRC_FOLLOWER_GAP = -2    # gap of the vehicle right behind the ego, m (0 if none)
@@ -28,8 +28,8 @@ SRC_HAS_FOLLOWER = -4    # 1 if there is one
 MAX_FOLLOWERS = 50
 # The zone around the merging region where the ego's speed dips count, m before and after it.
 MERGE_ZONE_M = 500.0
-# Columns of the control row used here (control.OBS_FIELDS order).
-_V, _GAP, _V_LEADER, _X_REL = 0, 1, 2, 4
+# Columns of the control row used here.
+_V, _GAP, _V_LEADER, _X_REL = (OBS_INDEX[k] for k in ("v", "gap", "v_leader", "x_rel_merge"))
 
 
 class EgoState(NamedTuple):
@@ -147,7 +147,7 @@ def remember_followers(st, eg, ep, b):
 @kernel
 def write_frame(st, kp, eg, ep, b, out):
     """One observation frame of the ego of b into `out` (F,) float32: features scaled and
-    clipped to their bounds (core.observation)."""
+    clipped to their bounds (control.observation)."""
     row = eg.row[b]
     lane, slot = eg.lane[b], eg.slot[b]
     has_f = slot + 1 < st.head[b, lane] + st.count[b, lane]
@@ -200,14 +200,14 @@ def begin_episodes(st, kp, eg, ep, mask):
 
 @kernel
 def measure_terms(st, eg, ep, b, v_before, capped):
-    """Reward terms (REWARD_TERMS order) of the step the ego of b just made, into eg.terms[b]."""
+    """Reward terms (`reward.REWARD_TERMS`) of the step the ego of b just made, into
+    eg.terms[b]: gathers the merge-zone reference speed and the followers' speed drops (m/s)."""
     row = eg.row[b]
     v = row[_V]
     x = ep.x_on + row[_X_REL]
     in_zone = ep.zone_lo <= x <= ep.zone_hi
     if in_zone and np.isnan(eg.v_ref[b]):
         eg.v_ref[b] = v_before
-    dip = max(0.0, eg.v_ref[b] - v) / ep.v_free if in_zone else 0.0
     if in_zone:
         eg.min_merge[b] = min(eg.min_merge[b], v)
     drops = 0.0
@@ -215,14 +215,8 @@ def measure_terms(st, eg, ep, b, v_before, capped):
         v_now = follower_speed(st, b, eg.fol_vid[b, k], eg.lane[b], eg.slot[b], eg.n_fol[b])
         if v_now >= 0:
             drops += max(0.0, eg.fol_v[b, k] - v_now / 100.0)
-    gap = row[_GAP]
-    headway = gap / v if v > 1.0 and gap < NO_LEADER_GAP_M / 2 else 0.0     # no leader: free
-    eg.terms[b, 0] = v / ep.v_free                                           # efficiency
-    eg.terms[b, 1] = -((v - v_before) / ep.a_max) ** 2                       # comfort
-    eg.terms[b, 2] = -dip                                                    # speed_dip
-    eg.terms[b, 3] = -drops / ep.v_free                                      # disturbance
-    eg.terms[b, 4] = -max(0.0, headway - ep.headway_max) / ep.headway_max    # headway
-    eg.terms[b, 5] = -float(capped)                                          # safety
+    write_terms(eg.terms[b], v, v_before, eg.v_ref[b], in_zone, drops, row[_GAP], capped,
+                ep.v_free, ep.a_max, ep.headway_max)
 
 
 @kernel
@@ -260,8 +254,5 @@ def ego_step(st, kp, noise, rec, active, accel, eg, ep):
         else:
             eg.terminated[b] = True
             eg.truncated[b] = False
-            eg.terms[b, 5] = -float(capped)
-        total = 0.0
-        for k in range(ep.weights.shape[0]):
-            total += ep.weights[k] * eg.terms[b, k]
-        eg.reward[b] = total
+            eg.terms[b, R_SAFETY] = safety(capped)
+        eg.reward[b] = weighted_sum(ep.weights, eg.terms[b])

@@ -1,6 +1,6 @@
 """The ego's observation: named layout, scales and bounds, shared by the env and `agents/`.
 
-Built from the external-control row of the ego (`tpacc_gym.core.control.OBS_FIELDS`, float64 SI)
+Built from the external-control row of the ego (`tpacc_gym.control.external.OBS_FIELDS`, float64 SI)
 by dividing by fixed scales and clipping to finite bounds; float32. Scales are powers of two so
 that an agent that multiplies back gets the float64 value exactly (before the float32 cast).
 """
@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tpacc_gym.core.control import OBS_INDEX
-from tpacc_gym.core.ego import SRC_DV, SRC_FOLLOWER_GAP, SRC_FOLLOWER_V, SRC_HAS_FOLLOWER
+from tpacc_gym.control.external import OBS_INDEX
+from tpacc_gym.control.episode import SRC_DV, SRC_FOLLOWER_GAP, SRC_FOLLOWER_V, SRC_HAS_FOLLOWER
 from tpacc_gym.core.state import HISTORY_STEPS
 
 SPEED_SCALE = 32.0      # m/s per unit
@@ -62,7 +62,7 @@ def bounds(follower: bool, frames: int) -> tuple[np.ndarray, np.ndarray]:
 
 def plan(follower: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(source, scale, low, high) of each feature of one frame, for the core's ego kernels:
-    the source is a column of the control row or one of `core.ego.SRC_*`."""
+    the source is a column of the control row or one of `control.episode.SRC_*`."""
     feats = layout(follower)
     extra = {"dv": SRC_DV, "follower_gap": SRC_FOLLOWER_GAP, "follower_v": SRC_FOLLOWER_V,
              "has_follower": SRC_HAS_FOLLOWER}

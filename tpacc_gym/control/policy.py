@@ -1,7 +1,7 @@
 """The policy protocol shared by the core side (scenario runs, string-stability probes, sweeps)
 and `agents/`: stable-baselines3's `predict`, batched, on the env's observation layout.
 
-A policy maps observations (K, F) of the layout `core.observation` (by default one frame
+A policy maps observations (K, F) of the layout `control.observation` (by default one frame
 without the follower: `DEFAULT_LAYOUT`) to actions (K, 1) in [-1, 1], which map linearly to
 accelerations in [-b_max, a_max] m/s² (`action_to_accel`). `PolicyController` turns a policy into
 the core's batched controller (control rows (K, N_OBS) -> accelerations (K,)), so one `predict`
@@ -18,8 +18,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from tpacc_gym.core import observation as obs_layout
-from tpacc_gym.core.control import N_OBS
+from tpacc_gym.control import observation as obs_layout
+from tpacc_gym.control.external import C_V, C_V_LEADER, N_OBS
 
 # The observation layout a policy driving vehicles in traffic sees: (follower, frames).
 DEFAULT_LAYOUT = (False, 1)
@@ -55,7 +55,7 @@ def observations_from_rows(rows: np.ndarray) -> np.ndarray:
     src, scale, low, high = obs_layout.plan(DEFAULT_LAYOUT[0])
     rows = np.asarray(rows, np.float64)
     values = rows[:, np.maximum(src, 0)]
-    dv = rows[:, 2] - rows[:, 0]                       # v_leader - v (control.OBS_FIELDS)
+    dv = rows[:, C_V_LEADER] - rows[:, C_V]            # v_leader - v, m/s
     values[:, src < 0] = dv[:, None]                   # the default layout's only derived one
     return np.clip(values / scale, low, high)
 
