@@ -1,54 +1,148 @@
-"""Import direction (STYLE.md): the core pulls in neither gymnasium, matplotlib nor torch."""
+"""Import direction (docs/architecture.md): layers that show in the folders, imports one way only.
 
+Every module of tpacc_gym/, agents/, training/ and results/ is read with `ast` (imports inside
+functions count too; nothing is exempt). A module may import its own layer group and the layers
+below it, never a layer above nor a peer group of the same rank.
+"""
+
+import ast
 import subprocess
 import sys
+from pathlib import Path
+
+ROOT = Path(__file__).parents[1]
+
+# (rank, group, module prefixes), lowest first. Groups of equal rank may not import each other.
+LAYERS = (
+    (0, "base", ("tpacc_gym.files", "tpacc_gym.provenance", "tpacc_gym.progress",
+                 "tpacc_gym.registration")),
+    (1, "core", ("tpacc_gym.core",)),
+    (2, "control", ("tpacc_gym.control",)),
+    (3, "metrics", ("tpacc_gym.metrics",)),
+    (4, "plots", ("tpacc_gym.plots",)),
+    (5, "simulation", ("tpacc_gym.simulation",)),
+    (6, "package", ("tpacc_gym",)),           # tpacc_gym/__init__.py: the public facade
+    (7, "experiments", ("tpacc_gym.experiments",)),
+    (7, "envs", ("tpacc_gym.envs",)),
+    (8, "tools", ("tpacc_gym.bench", "tpacc_gym.soak")),
+    (9, "agents", ("agents",)),
+    (10, "training", ("training",)),
+    (11, "cli", ("tpacc_gym.cli",)),
+    (12, "results", ("results",)),
+)
+PROJECT_ROOTS = ("tpacc_gym", "agents", "training", "results")
+# Libraries the physics core (and the control layer on it) must never import.
+HEAVY = ("gymnasium", "matplotlib", "torch", "stable_baselines3", "yaml", "highway_env", "ray")
 
 
-def modules_after_import(module: str) -> set[str]:
-    code = f"import sys, {module}; print('\\n'.join(sys.modules))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+def layer_of(module: str) -> tuple[int, str]:
+    """(rank, group) of a dotted module name: the longest matching prefix wins."""
+    best = None
+    for rank, group, prefixes in LAYERS:
+        for prefix in prefixes:
+            if module == prefix or module.startswith(prefix + "."):
+                if best is None or len(prefix) > best[0]:
+                    best = (len(prefix), rank, group)
+    assert best is not None, f"{module} belongs to no layer: add it to LAYERS"
+    return best[1], best[2]
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def project_modules() -> dict[str, Path]:
+    out = {}
+    for root in PROJECT_ROOTS:
+        for path in sorted((ROOT / root).rglob("*.py")):
+            out[module_name(path)] = path
+    return out
+
+
+def imports_of(path: Path) -> list[tuple[str, int]]:
+    """Absolute imports of a file, (module, line); `from a import b` gives `a.b` if that is a
+    project module, else `a`."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found += [(a.name, node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found += [(f"{node.module}.{a.name}", node.lineno) for a in node.names]
+    return found
+
+
+def resolve(name: str, modules: dict[str, Path]) -> str | None:
+    """The project module `name` refers to (dropping a trailing attribute), or None."""
+    while name:
+        if name in modules:
+            return name
+        name = name.rpartition(".")[0]
+    return None
+
+
+def test_every_import_goes_down_the_layers():
+    modules = project_modules()
+    bad = []
+    for mod, path in modules.items():
+        rank, group = layer_of(mod)
+        for name, line in imports_of(path):
+            target = resolve(name, modules)
+            if target is None:
+                continue
+            t_rank, t_group = layer_of(target)
+            if t_rank > rank or (t_rank == rank and t_group != group):
+                bad.append(f"{path.relative_to(ROOT)}:{line} ({group}) imports {target} "
+                           f"({t_group})")
+    assert not bad, "imports against the layers:\n" + "\n".join(bad)
+
+
+def test_no_import_cycles_between_modules():
+    modules = project_modules()
+    graph = {m: {t for n, _ in imports_of(p) if (t := resolve(n, modules)) and t != m}
+             for m, p in modules.items()}
+    # a package's __init__ is imported by its submodules implicitly: not an edge here
+    state, stack = {}, []
+
+    def visit(m):
+        state[m] = 1
+        stack.append(m)
+        for t in sorted(graph[m]):
+            if state.get(t) == 1:
+                cycle = stack[stack.index(t):] + [t]
+                raise AssertionError("import cycle: " + " -> ".join(cycle))
+            if t not in state:
+                visit(t)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+
+
+def test_the_core_and_control_import_no_heavy_library():
+    for folder in ("core", "control"):
+        for path in sorted((ROOT / "tpacc_gym" / folder).glob("*.py")):
+            for name, line in imports_of(path):
+                assert name.split(".")[0] not in HEAVY, f"{path.name}:{line} imports {name}"
+
+
+def modules_after_import(code: str) -> set[str]:
+    out = subprocess.run([sys.executable, "-c", code + "; import sys; print('\\n'.join(sys.modules))"],
+                         capture_output=True, text=True, check=True, timeout=300)
     return set(out.stdout.split())
 
 
-def test_core_imports_no_gymnasium_matplotlib_or_torch():
-    loaded = modules_after_import("tpacc_gym.core")
-    for heavy in ("gymnasium", "matplotlib", "torch"):
-        assert heavy not in loaded, f"tpacc_gym.core imported {heavy}"
-
-
-def test_top_level_package_does_not_load_matplotlib():
-    assert "matplotlib" not in modules_after_import("tpacc_gym")
-
-
-def test_core_modules_import_nothing_above_the_core():
-    from pathlib import Path
-
-    core = Path(__file__).parents[1] / "tpacc_gym" / "core"
-    for path in core.glob("*.py"):
-        text = path.read_text()
-        for upper in ("tpacc_gym.metrics", "tpacc_gym.envs", "tpacc_gym.plots",
-                      "tpacc_gym.simulation", "tpacc_gym.cli"):
-            assert upper not in text, f"{path.name} imports {upper}"
+def test_importing_the_package_loads_no_plotting_torch_or_env_code():
+    loaded = modules_after_import("import tpacc_gym")
+    for heavy in ("matplotlib", "torch", "stable_baselines3", "tpacc_gym.envs", "agents",
+                  "training"):
+        assert heavy not in loaded, f"import tpacc_gym loaded {heavy}"
 
 
 def test_env_is_registered_whichever_is_imported_first():
     for code in ("import tpacc_gym, gymnasium as gym; assert 'TPACC-OnRamp-v0' in gym.registry",
                  "import gymnasium as gym, tpacc_gym; assert 'TPACC-OnRamp-v0' in gym.registry",
-                 "import tpacc_gym.core, sys; assert 'gymnasium' not in sys.modules; "
-                 "import gymnasium as gym; assert 'TPACC-OnRamp-v0' in gym.registry"):
+                 "import tpacc_gym.core, gymnasium as gym; assert 'TPACC-OnRamp-v0' in gym.registry"):
         subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
-
-
-def test_the_package_does_not_import_agents_or_training():
-    """agents/ and training/ sit above tpacc_gym; the CLI (the application layer) imports
-    training/ only inside the `evaluate` command and its parser."""
-    from pathlib import Path
-
-    pkg = Path(__file__).parents[1] / "tpacc_gym"
-    for path in pkg.rglob("*.py"):
-        if path.parent.name == "cli":
-            continue
-        text = path.read_text()
-        for upper in ("import agents", "from agents", "import training", "from training"):
-            assert upper not in text, f"{path.relative_to(pkg)} has '{upper}'"
-    assert "agents" not in modules_after_import("tpacc_gym.envs")

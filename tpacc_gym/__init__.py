@@ -1,7 +1,9 @@
 """tpacc-gym: car-following control in Kerner's three-phase traffic.
 
 Public API: `Scenario` (with `KKParams`, `RoadParams`, `ACCParams`, `TPACCParams`,
-`ExternalParams`), `simulate`, `breakdown_probability`.
+`ExternalParams`), `simulate`, `breakdown_probability`. Importing the package registers the envs:
+`gym.make("TPACC-OnRamp-v0")` after `import tpacc_gym`, or `gym.make("tpacc_gym:TPACC-OnRamp-v0")`
+with nothing imported (gymnasium imports the package itself, also in spawned workers).
 """
 
 from tpacc_gym.core.params import ACCParams, ExternalParams, KKParams, RoadParams, TPACCParams
@@ -31,6 +33,8 @@ __all__ = [
     "__version__",
 ]
 
-from tpacc_gym._gym_hook import install as _install_env_registration  # noqa: E402
+# Registers TPACC-OnRamp-v0 and TPACC-HighwayMerge-v0 with gymnasium, like highway-env does on its
+# import (idempotent; loads gymnasium, not the env modules).
+from tpacc_gym.registration import register as _register_envs  # noqa: E402
 
-_install_env_registration()
+_register_envs()
