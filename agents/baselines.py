@@ -20,9 +20,9 @@ from __future__ import annotations
 import numpy as np
 
 from tpacc_gym.control import observation as obs_layout
+from tpacc_gym.control.policy import DEFAULT_LAYOUT, accel_to_action, expected_shape
 from tpacc_gym.core.acc_tpacc import acc_accelerations, tpacc_accelerations
 from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams, check_group, check_number
-from tpacc_gym.control.policy import DEFAULT_LAYOUT, accel_to_action, expected_shape
 
 # The action contract: actions in [-1, 1] <-> accelerations in [-b_max, a_max] m/s², the limits
 # PolicyController and the env map actions back with (ExternalParams defaults, 3 / 3 m/s²).

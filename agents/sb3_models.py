@@ -9,6 +9,7 @@ import zlib
 from pathlib import Path
 
 from tpacc_gym.control.policy import check_policy
+from tpacc_gym.extras import require
 
 # Algorithm of a saved model by the module of its policy class (SB3's own layout); PPO and A2C
 # share `common.policies`: loaded as PPO (prediction is the same).
@@ -58,9 +59,8 @@ def load_policy(path) -> SB3Policy:
     if not path.is_file():
         raise FileNotFoundError(f"load_policy: model file {path} does not exist")
     name = algorithm_of(path)
-    import stable_baselines3
-
-    cls = getattr(stable_baselines3, name)
+    sb3 = require("stable_baselines3", "train", f"loading the SB3 model {path.name}")
+    cls = getattr(sb3, name)
     try:
         model = cls.load(path, device="cpu")
     except Exception as exc:                      # SB3 raises many kinds on a damaged file

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import tpacc_gym as tg
-from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import snapshot
 
 SHORT_ROAD = tg.RoadParams(length=3000.0, x_on=2000.0, merge_length=300.0, ramp_length=500.0)

@@ -129,8 +129,9 @@ def test_the_core_and_control_import_no_heavy_library():
 
 
 def modules_after_import(code: str) -> set[str]:
-    out = subprocess.run([sys.executable, "-c", code + "; import sys; print('\\n'.join(sys.modules))"],
-                         capture_output=True, text=True, check=True, timeout=300)
+    code += "; import sys; print('\\n'.join(sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=300)
     return set(out.stdout.split())
 
 
@@ -144,5 +145,6 @@ def test_importing_the_package_loads_no_plotting_torch_or_env_code():
 def test_env_is_registered_whichever_is_imported_first():
     for code in ("import tpacc_gym, gymnasium as gym; assert 'TPACC-OnRamp-v0' in gym.registry",
                  "import gymnasium as gym, tpacc_gym; assert 'TPACC-OnRamp-v0' in gym.registry",
-                 "import tpacc_gym.core, gymnasium as gym; assert 'TPACC-OnRamp-v0' in gym.registry"):
+                 "import tpacc_gym.core, gymnasium as gym; "
+                 "assert 'TPACC-OnRamp-v0' in gym.registry"):
         subprocess.run([sys.executable, "-c", code], check=True, timeout=300)

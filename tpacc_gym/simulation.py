@@ -12,10 +12,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from tpacc_gym.control.policy import Policy, as_controller
+from tpacc_gym.control.simulator import ControlledSimulator, Controller
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import check_group, check_number
-from tpacc_gym.control.policy import Policy, as_controller
-from tpacc_gym.control.simulator import Controller, ControlledSimulator
 from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
@@ -140,7 +140,7 @@ def _same(a, b) -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class BreakdownEstimate:
-    """P(B) over `runs` realisations with its Wilson interval [low, high] (docs/equations.md 5),
+    """P(B) over `runs` realisations with its Wilson interval [low, high] (docs/model.md 5),
     and what traffic the point saw and served (`tpacc_gym.metrics.served`).
 
     breakdown_times: s of observation per run, NaN where no breakdown occurred.
@@ -213,13 +213,12 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
 
     scenario: the experiment; duration: observation time after the warm-up, s; seed: the noise
     seed (realisation 0 of that seed, the same as run 0 of `breakdown_probability`);
-    detectors: main-road detector positions, m (default docs/equations.md 5; the breakdown detector
+    detectors: main-road detector positions, m (default docs/model.md 5; the breakdown detector
     is always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
     vehicle every step; criterion: the breakdown rule; controller: drives the externally
     controlled vehicles (batched: observation rows -> accelerations in m/s², see
-    `tpacc_gym.control.external`, or a policy with SB3's `predict`, `tpacc_gym.control.policy`), needed
-    when av_model = "external"; progress: show a progress bar
-    (None: only on a terminal).
+    `tpacc_gym.control.external`, or a policy with SB3's `predict`, `tpacc_gym.control.policy`),
+    needed when av_model = "external"; progress: show a progress bar (None: only on a terminal).
     """
     _check_run_args(scenario, duration, seed, criterion, controller)
     check_number("simulate", "map_dt", map_dt, 1, MAX_DURATION_S, integer=True)

@@ -4,6 +4,8 @@ A hyperparameter file (training/hyperparams/<algo>.yml) maps the env id to rl-zo
 n_envs, n_timesteps, policy, policy_kwargs (a "dict(...)" string), env_kwargs and the
 algorithm's own constructor arguments. Everything is checked before any training starts: an
 unknown algorithm, a malformed file, unknown keys, a resume folder without a checkpoint.
+PyYAML, stable-baselines3 and torch (the "train" extra) are imported by the functions that use
+them, so this module imports without them.
 """
 
 from __future__ import annotations
@@ -16,9 +18,8 @@ import zipfile
 import zlib
 from pathlib import Path
 
-import yaml
-
 from tpacc_gym.core.params import check_number
+from tpacc_gym.extras import require
 
 ENV_ID = "TPACC-OnRamp-v0"
 ALGORITHMS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
@@ -26,6 +27,7 @@ OFF_POLICY = ("sac", "td3")                   # checkpoints include the replay b
 CHECKPOINT_NAME = re.compile(r"model_(\d+)_steps\.zip")
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
 ZOO_KEYS = {"n_envs", "n_timesteps", "policy", "policy_kwargs", "env_kwargs", "normalize"}
+FEATURE = "training"                          # what MissingExtra names without the train extra
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,9 +67,7 @@ class TrainConfig:
 
 def algorithm_class(algo: str):
     """The SB3 class of an algorithm name."""
-    import stable_baselines3
-
-    return getattr(stable_baselines3, ALGORITHMS[algo])
+    return getattr(require("stable_baselines3", "train", FEATURE), ALGORITHMS[algo])
 
 
 def load_hyperparams(path: Path, algo: str) -> dict:
@@ -108,6 +108,7 @@ def _read_yaml(path: Path):
     (a copy or write that was killed) is refused: it could still parse, with a number cut to
     its first digits or keys missing. (A file cut exactly at a line end cannot be told from a
     shorter file.)"""
+    yaml = require("yaml", "train", f"reading the hyperparameter file {path.name}")
     raw = path.read_bytes()
     if not raw.strip():
         raise ValueError(f"hyperparameter file {path} is empty")
@@ -137,8 +138,7 @@ def _what_it_holds(data) -> str:
 
 def _policy_kwargs(text: str, path: Path) -> dict:
     """rl-zoo3's "dict(...)" string, evaluated with only dict and torch.nn in scope."""
-    import torch.nn as nn
-
+    nn = require("torch.nn", "train", FEATURE)
     try:
         value = eval(text, {"__builtins__": {}}, {"dict": dict, "nn": nn})   # noqa: S307
     except Exception as exc:                                             # noqa: BLE001

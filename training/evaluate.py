@@ -11,6 +11,9 @@ out/agents/<agent>.json as soon as it is done (reused when the settings match: a
 what is missing); then leaderboard.md / .csv, pb_bars.png, gain_vs_frequency.png, meta.json.
 Files are written atomically; a damaged cache (cut short, not JSON, a part missing) is an error
 naming the file, never reused nor silently replaced.
+
+A core install evaluates "human" and the presets; SB3 models need the "train" extra, --world
+highway the "highway" extra and --backend ray the "ray" extra (said in one line before it starts).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from pathlib import Path
 if __package__ in (None, ""):                     # run as a script: make `training` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tpacc_gym.extras import MissingExtra, require  # noqa: E402
 from tpacc_gym.files import damaged, read_json, write_atomic, write_json_atomic  # noqa: E402
 from tpacc_gym.progress import progress_bar  # noqa: E402
 from training.eval_runs import (  # noqa: E402
@@ -234,10 +238,22 @@ def settings_from(args) -> Settings:
                     platoon=args.platoon, workers=args.workers, backend=args.backend)
 
 
+def require_extras(args) -> None:
+    """MissingExtra before anything runs if the options need an extra that is not installed."""
+    if args.world == "highway":
+        require("highway_env", "highway", "tpacc-gym evaluate --world highway")
+    if args.backend == "ray" and args.world != "highway":
+        require("ray", "ray", "tpacc-gym evaluate --backend ray")
+    if any(str(spec).endswith(".zip") for spec in args.agents):
+        require("stable_baselines3", "train", "tpacc-gym evaluate of an SB3 model (.zip)")
+
+
 def run(args) -> int:
-    """The command: evaluate, write meta.json (command, runtime, commit), print the table."""
+    """The command: evaluate, write meta.json (command, runtime, commit), print the table.
+    MissingExtra (an ImportError) if an option needs an extra that is not installed."""
     from tpacc_gym.provenance import git_commit, machine_info
 
+    require_extras(args)
     t0 = time.perf_counter()
     if args.world == "highway":
         try:
@@ -264,7 +280,12 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    return run(build_parser().parse_args(argv))
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except MissingExtra as exc:
+        print(f"evaluate: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -13,6 +13,9 @@ replay buffer). Ctrl-C saves interrupted_model.zip and a checkpoint before exiti
 is written under a temporary name and then moved into place, so a run killed at any moment
 leaves complete files (checkpoints: replay buffer first, model zip last); a damaged newest
 checkpoint or run record is reported by --resume, naming the file.
+
+Needs the "train" extra (stable-baselines3, torch, tensorboard, pyyaml, rich); without it the
+command says so in one line before it starts. This module imports without it (`--help`).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from tpacc_gym.files import (  # noqa: E402
     read_json,
     write_json_atomic,
 )
+from tpacc_gym.extras import MissingExtra, require, require_extra  # noqa: E402
 from training.config import (  # noqa: E402
     ALGORITHMS,
     OFF_POLICY,
@@ -41,6 +45,8 @@ from training.config import (  # noqa: E402
     load_hyperparams,
     replay_buffer_path,
 )
+
+FEATURE = "tpacc-gym train"                 # what MissingExtra names without the train extra
 
 
 def prepare(cfg: TrainConfig) -> dict:
@@ -95,7 +101,8 @@ def _model(cfg: TrainConfig, plan: dict, env):
 
 def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     """Run (or resume) one training; returns train.json's content."""
-    import torch
+    require_extra("train", FEATURE)                 # SB3 also needs tensorboard and rich here
+    torch = require("torch", "train", FEATURE)
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -191,6 +198,8 @@ def config_from(args) -> TrainConfig:
 
 
 def run(args) -> int:
+    """The command; MissingExtra (an ImportError) if the train extra is not installed."""
+    require_extra("train", FEATURE)                 # before any check: one line, no traceback
     try:
         cfg = config_from(args)
         prepare(cfg)                                # every check before any training starts
@@ -210,7 +219,12 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="train", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(p)
-    return run(p.parse_args(argv))
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except MissingExtra as exc:
+        print(f"train: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

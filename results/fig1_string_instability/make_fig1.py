@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import tpacc_gym as tg
-from tpacc_gym.experiments.artefacts import result_parser, run_script
+from tpacc_gym.experiments.artefacts import result_parser, run_script, table_and_plot
 from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics import linear_gain, string_stability
 from tpacc_gym.metrics.disturbances import minimum_speed, moving_jams
@@ -115,17 +115,10 @@ def plot(out: Path) -> None:
     save_figure(fig, out / "fig1_gain.png")
 
 
-def report(args) -> str:
-    text = table(args.out)
-    (args.out / "table.md").write_text(text)
-    plot(args.out)
-    return text
-
-
 def main(argv=None) -> int:
     parser = result_parser(__doc__, HERE, duration=(int, 1800, "T_ob, s"))
     return run_script(parser, argv, "results/fig1_string_instability/make_fig1.py",
-                      lambda a: simulate(a.duration, a.out), report)
+                      lambda a: simulate(a.duration, a.out), table_and_plot(table, plot))
 
 
 if __name__ == "__main__":

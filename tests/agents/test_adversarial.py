@@ -8,8 +8,8 @@ import tpacc_gym as tg
 from agents import ACCPolicy, make_policy
 from agents.baselines import ConstantPolicy
 from agents.presets import HANG_BACK_TAU_D_S
-from tpacc_gym.core.params import ACCParams, ExternalParams
 from tpacc_gym.control.policy import expected_shape
+from tpacc_gym.core.params import ACCParams, ExternalParams
 
 DEMAND_VEH_H = 2000.0 + 320.0
 SHORT_ROAD = {"length": 5000.0, "x_on": 3500.0}

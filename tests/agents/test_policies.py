@@ -7,10 +7,10 @@ import pytest
 
 import agents
 from agents import ACCPolicy, IDMPolicy, TPACCPolicy, load_policy, make_policy
-from tpacc_gym.core.noise import realisation_rng
-from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams
 from tpacc_gym.control.policy import PolicyController, expected_shape
 from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.noise import realisation_rng
+from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams
 from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from agents import PRESETS, IDMPolicy, PolicyController, make_policy
-from tpacc_gym.core.acc_tpacc import grid_acceleration
 from tpacc_gym.control.external import N_OBS, OBS_INDEX
+from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.acc_tpacc import grid_acceleration
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import RoadParams
-from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, VTYPE_EXTERNAL, VTYPE_HUMAN

@@ -1,4 +1,4 @@
-"""Invariants (STYLE.md 9c, `core.invariants`) on the paper's road, and the checker itself on a
+"""Invariants (`core.invariants`) on the paper's road, and the checker itself on a
 hand-made road. Random and extreme scenarios with adversarial control: tests/reliability."""
 
 import numpy as np

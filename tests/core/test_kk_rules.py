@@ -1,4 +1,4 @@
-"""One KK rule per test, with the hand-computed values of docs/equations.md 2.5 (integer cm,
+"""One KK rule per test, with the hand-computed values of docs/model.md 2.5 (integer cm,
 cm/s)."""
 
 import pytest
@@ -120,7 +120,7 @@ def test_kk_safe_speed_caps_the_new_speed():   # (A1), (A3): v_s binds regardles
     assert kk_new_speed(2000, 500, 0, 300, 0, 3000, 0.0, 0.5, KP) == (300, -1)
 
 
-def test_noise_free_steady_states_fill_the_2d_band():   # docs/equations.md 2.5: vτ <= g <= 3vτ
+def test_noise_free_steady_states_fill_the_2d_band():   # docs/model.md 2.5: vτ <= g <= 3vτ
     for v in (500, 1500, 2000, 2900):
         for g in range(0, 4 * v, 7):
             v_a = anticipated_leader_speed(INF, v, INF, KP.a)

@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
+from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.reference import ReferenceSimulation
-from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.step import TRAFFIC_FIELDS

@@ -9,8 +9,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tpacc_gym  # noqa: F401  (registers the env)
-from tpacc_gym.core.acc_tpacc import acc_acceleration
 from tpacc_gym.control.external import OBS_INDEX
+from tpacc_gym.core.acc_tpacc import acc_acceleration
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.state import MAIN, VTYPE_ACC

@@ -1,4 +1,4 @@
-"""String-stability probe (docs/equations.md 6): the paper's parameter sets and the linear theory,
+"""String-stability probe (docs/model.md 6): the paper's parameter sets and the linear theory,
 the gain's interval over the ensemble of probe set-ups and the followers' safe-speed caps."""
 
 import json

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import tpacc_gym as tg
-from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import snapshot
 from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 from tpacc_gym.experiments import Curve, SweepSpec, run_sweep

@@ -16,10 +16,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import tpacc_gym  # noqa: F401  (registers the env ids)
+from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.invariants import count_violations, describe
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import ACCParams, ExternalParams, KKParams, RoadParams, TPACCParams
-from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 

@@ -1,4 +1,8 @@
-"""The `tpacc-gym` command: simulate the bottleneck, measure P(B), benchmark the core."""
+"""The `tpacc-gym` command: simulate the bottleneck, measure P(B), benchmark the core.
+
+Building the parser imports no optional library: a core install runs `--help` of every command;
+a command that needs an extra says which in one line (`tpacc_gym.extras.MissingExtra`).
+"""
 
 from __future__ import annotations
 
@@ -7,8 +11,10 @@ import json
 import sys
 from pathlib import Path
 
+from tpacc_gym import __version__
 from tpacc_gym.core.params import KKParams, RoadParams
 from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.extras import MissingExtra, require
 from tpacc_gym.files import json_object
 
 
@@ -117,6 +123,8 @@ def _sweep_spec(args):
 def cmd_sweep(args) -> int:
     from tpacc_gym.experiments import run_sweep
 
+    if args.backend == "ray":
+        require("ray", "ray", "tpacc-gym sweep --backend ray")
     spec = _sweep_spec(args)
     result = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
                        address=args.address, progress=None if not args.json else False)
@@ -224,7 +232,9 @@ def cmd_evaluate(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tpacc-gym", description=__doc__)
+    parser = argparse.ArgumentParser(prog="tpacc-gym", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("simulate", help="simulate the on-ramp bottleneck once")
@@ -329,6 +339,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except MissingExtra as exc:                 # an optional library is not installed
+        print(f"tpacc-gym: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, TypeError, ConnectionError, OSError) as exc:
         print(f"tpacc-gym: error: {exc}", file=sys.stderr)
         return 2

@@ -2,7 +2,7 @@
 call per step: apply its requested acceleration, advance, find it again, write its observation
 row and stacked observation frames, and measure the terms of its reward.
 
-One ego per realisation: an externally controlled vehicle (VTYPE_EXTERNAL, docs/equations.md 4.3)
+One ego per realisation: an externally controlled vehicle (VTYPE_EXTERNAL, docs/model.md 4.3)
 known by its id. The reward terms are defined in `control.reward`; here their inputs are
 gathered in SI units from the ego's control row (`control.external.OBS_FIELDS`).
 """
@@ -13,9 +13,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tpacc_gym.core._jit import kernel
 from tpacc_gym.control.external import N_OBS, OBS_INDEX, write_observation
-from tpacc_gym.control.reward import REWARD_TERMS, R_SAFETY, safety, weighted_sum, write_terms
+from tpacc_gym.control.reward import R_SAFETY, REWARD_TERMS, safety, weighted_sum, write_terms
+from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.state import MAIN, RAMP
 from tpacc_gym.core.step import advance
 

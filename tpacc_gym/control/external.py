@@ -1,4 +1,4 @@
-"""External control (docs/equations.md 4.3): observations of externally controlled vehicles and the
+"""External control (docs/model.md 4.3): observations of externally controlled vehicles and the
 accelerations they are given, for every realisation of a batch at once.
 
 Each step: `gather_external` writes one observation row per external vehicle (after the step's

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tpacc_gym.control.external import OBS_INDEX
 from tpacc_gym.control.episode import SRC_DV, SRC_FOLLOWER_GAP, SRC_FOLLOWER_V, SRC_HAS_FOLLOWER
+from tpacc_gym.control.external import OBS_INDEX
 from tpacc_gym.core.state import HISTORY_STEPS
 
 SPEED_SCALE = 32.0      # m/s per unit

@@ -2,7 +2,9 @@
 
 numba's on-disk cache checks only the source file of the cached function itself, so editing a rule
 in kk.py would leave a stale compiled `step.advance` in use. Unless NUMBA_CACHE_DIR is set, the
-cache therefore lives in a folder named by a digest of all core sources: any edit starts afresh.
+cache therefore lives in a folder named by a digest of the sources of every folder that holds
+kernels (tpacc_gym/core and tpacc_gym/control, whose kernels call the core's): any edit starts
+afresh.
 TPACC_GYM_NUMBA_CACHE=0 switches the cache off. Results are the same with a cold cache, a warm
 one, none, and under NUMBA_DISABLE_JIT=1, where the kernels run unchanged as Python
 (tests/reliability/test_determinism.py).
@@ -16,13 +18,18 @@ from pathlib import Path
 
 from numba import config, njit
 
+# Folders of the package whose modules define kernels (read as files here, not imported).
+KERNEL_FOLDERS = ("core", "control")
+
 
 def core_source_digest() -> str:
-    """sha256 (first 16 hex digits) over the contents of tpacc_gym/core/*.py."""
+    """sha256 (first 16 hex digits) over the contents of the *.py files of KERNEL_FOLDERS."""
+    package = Path(__file__).parents[1]
     h = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
+    for folder in KERNEL_FOLDERS:
+        for path in sorted((package / folder).glob("*.py")):
+            h.update(f"{folder}/{path.name}".encode())
+            h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
 

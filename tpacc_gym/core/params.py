@@ -1,8 +1,8 @@
-"""Typed, immutable parameter groups with the seed paper's defaults (docs/equations.md 2.4, 3.1,
+"""Typed, immutable parameter groups with the seed paper's defaults (docs/model.md 2.4, 3.1,
 3.5).
 
 Fields are in SI units (m, s, m/s, m/s², veh/h); `kernel_params` converts them once to the integer
-grid of the kernels (cm, cm/s, cm/s²; docs/equations.md 1). Validation lives here, in one place:
+grid of the kernels (cm, cm/s, cm/s²; docs/model.md 1). Validation lives here, in one place:
 every error names the field, the value and the allowed range.
 """
 
@@ -71,7 +71,7 @@ def check_group(owner: str, name: str, value, cls) -> None:
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class KKParams:
-    """Kerner–Klenov human-driver parameters (docs/equations.md 2.4), SI units."""
+    """Kerner–Klenov human-driver parameters (docs/model.md 2.4), SI units."""
 
     d: float = 7.5            # m, vehicle length incl. mean standing gap (section 1)
     v_free: float = 30.0      # m/s, free speed on the main road (A1)
@@ -115,7 +115,7 @@ class KKParams:
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class RoadParams:
-    """Road and on-ramp geometry and merging parameters (docs/equations.md 3.1, 3.5), SI units."""
+    """Road and on-ramp geometry and merging parameters (docs/model.md 3.1, 3.5), SI units."""
 
     length: float = 15000.0       # m, main road [0, L]
     x_on: float = 10000.0         # m, start of the merging region
@@ -152,7 +152,7 @@ def _check_controller(own: str, obj, gains: tuple[str, ...], times: tuple[str, .
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class ACCParams:
-    """Classical ACC (docs/equations.md 4.1, C1-C3); defaults of the seed paper's Figs. 2-4."""
+    """Classical ACC (docs/model.md 4.1, C1-C3); defaults of the seed paper's Figs. 2-4."""
 
     k1: float = 0.3          # s⁻², gap gain K1 (C1)
     k2: float = 0.6          # s⁻¹, speed-difference gain K2 (C1); 0.3 in Fig. 1
@@ -167,7 +167,7 @@ class ACCParams:
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class TPACCParams:
-    """Three-phase ACC (docs/equations.md 4.2: C4 with C2-C3); the seed paper's Figs. 2-4
+    """Three-phase ACC (docs/model.md 4.2: C4 with C2-C3); the seed paper's Figs. 2-4
     defaults."""
 
     k1: float = 0.3          # s⁻², gap gain K1 outside the synchronization range (C4)
@@ -185,7 +185,7 @@ class TPACCParams:
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class ExternalParams:
-    """Limits of externally controlled vehicles (docs/equations.md 4.3): requests are clipped
+    """Limits of externally controlled vehicles (docs/model.md 4.3): requests are clipped
     here."""
 
     a_max: float = 3.0       # m/s² (C2)
@@ -245,7 +245,7 @@ class KernelParams(NamedTuple):
     tp_tau_g: float
     tp_a_max: int         # cm/s² (C2)
     tp_b_max: int
-    ext_a_max: int        # cm/s², externally controlled (docs/equations.md 4.3)
+    ext_a_max: int        # cm/s², externally controlled (docs/model.md 4.3)
     ext_b_max: int
 
 

@@ -1,6 +1,6 @@
 """Slow, plain-Python, scalar reference of one realisation of the KK on-ramp simulation.
 
-Used only by parity tests against the fast (numba) path. It follows `docs/equations.md` sections 1-4
+Used only by parity tests against the fast (numba) path. It follows `docs/model.md` sections 1-4
 (equations A1-A18, B1-B3, boundaries 3.4, automated vehicles C1-C4) and every implementation
 decision of `docs/model.md` line by line: the order of one step (merges last), the order in which
 noise is consumed, the integer formulas, the end-of-lane obstacle, the entrance rule, the merge
@@ -43,8 +43,8 @@ SNAPSHOT_COLUMNS = ("x", "v", "S", "vtype", "vid", "x_prev")
 VTYPES = (VTYPE_HUMAN, VTYPE_ACC, VTYPE_TPACC, VTYPE_EXTERNAL)
 
 # Columns of one observation row of an external vehicle; the same names and order as
-# `tpacc_gym.control.external.OBS_FIELDS` (written down here again so the reference stays independent
-# of the fast path; a parity test compares the two).
+# `tpacc_gym.control.external.OBS_FIELDS` (written down here again on purpose, so the reference
+# stays independent of the fast path; a parity test compares the two).
 OBS_FIELDS = (
     "v", "gap", "v_leader", "v_safe", "x_rel_merge", "lane", "in_merge",
     "other_dx", "other_v", "has_other",
@@ -453,7 +453,7 @@ class ReferenceSimulation:
                 # (A7) v_s = min(v^(safe), g + v_ℓ^(a))
                 v_s = min(v_safes[i], g + v_lead_a)
             # Gap and speed ahead for the laws. The end-of-lane obstacle acts only through the
-            # safe speed (A7) (docs/equations.md 3.1: "see via (A7)"): the first vehicle of a lane
+            # safe speed (A7) (docs/model.md 3.1: "see via (A7)"): the first vehicle of a lane
             # has g = ∞ and v_ℓ = the lane's v_free.
             if i > 0:
                 g_law, v_law, leader = g, v_lead, vehicles[i - 1]

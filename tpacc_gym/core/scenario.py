@@ -20,7 +20,7 @@ from tpacc_gym.core.params import (
 )
 from tpacc_gym.core.state import AV_MODELS
 
-# Time the warm-up adds to the free-flow crossing time of the road (docs/equations.md 3.4), s.
+# Time the warm-up adds to the free-flow crossing time of the road (docs/model.md 3.4), s.
 WARMUP_MARGIN_S = 300.0
 
 
@@ -30,7 +30,7 @@ class Scenario:
     """Flows, model parameters and road of one experiment (defaults: the seed paper's).
 
     q_in, q_on: inflows of the main road and of the on-ramp, veh/h, each in [0, 3600].
-    av_share: share of automated vehicles in both inflows, [0, 1] (docs/equations.md 3.4: each
+    av_share: share of automated vehicles in both inflows, [0, 1] (docs/model.md 3.4: each
         entering vehicle is automated with this probability, independently);
         av_share_in / av_share_on override it for one inflow (None: av_share).
     av_model: what automated vehicles are: "acc" (4.1), "tpacc" (4.2) or "external"

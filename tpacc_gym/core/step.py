@@ -116,7 +116,7 @@ def main_ahead_count(st, b, x):
 @kernel
 def leader_speed_drop(vtype_l, kp):
     """Speed drop (cm/s per step) that (A11) anticipates for a leader of type vtype_l: aτ for a
-    human (docs/equations.md), max(aτ, b_max τ) for an automated or external leader, which can
+    human (docs/model.md), max(aτ, b_max τ) for an automated or external leader, which can
     brake at b_max (docs/model.md, "Followers of automated vehicles")."""
     if vtype_l == VTYPE_HUMAN:
         return kp.a

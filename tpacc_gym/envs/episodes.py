@@ -16,8 +16,6 @@ from __future__ import annotations
 import numpy as np
 
 from tpacc_gym.control import observation as obs_layout
-from tpacc_gym.core._jit import compiled_entry
-from tpacc_gym.control.external import OBS_INDEX
 from tpacc_gym.control.episode import (
     MERGE_ZONE_M,
     EgoParams,
@@ -25,7 +23,9 @@ from tpacc_gym.control.episode import (
     begin_episodes,
     ego_step,
 )
+from tpacc_gym.control.external import OBS_INDEX
 from tpacc_gym.control.reward import REWARD_TERMS, time_headway, time_headways, weight_vector
+from tpacc_gym.core._jit import compiled_entry
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL

@@ -43,6 +43,9 @@ from tpacc_gym.envs.actions import parse_action
 from tpacc_gym.envs.config import default_config as onramp_defaults
 from tpacc_gym.envs.onramp_env import spaces
 from tpacc_gym.envs.render import check_render_mode
+from tpacc_gym.extras import require
+
+FEATURE = "TPACC-HighwayMerge-v0"       # what MissingExtra names when highway-env is missing
 
 D_M = KKParams().d                      # m, the KK vehicle length incl. mean standing gap
 LANE_W = 4.0                            # m
@@ -87,6 +90,7 @@ class TPACCHighwayMergeEnv(gym.Env):
     def __init__(self, config: dict | None = None, render_mode: str | None = None):
         self.render_mode = check_render_mode(render_mode)
         self.config = merge_config(config)
+        require("highway_env", "highway", FEATURE)    # one line naming the extra, not later
         # the spaces of TPACC-OnRamp-v0 with its default (continuous, one-frame) layout
         self.observation_space, self.action_space, self.observation_names = spaces(
             onramp_defaults())

@@ -1,7 +1,7 @@
 """TPACC-OnRamp-v0: one controllable vehicle in Kerner–Klenov mixed traffic at an on-ramp.
 
 ## Description
-A single-lane road with an on-ramp bottleneck (seed paper; docs/equations.md 3): human drivers
+A single-lane road with an on-ramp bottleneck (seed paper; docs/model.md 3): human drivers
 follow the stochastic KK model, a share of automated vehicles classical ACC or TPACC. After the
 warm-up the vehicle nearest to `ego_start` m upstream of the merge (main road, or on-ramp with
 `ego_lane="ramp"`) becomes the ego, an externally controlled vehicle whose acceleration the agent
@@ -29,14 +29,16 @@ float32 `Box` with finite bounds, layout `envs.observation.feature_names(followe
 | follower_gap, follower_v, has_follower | (follower=True) the one behind | m / 128, m/s / 32 |
 
 ## Rewards
-Weighted sum (weights `reward_weights`) of named terms, each in `info["rewards"]`:
+Weighted sum (weights `reward_weights`) of named terms, each in `info["rewards"]`, defined in
+`tpacc_gym.control.reward`:
 - efficiency = v / v_free: moving is the point;
 - comfort = −(Δv / a_max)², Δv the speed change of the step: no needless jerks;
 - speed_dip = −max(0, v_ref − v) / v_free inside the merge zone (x_on − 500 m … end + 500 m),
   v_ref the ego's speed on entering it: the paper's criterion, dips at the bottleneck;
 - disturbance = −Σ max(0, −Δv_f) / v_free over the next `disturbance_followers` followers: the
   disturbance the ego passes upstream (string stability in traffic);
-- headway = −max(0, g/v − headway_max) / headway_max: hanging back is not free;
+- headway = −max(0, g/v − headway_max) / headway_max (0 where g/v is undefined: v ≤ 1 m/s or
+  no leader; the same `time_headway` the infos report): hanging back is not free;
 - safety = −1 per safety intervention (the safe speed had to cap the request).
 
 ## Starting State

@@ -13,6 +13,9 @@ import os
 import numpy as np
 
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_HUMAN, VTYPE_TPACC
+from tpacc_gym.extras import require
+
+FEATURE = 'render_mode="rgb_array"'     # what MissingExtra names when pygame/highway-env is missing
 
 LANE_WIDTH_M = 4.0
 RENDER_MODES = (None, "rgb_array")
@@ -32,7 +35,8 @@ class Renderer:
 
     def __init__(self, scenario, width: int = 900, height: int = 150, scaling: float = 3.0):
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-        import pygame
+        pygame = require("pygame", "highway", FEATURE)
+        require("highway_env", "highway", FEATURE)
         from highway_env.road.lane import LineType, StraightLane
         from highway_env.road.road import Road, RoadNetwork
 
@@ -79,7 +83,8 @@ def draw_road(road, vehicles, centre, size=(900, 150), scaling: float = 3.0) -> 
     """(height, width, 3) uint8 picture of a highway-env road and vehicles (each with .color)
     centred on `centre` (m), headless."""
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    import pygame as pg
+    pg = require("pygame", "highway", FEATURE)
+    require("highway_env", "highway", FEATURE)
     from highway_env.road.graphics import RoadGraphics, WorldSurface
     from highway_env.vehicle.graphics import VehicleGraphics
 

@@ -6,8 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
-from tpacc_gym.provenance import git_commit, machine_info
 from tpacc_gym.files import write_json_atomic
+from tpacc_gym.provenance import git_commit, machine_info
 
 
 def result_parser(doc: str, here: Path, **options) -> argparse.ArgumentParser:
@@ -48,3 +48,14 @@ def run_script(parser: argparse.ArgumentParser, argv, script: str, make, report)
         write_meta(parser, args, script, t0, **(make(args) or {}))
     print(report(args))
     return 0
+
+
+def table_and_plot(table, plot):
+    """A `report` for `run_script`: writes table(out) (Markdown) to out/table.md, draws
+    plot(out) and returns the table."""
+    def report(args: argparse.Namespace) -> str:
+        text = table(args.out)
+        (args.out / "table.md").write_text(text)
+        plot(args.out)
+        return text
+    return report

@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.control.policy import as_controller, resolve_policy
 from tpacc_gym.control.simulator import ControlledSimulator
+from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.metrics.breakdown import BreakdownCriterion, detect_breakdowns
 from tpacc_gym.metrics.detectors import default_detectors, detector_layout, detector_series

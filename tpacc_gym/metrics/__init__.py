@@ -1,6 +1,6 @@
 """Observables of a run: detector series, speed maps, breakdown detection and P(B) statistics.
 
-Pure numpy (no matplotlib); see docs/equations.md section 5 and docs/model.md, "Observables".
+Pure numpy (no matplotlib); see docs/model.md, section 5 "Observables".
 """
 
 from tpacc_gym.metrics.breakdown import (

@@ -1,4 +1,4 @@
-"""Breakdown (F→S transition) detection from 1-min detector speeds (docs/equations.md section 5).
+"""Breakdown (F→S transition) detection from 1-min detector speeds (docs/model.md section 5).
 
 A breakdown is the first minute at which the 1-min speed at the detector upstream of the on-ramp
 (x_on − 500 m by default) is below 20 m/s and stays below it for at least 5 consecutive minutes, or
@@ -18,7 +18,7 @@ from tpacc_gym.core.params import check_group, check_number
 
 @dataclasses.dataclass(frozen=True)
 class BreakdownCriterion:
-    """Thresholds of the breakdown criterion (docs/equations.md section 5).
+    """Thresholds of the breakdown criterion (docs/model.md section 5).
 
     detector_offset: m, position of the detector relative to the on-ramp start x_on (finite;
         default −500 m, i.e. upstream of the merging region).

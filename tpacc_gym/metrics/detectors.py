@@ -15,7 +15,6 @@ import numpy as np
 from tpacc_gym.core.params import check_number
 from tpacc_gym.metrics.breakdown import BreakdownCriterion
 
-
 # Offset (m) of the default upstream and downstream detectors from the merging region.
 DETECTOR_OFFSET_M = 500.0
 

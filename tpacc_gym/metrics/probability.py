@@ -1,6 +1,6 @@
 """Breakdown probability P(B) = n_B / N_p, its Wilson interval, and the logistic fit of P(B)(q_sum).
 
-docs/equations.md 5: P(B)(q_sum) = 1 / (1 + exp(β (q_P − q_sum))), with q_P (veh/h) the flow at
+docs/model.md 5: P(B)(q_sum) = 1 / (1 + exp(β (q_P − q_sum))), with q_P (veh/h) the flow at
 which P(B) = 0.5 and β (1/(veh/h) = h/veh) its steepness.
 """
 

@@ -1,4 +1,4 @@
-"""External control (docs/equations.md 4.3): observations, requests through (C2)-(C3),
+"""External control (docs/model.md 4.3): observations, requests through (C2)-(C3),
 interventions."""
 
 import numpy as np
@@ -6,9 +6,9 @@ import pytest
 
 import tpacc_gym as tg
 from tpacc_gym.control.external import N_OBS, OBS_FIELDS, OBS_INDEX
+from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import ACCParams, ExternalParams, TPACCParams
-from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.runner import PLACED_ID_BASE, snapshot
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
 
