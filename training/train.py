@@ -29,13 +29,13 @@ from pathlib import Path
 if __package__ in (None, ""):                     # run as a script: make `training` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tpacc_gym.extras import MissingExtra, require, require_extra  # noqa: E402
 from tpacc_gym.files import (  # noqa: E402
     DamagedFileError,
     damaged,
     read_json,
     write_json_atomic,
 )
-from tpacc_gym.extras import MissingExtra, require, require_extra  # noqa: E402
 from training.config import (  # noqa: E402
     ALGORITHMS,
     OFF_POLICY,
@@ -106,9 +106,9 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from tpacc_gym.provenance import git_commit, machine_info
     from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
     from tpacc_gym.progress import wanted
+    from tpacc_gym.provenance import git_commit, machine_info
     from training.callbacks import (
         BEST_FILE,
         BEST_MODEL_FILE,

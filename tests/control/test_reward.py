@@ -172,6 +172,10 @@ def test_write_terms_outside_the_zone_and_without_leader():
     # standing right behind a leader: headway undefined, 0
     write_terms(out, 0.0, 0.5, 10.0, True, 0.0, 2.0, 0, 30.0, 3.0, 2.5)
     np.testing.assert_allclose(out, [0.0, -(0.5 / 3.0) ** 2, -10.0 / 30.0, 0.0, 0.0, 0.0])
+    # crawling at exactly 1 m/s, 100 m behind: g/v would be 100 s (−39 with headway_max 2.5),
+    # but below the headway's speed it is undefined, so 0
+    write_terms(out, HEADWAY_MIN_SPEED_MPS, 1.0, math.nan, False, 0.0, 100.0, 0, 30.0, 3.0, 2.5)
+    np.testing.assert_allclose(out, [1.0 / 30.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
 def test_weighted_sum_with_hand_weights():

@@ -22,7 +22,8 @@ from tpacc_gym.core.params import (
 )
 from tpacc_gym.core.scenario import Scenario
 
-__all__ = ["REWARD_TERMS", "default_config", "merge_config", "scenario", "validate"]
+__all__ = ["REWARD_TERMS", "default_config", "merge_config", "reset_config_update", "scenario",
+           "validate"]
 # Smallest inflow of the ego's lane, veh/h: a vehicle to become the ego arrives within 1 h.
 MIN_EGO_LANE_FLOW = 1.0
 GROUPS = {"acc": ACCParams, "tpacc": TPACCParams, "kk": KKParams, "road": RoadParams}
@@ -55,6 +56,17 @@ def default_config() -> dict:
         "headway_max": 2.5,              # s, time headway beyond which hanging back costs
         "disturbance_followers": 3,      # followers whose speed drops count
     }
+
+
+def reset_config_update(options: dict | None) -> dict | None:
+    """The config update a `reset(options=...)` asks for (None: keep the config); options may
+    only hold "config" (ValueError naming any other key)."""
+    if not options:
+        return None
+    unknown = sorted(set(options) - {"config"})
+    if unknown:
+        raise ValueError(f"reset options: unknown key(s) {unknown}; allowed: ['config']")
+    return options.get("config")
 
 
 def merge_config(base: dict, update: dict | None) -> dict:

@@ -34,13 +34,14 @@ import gymnasium as gym
 import numpy as np
 
 from tpacc_gym.control.external import C_GAP, C_V, C_X_REL, NO_LEADER_GAP_M, OBS_FIELDS
+from tpacc_gym.control.policy import observations_from_rows
 from tpacc_gym.control.reward import time_headway
 from tpacc_gym.core.kk import safe_speed
 from tpacc_gym.core.params import KKParams, check_number, to_grid
-from tpacc_gym.control.policy import observations_from_rows
 from tpacc_gym.core.state import HISTORY_STEPS
 from tpacc_gym.envs.actions import parse_action
 from tpacc_gym.envs.config import default_config as onramp_defaults
+from tpacc_gym.envs.config import reset_config_update
 from tpacc_gym.envs.onramp_env import spaces
 from tpacc_gym.envs.render import check_render_mode
 from tpacc_gym.extras import require
@@ -170,11 +171,9 @@ class TPACCHighwayMergeEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if options:
-            unknown = sorted(set(options) - {"config"})
-            if unknown:
-                raise ValueError(f"reset options: unknown key(s) {unknown}; allowed: ['config']")
-            self.config = merge_config({**self.config, **options.get("config", {})})
+        update = reset_config_update(options)
+        if update is not None:
+            self.config = merge_config({**self.config, **update})
         from highway_env.vehicle.kinematics import Vehicle
 
         self.road = self._make_road()

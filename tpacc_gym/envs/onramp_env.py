@@ -81,7 +81,7 @@ from tpacc_gym.envs.actions import (
     action_to_accel,
     parse_action,
 )
-from tpacc_gym.envs.config import default_config, merge_config
+from tpacc_gym.envs.config import default_config, merge_config, reset_config_update
 from tpacc_gym.envs.episodes import MAP_DT_S, MAP_DX_M, EgoBatch
 from tpacc_gym.envs.render import check_render_mode
 
@@ -115,16 +115,13 @@ class TPACCOnRampEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if options:
-            unknown = sorted(set(options) - {"config"})
-            if unknown:
-                raise ValueError(f"reset options: unknown key(s) {unknown}; allowed: ['config']")
-            if "config" in options:
-                self.config = merge_config(self.config, options["config"])
-                self.observation_space, self.action_space, self.observation_names = spaces(
-                    self.config)
-                self.episodes = None
-                self._renderer = None
+        update = reset_config_update(options)
+        if update is not None:
+            self.config = merge_config(self.config, update)
+            self.observation_space, self.action_space, self.observation_names = spaces(
+                self.config)
+            self.episodes = None
+            self._renderer = None
         if self.episodes is None:
             self.episodes = EgoBatch(self.config, 1)
         # a seed (or a new config) starts a fresh road; its noise stream comes from the env's

@@ -21,6 +21,7 @@ import numpy as np
 from tpacc_gym.experiments import storage
 from tpacc_gym.experiments.spec import SweepSpec, scenario_seed
 from tpacc_gym.experiments.tasks import ROW_FIELDS, Task, run_task
+from tpacc_gym.extras import require
 from tpacc_gym.files import without_nan
 from tpacc_gym.metrics.probability import fit_logistic, wilson_interval
 from tpacc_gym.metrics.served import POINT_FIELDS, SERVED_FIELDS, summarise_point
@@ -151,10 +152,7 @@ def check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 def _ray(tasks: list[Task], workers: int, address: str | None) -> Iterator[list[dict]]:
-    try:
-        import ray
-    except ImportError as exc:
-        raise ImportError("the ray backend needs Ray: pip install -e '.[ray]'") from exc
+    ray = require("ray", "ray", "the ray backend of sweeps")
     if address:
         check_reachable(address)
     started = not ray.is_initialized()
