@@ -43,8 +43,9 @@ def make_simulator(config: dict, batch: int) -> BatchSimulator:
     started at the end of the traffic horizon."""
     sc = scenario(config)
     duration = int(np.ceil(config["traffic_horizon"])) + config["max_steps"] + 60
+    layout = detector_layout(sc, DEFAULT_CRITERION, on_road=False)
     return BatchSimulator(sc, [realisation_rng(0, i) for i in range(batch)], duration=duration,
-                          detectors_m=detector_layout(sc, DEFAULT_CRITERION).positions_m,
+                          detectors_m=layout.positions_m,
                           map_dt=MAP_DT_S if config["record_episode"] else 0, map_dx_m=MAP_DX_M)
 
 
@@ -235,7 +236,8 @@ class TrafficInfo:
 
     def __init__(self, sim: BatchSimulator):
         self.sim = sim
-        self.k_breakdown = detector_layout(sim.scenario, DEFAULT_CRITERION).breakdown
+        self.k_breakdown = detector_layout(sim.scenario, DEFAULT_CRITERION,
+                                          on_road=False).breakdown
         n, d = sim.state.t.shape[0], sim.recorders.det_pos.size
         self.positions_m = (sim.recorders.det_pos / 100.0).tolist()
         self.minutes = np.full(n, -1, np.int64)

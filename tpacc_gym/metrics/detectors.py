@@ -34,17 +34,20 @@ def default_detectors(scenario) -> tuple[float, float, float]:
             road.x_on + road.merge_length + DETECTOR_OFFSET_M)
 
 
-def detector_layout(scenario, criterion: BreakdownCriterion,
-                    positions_m=None, owner: str = "detectors") -> DetectorLayout:
+def detector_layout(scenario, criterion: BreakdownCriterion, positions_m=None,
+                    owner: str = "detectors", on_road: bool = True) -> DetectorLayout:
     """The one answer to "which detector is the breakdown detector": `positions_m` (m; default
     `default_detectors`) with the criterion's detector added, sorted, and the indices of the
-    breakdown and downstream detectors. Positions off the road raise ValueError naming them."""
+    breakdown and downstream detectors. With on_road, positions off [0, L] raise ValueError
+    naming them; without (the envs, whose fuzzed roads may be shorter than the offsets), such a
+    detector just never counts a vehicle."""
     length = scenario.road.length
     positions = list(default_detectors(scenario) if positions_m is None else positions_m)
-    for i, x in enumerate(positions):
-        check_number(owner, f"detectors[{i}]", x, 0.0, length)
     crit = criterion.detector_position(scenario.road.x_on)
-    check_number(owner, "criterion detector position", crit, 0.0, length)
+    if on_road:
+        for i, x in enumerate(positions):
+            check_number(owner, f"detectors[{i}]", x, 0.0, length)
+        check_number(owner, "criterion detector position", crit, 0.0, length)
     ordered = tuple(sorted(set(positions) | {crit}))
     down = default_detectors(scenario)[-1]
     return DetectorLayout(ordered, ordered.index(crit),
