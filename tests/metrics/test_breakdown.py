@@ -162,3 +162,38 @@ def test_bad_inputs_name_the_argument():
         detect_breakdown([30.0], criterion=20.0)
     with pytest.raises(TypeError, match="speed_mps"):
         detect_breakdown(["fast", "slow"])
+
+
+def test_a_spell_cut_short_by_the_window_counts_only_under_count():
+    """Hand case: 10 minutes, slow from minute 7 to the end (3 slow minutes < 5)."""
+    speed = [25.0] * 7 + [10.0] * 3
+    assert detect_breakdown(speed) == (True, 420.0)
+    full = BreakdownCriterion(at_window_end="require_full")
+    assert detect_breakdown(speed, full) == (False, None)
+    # a full 5-minute spell ending with the window is a breakdown under both
+    speed = [25.0] * 5 + [10.0] * 5
+    assert detect_breakdown(speed, full) == (True, 300.0)
+
+
+def test_at_window_end_must_be_a_known_convention():
+    with pytest.raises(ValueError, match="at_window_end = 'end' is not one of"):
+        BreakdownCriterion(at_window_end="end")
+
+
+def test_full_breakdowns_restates_count_results_exactly():
+    """`full_breakdowns` on the "count" flags and times equals `detect_breakdowns` under
+    "require_full", on random series with gaps (NaN) and several min_minutes."""
+    from tpacc_gym.metrics.breakdown import full_breakdowns
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        m, n = int(rng.integers(1, 8)), int(rng.integers(0, 40))
+        speed = np.where(rng.random((6, n)) < 0.5, 10.0, 25.0)
+        speed[rng.random((6, n)) < 0.1] = np.nan
+        count = BreakdownCriterion(min_minutes=m)
+        full = BreakdownCriterion(min_minutes=m, at_window_end="require_full")
+        flags, times = detect_breakdowns(speed, count)
+        want_flags, want_times = detect_breakdowns(speed, full)
+        got_flags, got_times = full_breakdowns(flags, times, n * 60.0, m)
+        assert np.array_equal(got_flags, want_flags)
+        assert np.array_equal(got_times, want_times, equal_nan=True)

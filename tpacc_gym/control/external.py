@@ -88,7 +88,7 @@ def write_observation(st, b, lane, i, kp, row):
     row[C_HAS_OTHER] = 1.0 if found else 0.0
     hist = st.v_hist.shape[2]
     t = st.t[b]
-    b1 = lane == RAMP and row[C_IN_MERGE] == 1.0
+    b1 = lane == RAMP and row[C_IN_MERGE] == 1.0 and kp.av_merge_b1 == 1      # switch S2
     for k in range(1, hist):
         if b1 and found:               # (B1): v̂⁺ of the "+" vehicle k s ago
             plus = main_ahead_count(st, b, x) - 1 + st.head[b, MAIN]

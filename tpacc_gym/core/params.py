@@ -44,6 +44,19 @@ def strict_fields(cls):
     return cls
 
 
+def check_choice(owner: str, name: str, value, choices: tuple[str, ...]) -> None:
+    """Raise ValueError naming `owner.name`, the value and the allowed choices."""
+    if value not in choices:
+        raise ValueError(f"{owner}.{name} = {value!r} is not one of {list(choices)}")
+
+
+def switch(default: str):
+    """A model switch (a named choice of the implementation, docs/model.md 8): a dataclass field
+    left out of a sweep's identity while at its default (`experiments.spec`), so the scenarios
+    and seeds of sweeps stored before the switch existed stay what they were."""
+    return dataclasses.field(default=default, metadata={"identity": "if_changed"})
+
+
 def check_number(owner: str, name: str, value, low: float, high: float, *,
                  low_open: bool = False, integer: bool = False) -> None:
     """Raise TypeError/ValueError naming `owner.name`, the value and the allowed range."""
@@ -66,6 +79,11 @@ def check_group(owner: str, name: str, value, cls) -> None:
         raise TypeError(
             f"{owner}.{name} = {value!r} must be a {cls.__name__}, not {type(value).__name__}"
         )
+
+
+# Choices of the two model switches (docs/model.md 8).
+AV_LEADER_DROPS = ("b_max", "a")
+AV_MERGE_ADAPTATIONS = ("b1", "lane")
 
 
 @strict_fields
@@ -91,9 +109,13 @@ class KKParams:
     a_accel: float = 0.5      # m/s², a^(a) (A17)
     a_decel: float = 0.5      # m/s², a^(b) (A17)
     a_zero: float = 0.1       # m/s², a^(0) = 0.2 a (A18)
+    # (A11) behind an automated or external leader: its speed may drop by "b_max" (its type's
+    # b_max, at least a) or by "a" (aτ, (A11) as written) in a step (docs/model.md 8, switch S1)
+    av_leader_drop: str = switch("b_max")
 
     def __post_init__(self):
         own = "KKParams"
+        check_choice(own, "av_leader_drop", self.av_leader_drop, AV_LEADER_DROPS)
         check_number(own, "d", self.d, MIN_LENGTH_M, 50.0)
         check_number(own, "v_free", self.v_free, MIN_FREE_SPEED_MPS, 60.0)
         for name in ("a", "b", "a_accel"):
@@ -125,9 +147,13 @@ class RoadParams:
     lambda_b: float = 0.75        # s, gap factor of merging rule (ii) (B3)
     dv_r1: float = 10.0           # m/s, Δv_r^(1), speed gain on merging (B2)
     dv_r2: float = 5.0            # m/s, Δv_r^(2), speed adaptation to "+" (B1)
+    # what automated and external vehicles in the merging region adapt to: "b1" (g⁺ and v̂⁺ of
+    # (B1), like humans) or "lane" (their leader in the on-ramp lane) (docs/model.md 8, switch S2)
+    av_merge_adaptation: str = switch("b1")
 
     def __post_init__(self):
         own = "RoadParams"
+        check_choice(own, "av_merge_adaptation", self.av_merge_adaptation, AV_MERGE_ADAPTATIONS)
         check_number(own, "length", self.length, 100.0, 100000.0)
         check_number(own, "merge_length", self.merge_length, GRID, self.length)
         check_number(own, "ramp_length", self.ramp_length, 0.0, self.length)
@@ -247,6 +273,8 @@ class KernelParams(NamedTuple):
     tp_b_max: int
     ext_a_max: int        # cm/s², externally controlled (docs/model.md 4.3)
     ext_b_max: int
+    av_drop_b_max: int    # 1: (A11) anticipates b_max behind automated leaders (S1 "b_max")
+    av_merge_b1: int      # 1: automated vehicles in the merging region use (B1) (S2 "b1")
 
 
 def to_grid(value_si: float) -> int:
@@ -281,4 +309,6 @@ def kernel_params(kk: KKParams, road: RoadParams, q_in: float, q_on: float, n_wa
         tp_tau_p=float(tpacc.tau_p), tp_tau_g=float(tpacc.tau_g),
         tp_a_max=to_grid(tpacc.a_max), tp_b_max=to_grid(tpacc.b_max),
         ext_a_max=to_grid(external.a_max), ext_b_max=to_grid(external.b_max),
+        av_drop_b_max=int(kk.av_leader_drop == "b_max"),
+        av_merge_b1=int(road.av_merge_adaptation == "b1"),
     )

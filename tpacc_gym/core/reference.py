@@ -250,7 +250,8 @@ class ReferenceSimulation:
                     continue
                 v_leader = inp.v_l / 100.0
                 other = self._nearest_other(veh.x, is_ramp)
-                if is_ramp and self._in_merging_region(veh.x):
+                if (is_ramp and self._in_merging_region(veh.x)
+                    and (p.av_merge_b1 or veh.vtype == 0)):      # switch S2 (docs/model.md 8)
                     # (B1): the speed adapted to is v̂⁺ of the "+" vehicle; its lags likewise
                     if other is None:
                         lags = [v_leader] * (HISTORY_STEPS - 1)
@@ -441,7 +442,7 @@ class ReferenceSimulation:
                 # human; max(a, b_max of its type) behind an automated leader (docs/model.md,
                 # "Followers of automated vehicles"). The obstacle is a standing "human".
                 drop = p.a
-                if i > 0:
+                if i > 0 and p.av_drop_b_max:        # switch S1 "b_max" (docs/model.md 8)
                     lead_type = vehicles[i - 1].vtype
                     if lead_type == 1:
                         drop = max(p.a, p.acc_b_max)
@@ -459,7 +460,8 @@ class ReferenceSimulation:
                 g_law, v_law, leader = g, v_lead, vehicles[i - 1]
             else:
                 g_law, v_law, leader = INF, v_free, None
-            if is_ramp and self._in_merging_region(veh.x):
+            if (is_ramp and self._in_merging_region(veh.x)
+                    and (p.av_merge_b1 or veh.vtype == 0)):      # switch S2 (docs/model.md 8)
                 # (B1) adapt to "+" of the main road: g⁺ and v̂⁺
                 i_plus, _ = self._main_neighbours(veh.x)
                 if i_plus >= 0:

@@ -118,7 +118,7 @@ def leader_speed_drop(vtype_l, kp):
     """Speed drop (cm/s per step) that (A11) anticipates for a leader of type vtype_l: aτ for a
     human (docs/model.md), max(aτ, b_max τ) for an automated or external leader, which can
     brake at b_max (docs/model.md, "Followers of automated vehicles")."""
-    if vtype_l == VTYPE_HUMAN:
+    if vtype_l == VTYPE_HUMAN or kp.av_drop_b_max == 0:        # switch S1 "a": aτ for all
         return kp.a
     if vtype_l == VTYPE_ACC:
         return max(kp.a, kp.acc_b_max)
@@ -147,9 +147,9 @@ def speed_inputs(st, b, lane, i, kp, g, v_safe_self, g_l, v_safe_l):
     else:
         v_l = v_free
         v_s = INF
-    if lane == RAMP:
+    if lane == RAMP and (kp.av_merge_b1 == 1 or st.vtype[b, lane, j] == VTYPE_HUMAN):
         x = st.x[b, lane, j]
-        if kp.x_on <= x <= kp.merge_end:                                 # (B1)
+        if kp.x_on <= x <= kp.merge_end:                                 # (B1), switch S2
             p = main_ahead_count(st, b, x)
             plus = st.head[b, MAIN] + max(p - 1, 0)
             g, v_l = adaptation_target(st.x[b, MAIN, plus], st.v[b, MAIN, plus], p > 0, x, kp)

@@ -109,8 +109,13 @@ class SweepSpec:
 
 
 def _plain(obj):
+    """Dataclasses as dicts, tuples as lists. A field with metadata identity="if_changed" (one
+    added after sweeps were stored) is left out while it has its default, so the JSON, and with
+    it a sweep's identity and its scenarios' seeds, is what it was before the field existed."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not (f.metadata.get("identity") == "if_changed"
+                        and getattr(obj, f.name) == f.default)}
     if isinstance(obj, tuple | list):
         return [_plain(v) for v in obj]
     return obj

@@ -2,7 +2,9 @@
 
 A breakdown is the first minute at which the 1-min speed at the detector upstream of the on-ramp
 (x_on − 500 m by default) is below 20 m/s and stays below it for at least 5 consecutive minutes, or
-until the observation period ends. Minutes without any passing vehicle have speed NaN and count
+(convention `at_window_end="count"`, the default) until the observation period ends; with
+`at_window_end="require_full"` a slow spell cut short by the end of the window is no breakdown.
+Minutes without any passing vehicle have speed NaN and count
 as the last measured minute before them did (docs/model.md, "Observables": an empty minute inside
 congestion is standing traffic, one in light free flow is just empty).
 """
@@ -15,6 +17,9 @@ import numpy as np
 
 from tpacc_gym.core.params import check_group, check_number
 
+# Conventions for a slow spell that the end of the observation window cuts short.
+AT_WINDOW_END = ("count", "require_full")
+
 
 @dataclasses.dataclass(frozen=True)
 class BreakdownCriterion:
@@ -24,17 +29,27 @@ class BreakdownCriterion:
         default −500 m, i.e. upstream of the merging region).
     speed_threshold: m/s, in (0, 1000]; a minute is "slow" when its speed is below this.
     min_minutes: int >= 1, number of consecutive slow minutes that make a breakdown.
+    at_window_end: what a slow spell shorter than min_minutes that reaches the end of the
+        observation window is: "count" (a breakdown, the default: the traffic is congested when
+        the window closes) or "require_full" (no breakdown: only min_minutes full slow minutes
+        inside the window count). docs/model.md 5.2 compares the two.
     """
 
     detector_offset: float = -500.0
     speed_threshold: float = 20.0
     min_minutes: int = 5
+    # (omitted from a sweep's identity while at its default, so sweeps made before it existed
+    # keep their spec and seeds: `experiments.spec`)
+    at_window_end: str = dataclasses.field(default="count", metadata={"identity": "if_changed"})
 
     def __post_init__(self):
         check_number("BreakdownCriterion", "detector_offset", self.detector_offset, -1e9, 1e9)
         check_number("BreakdownCriterion", "speed_threshold", self.speed_threshold, 0.0, 1000.0,
                     low_open=True)
         check_number("BreakdownCriterion", "min_minutes", self.min_minutes, 1, 10**9, integer=True)
+        if self.at_window_end not in AT_WINDOW_END:
+            raise ValueError(f"BreakdownCriterion.at_window_end = {self.at_window_end!r} is not "
+                             f"one of {list(AT_WINDOW_END)}")
 
     def detector_position(self, x_on_m: float) -> float:
         """Position (m) of the breakdown detector on a road whose on-ramp starts at `x_on_m` (m)."""
@@ -80,7 +95,8 @@ def _first_breakdown_minute(speed: np.ndarray, criterion: BreakdownCriterion) ->
     not_slow_at = np.where(slow, n_min, minutes[None, :])
     next_fast = np.minimum.accumulate(not_slow_at[:, ::-1], axis=1)[:, ::-1]
     run = np.where(slow, next_fast - minutes[None, :], 0)
-    qualifies = slow & ((run >= criterion.min_minutes) | (next_fast == n_min))
+    cut_short_counts = criterion.at_window_end == "count"
+    qualifies = slow & ((run >= criterion.min_minutes) | ((next_fast == n_min) & cut_short_counts))
     first = np.argmax(qualifies, axis=1) if n_min else np.zeros(n_rows, dtype=np.int64)
     any_q = qualifies.any(axis=1)
     return np.where(any_q, first, -1)
@@ -109,7 +125,7 @@ def detect_breakdown(speed_mps, criterion: BreakdownCriterion = DEFAULT_CRITERIO
 
     Returns (True, T_B) with T_B = index of the first breakdown minute × minute_s (s from the start
     of the observation period), or (False, None). A slow run shorter than min_minutes that lasts
-    until the end of the series counts as a breakdown.
+    until the end of the series counts as a breakdown under at_window_end="count" only.
     """
     _check_criterion_and_minute("detect_breakdown", criterion, minute_s)
     speed = _as_speeds("speed_mps", speed_mps, 1)
@@ -133,3 +149,24 @@ def detect_breakdowns(speed_mps_2d, criterion: BreakdownCriterion = DEFAULT_CRIT
     flags = idx >= 0
     times = np.where(flags, idx * float(minute_s), np.nan).astype(float)
     return flags, times
+
+
+def full_breakdowns(flags, times_s, duration_s: float, min_minutes: int = 5,
+                    minute_s: float = 60.0) -> tuple[np.ndarray, np.ndarray]:
+    """Breakdowns found under at_window_end="count" restated under "require_full", from the
+    stored flags and times alone (no rerun): a counted breakdown whose first slow minute starts
+    at most min_minutes before the end of the whole minutes of the window had its full slow
+    minutes; one that starts later was a spell cut short. The breakdown time is the same.
+
+    flags (B,) bool, times_s (B,) s (NaN where none), duration_s: observation window, s.
+    Returns (flags, times) like `detect_breakdowns`.
+    """
+    check_number("full_breakdowns", "duration_s", duration_s, 0.0, 1e12)
+    check_number("full_breakdowns", "min_minutes", min_minutes, 1, 10**9, integer=True)
+    flags = np.asarray(flags, bool)
+    times = np.asarray(times_s, float)
+    if flags.shape != times.shape:
+        raise ValueError(f"full_breakdowns: flags {flags.shape} and times_s {times.shape} differ")
+    last_start = (int(duration_s // minute_s) - int(min_minutes)) * minute_s
+    full = flags & (np.nan_to_num(times, nan=np.inf) <= last_start)
+    return full, np.where(full, times, np.nan)
