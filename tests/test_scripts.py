@@ -65,6 +65,26 @@ def test_fig3_and_fig4_scripts(tmp_path):
         assert "| curve | q_P" in (out / "table.md").read_text()
 
 
+def test_ablations_script(tmp_path):
+    """Every variant of the two switches, 1 run per flow, 5 min: the tables name all four
+    variants and every mix, and the q_P cells give both breakdown conventions."""
+    run = subprocess.run([sys.executable, str(ROOT / "results" / "ablations" /
+                                              "make_ablations.py"),
+                          "--runs", "1", "--duration", "300", "--workers", "1",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr
+    for f in ("table.md", "ablations.csv", "ablations.png", "meta.json",
+              "sweep_tpacc20/summary.csv", "sweep_human/summary.csv"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    table = (tmp_path / "table.md").read_text()
+    for variant in ("S1 b_max, S2 b1", "S1 a, S2 b1", "S1 b_max, S2 lane", "S1 a, S2 lane"):
+        assert variant in table
+    for mix in ("20 % TPACC", "20 % ACC", "2 % TPACC", "2 % ACC", "human only"):
+        assert f"| {mix}" in table
+    rows = (tmp_path / "ablations.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 4 + 2 * 10 + 4 * (2 * 4 + 2 * 10)    # header + every point
+
+
 def test_bench_sweep_json():
     out = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "bench", "sweep",
                           "--flows", "2", "--runs", "2", "--duration", "120", "--workers", "1",

@@ -10,8 +10,9 @@ once. q_P is given under both breakdown conventions (metrics.breakdown, at_windo
     python results/ablations/make_ablations.py              # full (resumes the sweep)
     python results/ablations/make_ablations.py --plot-only  # tables and figure from the data
 
-Writes into --out (default: this folder): sweep/ (the resumable sweep), ablations.csv (one row
-per point), table.md (q_P per variant and curve), ablations.png, meta.json.
+Writes into --out (default: this folder): sweep_<mix>/ (one resumable sweep per mix: tpacc20,
+human, acc20, tpacc2, acc2; --mixes picks some), ablations.csv (one row per point of the
+finished sweeps), table.md (q_P per variant and curve), ablations.png, meta.json.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ MIXES = (("tpacc20", "20 % TPACC", 0.2, "tpacc", "fig4"),
          ("tpacc2", "2 % TPACC", 0.02, "tpacc", "fig3"),
          ("acc2", "2 % ACC", 0.02, "acc", "fig3"))
 ACC = tg.ACCParams(k2=0.6, tau_d=1.3)
+# Sweeps in the order they matter most: the 20 % TPACC point under test first.
+MIX_ORDER = ("tpacc20", "human", "acc20", "tpacc2", "acc2")
 
 
 def variant_key(drop: str, merge: str) -> str:
@@ -50,70 +53,95 @@ def scenario(points: str, drop: str, merge: str, share: float = 0.0,
                        av_share=share, av_model=model, acc=ACC, **fixed)
 
 
-def curves() -> tuple[Curve, ...]:
-    """Every curve: human at both figures' points once, each mix under each variant."""
+def curves(mix: str) -> tuple[Curve, ...]:
+    """The curves of one mix ("human": human-only at both figures' points, once) under every
+    variant of the switches."""
     axis = {"fig4": ("q_in", FIG4_Q_IN), "fig3": ("q_on", FIG3_Q_ON)}
-    out = [Curve(f"human-{pts}", scenario(pts, "b_max", "b1"), *axis[pts])
-           for pts in ("fig4", "fig3")]
-    for drop, merge in VARIANTS:
-        for key, _, share, model, pts in MIXES:
-            out.append(Curve(f"{key}|{variant_key(drop, merge)}",
-                             scenario(pts, drop, merge, share, model), *axis[pts]))
-    return tuple(out)
+    if mix == "human":
+        return tuple(Curve(f"human-{pts}", scenario(pts, "b_max", "b1"), *axis[pts])
+                     for pts in ("fig4", "fig3"))
+    _, _, share, model, pts = next(m for m in MIXES if m[0] == mix)
+    return tuple(Curve(f"{mix}|{variant_key(drop, merge)}",
+                       scenario(pts, drop, merge, share, model), *axis[pts])
+                 for drop, merge in VARIANTS)
 
 
-def spec(runs: int, duration: int) -> SweepSpec:
-    return SweepSpec(curves=curves(), runs=runs, duration=duration)
+def spec(mix: str, runs: int, duration: int) -> SweepSpec:
+    return SweepSpec(curves=curves(mix), runs=runs, duration=duration)
+
+
+def sweeps_done(out: Path) -> list[Path]:
+    """The finished sweep folders (one per mix), in MIX_ORDER."""
+    return [out / f"sweep_{m}" for m in MIX_ORDER if (out / f"sweep_{m}" / "summary.csv").exists()]
 
 
 def make(args) -> None:
-    run_sweep(spec(args.runs, args.duration), args.out / "sweep", workers=args.workers)
+    """One resumable sweep per mix, in the order asked for (--mixes)."""
+    for mix in args.mixes.split(","):
+        if mix not in MIX_ORDER:
+            raise SystemExit(f"make_ablations: --mixes: {mix!r} is not one of {list(MIX_ORDER)}")
+        run_sweep(spec(mix, args.runs, args.duration), args.out / f"sweep_{mix}",
+                  workers=args.workers)
 
 
-def _rows(sweep: Path) -> list[dict]:
+def _rows(sweeps: list[Path]) -> list[dict]:
     """One row per point: variant, mix, flows, runs, breakdowns, P(B) and its interval."""
-    summary = read_table(sweep / "summary.csv")
     out = []
-    for row in summary:
-        mix, _, variant = row["curve"].partition("|")
-        out.append({"variant": variant or "any", "mix": mix, "q_in": row["q_in"],
-                    "q_on": row["q_on"], "q_sum": row["q_sum"], "runs": row["runs"],
-                    "breakdowns": row["breakdowns"], "p": row["p"], "low": row["low"],
-                    "high": row["high"], "throttled": row["throttled"]})
+    for sweep in sweeps:
+        for row in read_table(sweep / "summary.csv"):
+            mix, _, variant = row["curve"].partition("|")
+            out.append({"variant": variant or "any", "mix": mix, "q_in": row["q_in"],
+                        "q_on": row["q_on"], "q_sum": row["q_sum"], "runs": row["runs"],
+                        "breakdowns": row["breakdowns"], "p": row["p"], "low": row["low"],
+                        "high": row["high"], "throttled": row["throttled"]})
     return out
 
 
-def _fits(sweep: Path) -> dict[str, tuple[float, float]]:
+def _q_p(fit) -> str:
+    """q_P (veh/h) of a fit, starred where the maximum-likelihood estimate does not exist."""
+    return f"{fit.q_p:.1f}" + ("" if fit.converged else "*")
+
+
+def _fits(sweeps: list[Path]) -> dict[str, tuple[str, str]]:
     """q_P (veh/h) per curve under at_window_end "count" and "require_full"."""
     out = {}
-    for curve in sorted({r["curve"] for r in read_table(sweep / "summary.csv")}):
-        pts = curve_points(read_table(sweep / "summary.csv"), curve)
-        count = fit_logistic(pts["q_sum"], pts["breakdowns"].astype(int), pts["runs"].astype(int))
-        full = fit_logistic(*full_breakdown_counts(sweep, curve))
-        out[curve] = (count.q_p, full.q_p)
+    for sweep in sweeps:
+        summary = read_table(sweep / "summary.csv")
+        for curve in sorted({r["curve"] for r in summary}):
+            pts = curve_points(summary, curve)
+            count = fit_logistic(pts["q_sum"], pts["breakdowns"].astype(int),
+                                 pts["runs"].astype(int))
+            full = fit_logistic(*full_breakdown_counts(sweep, curve))
+            out[curve] = (_q_p(count), _q_p(full))
     return out
 
 
 def table(out: Path) -> str:
-    sweep = out / "sweep"
-    rows = _rows(sweep)
+    sweeps = sweeps_done(out)
+    if not sweeps:
+        return "no finished sweep yet: run without --plot-only\n"
+    rows = _rows(sweeps)
     with open(out / "ablations.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    fits = _fits(sweep)
+    fits = _fits(sweeps)
     lines = ["q_P (veh/h) per curve, breakdowns counted as `count` / `require_full` "
              "(docs/model.md 5.2):", "",
              "| curve | " + " | ".join(f"S1 {d}, S2 {m}" for d, m in VARIANTS) + " |",
              "|---|" + "---|" * len(VARIANTS)]
     for pts in ("fig4", "fig3"):
-        c, f = fits[f"human-{pts}"]
-        lines.append(f"| human only ({pts} points) | " + " | ".join(
-            [f"{c:.1f} / {f:.1f}"] * len(VARIANTS)) + " |")
+        if f"human-{pts}" in fits:
+            c, f = fits[f"human-{pts}"]
+            lines.append(f"| human only ({pts} points) | " + " | ".join(
+                [f"{c} / {f}"] * len(VARIANTS)) + " |")
     for key, label, *_ in MIXES:
-        cells = [fits[f"{key}|{variant_key(d, m)}"] for d, m in VARIANTS]
-        lines.append(f"| {label} | " + " | ".join(f"{c:.1f} / {f:.1f}" for c, f in cells) + " |")
-    lines += ["", "P(B) of 20 % TPACC at q_in = 2050, q_on = 320 veh/h:", "",
+        cells = [fits.get(f"{key}|{variant_key(d, m)}", ("not run", "")) for d, m in VARIANTS]
+        lines.append(f"| {label} | " + " | ".join(f"{c} / {f}".rstrip(" /") for c, f in cells)
+                     + " |")
+    lines += ["", "* the maximum-likelihood fit does not exist (separated data); q_P is the "
+              "stand-in of `fit_logistic`.", "",
+              "P(B) of 20 % TPACC at q_in = 2050, q_on = 320 veh/h:", "",
               "| variant | P(B) | 95 % Wilson interval | breakdowns / runs |", "|---|---|---|---|"]
     for r in rows:
         if r["mix"] in ("tpacc20", "human-fig4") and float(r["q_in"]) == 2050.0:
@@ -124,23 +152,28 @@ def table(out: Path) -> str:
 
 
 def plot(out: Path) -> None:
+    """P(B) per mix: one panel each, a curve per variant (human-only for reference)."""
     from matplotlib.figure import Figure
 
     from tpacc_gym.plots import plot_breakdown_curve, save_figure
 
-    summary = read_table(out / "sweep" / "summary.csv")
+    summaries = {}
+    for sweep in sweeps_done(out):
+        for row in read_table(sweep / "summary.csv"):
+            summaries.setdefault(row["curve"], []).append(row)
     fig = Figure(figsize=(12, 4.5), layout="constrained")
-    axes = fig.subplots(1, 4)
-    for ax, (key, label, *_rest) in zip(axes, MIXES, strict=True):
-        pts_name = _rest[-1]
-        for curve in [f"human-{pts_name}"] + [f"{key}|{variant_key(d, m)}" for d, m in VARIANTS]:
-            pts = curve_points(summary, curve)
+    axes = fig.subplots(1, len(MIXES))
+    for ax, (key, label, _, _, pts_name) in zip(axes, MIXES, strict=True):
+        names = [f"human-{pts_name}"] + [f"{key}|{variant_key(d, m)}" for d, m in VARIANTS]
+        for curve in [c for c in names if c in summaries]:
+            pts = curve_points(summaries[curve], curve)
             fit = fit_logistic(pts["q_sum"], pts["breakdowns"].astype(int),
                                pts["runs"].astype(int))
             plot_breakdown_curve(pts["q_sum"], pts["p"], pts["low"], pts["high"], fit=fit, ax=ax,
                                  label=curve.partition("|")[2] or "human")
         ax.set_title(label)
-        ax.legend(fontsize="x-small")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize="x-small")
     save_figure(fig, out / "ablations.png")
 
 
@@ -154,6 +187,7 @@ def report(args) -> str:
 def main(argv=None) -> int:
     parser = result_parser(__doc__, HERE, runs=(int, 200, "realisations per flow"),
                            duration=(int, 1800, "T_ob, s"),
+                           mixes=(str, ",".join(MIX_ORDER), "comma-separated mixes to sweep"),
                            workers=(int, None, "worker processes (None: all cores)"))
     return run_script(parser, argv, "results/ablations/make_ablations.py", make, report)
 

@@ -21,6 +21,7 @@ import tpacc_gym as tg
 from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics import fit_logistic
+from tpacc_gym.metrics.breakdown import full_breakdowns
 from tpacc_gym.plots import plot_breakdown_curve, plot_speed_map, save_figure
 
 HERE = Path(__file__).resolve().parent
@@ -36,18 +37,24 @@ def sweep(runs: int, duration: int, seed: int, out: Path) -> None:
     for q_on in tqdm(Q_ON, desc="P(B) sweep", unit="flow"):
         est = tg.breakdown_probability(tg.Scenario(q_in=Q_IN, q_on=q_on), runs=runs,
                                        duration=duration, seed=seed, progress=False)
+        times = est.breakdown_times
+        full, _ = full_breakdowns(~np.isnan(times), times, duration)
         rows.append({"q_in": Q_IN, "q_on": q_on, "q_sum": Q_IN + q_on, "runs": est.runs,
                      "breakdowns": est.breakdowns, "p": est.p, "low": est.low,
-                     "high": est.high})
+                     "high": est.high, "breakdowns_full": int(full.sum())})
     with open(out / "pb_curve.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    fit = fit_logistic([r["q_sum"] for r in rows], [r["breakdowns"] for r in rows],
-                       [r["runs"] for r in rows])
+    q, runs = [r["q_sum"] for r in rows], [r["runs"] for r in rows]
+    fit = fit_logistic(q, [r["breakdowns"] for r in rows], runs)
+    full = fit_logistic(q, [r["breakdowns_full"] for r in rows], runs)
     write_json_atomic(out / "fit.json", {"q_p": fit.q_p, "beta": fit.beta,
                                          "converged": fit.converged,
-                                         "n_points": fit.n_points}, indent=2)
+                                         "n_points": fit.n_points,
+                                         "at_window_end": "count",
+                                         "q_p_require_full": full.q_p,
+                                         "beta_require_full": full.beta}, indent=2)
 
 
 def first_seed(q_on: float, duration: int, want_breakdown: bool, tries: int = 50):
