@@ -173,7 +173,7 @@ def plot(out: Path) -> None:
                                  label=curve.partition("|")[2] or "human")
         ax.set_title(label)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize="x-small")
+            ax.legend(fontsize="xx-small", loc="upper left")
     save_figure(fig, out / "ablations.png")
 
 
