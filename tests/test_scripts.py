@@ -82,7 +82,7 @@ def test_ablations_script(tmp_path):
     for mix in ("20 % TPACC", "20 % ACC", "2 % TPACC", "2 % ACC", "human only"):
         assert f"| {mix}" in table
     rows = (tmp_path / "ablations.csv").read_text().splitlines()
-    assert len(rows) == 1 + 2 * 4 + 2 * 10 + 4 * (2 * 4 + 2 * 10)    # header + every point
+    assert len(rows) == 1 + (4 + 10) + 4 * (2 * 4 + 2 * 10)   # header, human once, 4 variants
 
 
 def test_bench_sweep_json():

@@ -17,6 +17,7 @@ import numpy as np
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import CHUNK_STEPS, BatchSimulator
 from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.metrics.detectors import default_detectors
 from tpacc_gym.provenance import git_commit, machine_info
 
 
@@ -46,7 +47,8 @@ def _interleaved_rates(scenarios, batches, steps: int, repeats: int, seed: int):
         sims = []
         for sc in scenarios:
             sim = BatchSimulator(sc, [realisation_rng(seed, i) for i in range(batch)],
-                                 duration=steps * repeats)
+                                 duration=steps * repeats,          # with the detector records
+                                 detectors_m=default_detectors(sc))
             sim.advance(sc.warmup_steps)            # compiles, fills the road; not timed
             sims.append(sim)
         runs = [[] for _ in scenarios]
