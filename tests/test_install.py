@@ -121,8 +121,10 @@ def test_licence_and_classifiers():
     assert text.startswith("MIT License") and "2026 the tpacc-gym authors" in text
     assert project["license"] == "MIT" and project["license-files"] == ["LICENSE"]
     assert project["requires-python"] == ">=3.10"
-    for version in ("3.10", "3.11"):
-        assert f"Programming Language :: Python :: {version}" in project["classifiers"]
+    # classifiers name only the Python versions CI tests
+    versions = [c.rsplit(" :: ", 1)[1] for c in project["classifiers"]
+                if c.startswith("Programming Language :: Python :: 3.")]
+    assert versions == ["3.11"]
     # PEP 639: with a licence expression, setuptools refuses "License ::" classifiers
     assert not [c for c in project["classifiers"] if c.startswith("License ::")]
 
