@@ -6,6 +6,7 @@ and TPACC-OnRamp-v0. The rest needs an extra (pyproject.toml, [project.optional-
     train    stable-baselines3, torch, tensorboard, pyyaml, rich   tpacc-gym train, SB3 agents
     highway  highway-env (with pygame), moviepy                    TPACC-HighwayMerge-v0, frames
     ray      ray                                                   sweeps with --backend ray
+    fleet    pettingzoo                                            the fleet env's ParallelEnv
 
 `require(module, extra, feature)` imports and returns the module, or raises `MissingExtra`, an
 ImportError whose message is the one line to show (the `tpacc-gym` command prints it without a
@@ -21,6 +22,7 @@ EXTRAS = {
     "train": ("stable_baselines3", "torch", "tensorboard", "yaml", "rich"),
     "highway": ("highway_env", "pygame", "moviepy"),
     "ray": ("ray",),
+    "fleet": ("pettingzoo",),
 }
 
 

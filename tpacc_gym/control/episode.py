@@ -14,7 +14,18 @@ from typing import NamedTuple
 import numpy as np
 
 from tpacc_gym.control.external import N_OBS, OBS_INDEX, write_observation
-from tpacc_gym.control.reward import R_SAFETY, REWARD_TERMS, safety, weighted_sum, write_terms
+from tpacc_gym.control.reward import (
+    M_QUEUED,
+    N_MEASURES,
+    R_SAFETY,
+    REWARD_TERMS,
+    road_measures,
+    row_override_mps,
+    safety,
+    weighted_sum,
+    write_local_terms,
+    write_system_terms,
+)
 from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.state import MAIN, RAMP
 from tpacc_gym.core.step import advance
@@ -51,7 +62,10 @@ class EgoState(NamedTuple):
     steps: np.ndarray          # (N,) int64, steps of the episode
     interventions: np.ndarray  # (N,) int64, safety interventions of the episode
     capped: np.ndarray         # (N,) int64, interventions of the last step
-    terms: np.ndarray          # (N, 6) float64, reward terms of the last step (REWARD_TERMS)
+    override: np.ndarray       # (N,) float64, m/s the safe speed cut the last request by
+    queued_seen: np.ndarray    # (N,) float64, entrance queue (vehicles) before the last step
+    measures: np.ndarray       # (N, N_MEASURES) float64, `reward.road_measures` of the last step
+    terms: np.ndarray          # (N, 10) float64, reward terms of the last step (REWARD_TERMS)
     reward: np.ndarray         # (N,) float64, their weighted sum
     terminated: np.ndarray     # (N,) bool, the ego left the road in the last step
     truncated: np.ndarray      # (N,) bool, the episode reached max_steps in the last step
@@ -60,10 +74,15 @@ class EgoState(NamedTuple):
 class EgoParams(NamedTuple):
     """Constants of the ego kernels (SI units)."""
 
-    weights: np.ndarray        # (6,) float64, reward weights in REWARD_TERMS order
+    weights: np.ndarray        # (10,) float64, reward weights in REWARD_TERMS order
     v_free: float              # m/s, speed scale of efficiency, speed_dip, disturbance
-    a_max: float               # m/s², scale of comfort
-    headway_max: float         # s
+    a_max: float               # m/s², scale of comfort and safety
+    band_lo: float             # s, headway band [band_lo, band_hi]
+    band_hi: float
+    per_vehicle: float         # s/veh, 3600 / q_sum: the unit of throughput and queue
+    stretch_lo: int            # cm, bottleneck stretch of `road_measures`
+    stretch_hi: int
+    x_count: int               # cm, where throughput is counted
     n_followers: int           # followers counted by the disturbance term
     max_steps: int             # steps before truncation
     zone_lo: float             # m, merge zone [zone_lo, zone_hi]
@@ -85,6 +104,7 @@ def allocate_egos(n: int, obs_size: int) -> EgoState:
         fol_vid=np.full((n, MAX_FOLLOWERS), -1, np.int64), fol_v=np.zeros((n, MAX_FOLLOWERS)),
         n_fol=i64(), v_ref=np.full(n, np.nan), min_merge=np.full(n, np.inf),
         capped_seen=i64(), steps=i64(), interventions=i64(), capped=i64(),
+        override=np.zeros(n), queued_seen=np.zeros(n), measures=np.zeros((n, N_MEASURES)),
         terms=np.zeros((n, len(REWARD_TERMS))), reward=np.zeros(n),
         terminated=np.zeros(n, np.bool_), truncated=np.zeros(n, np.bool_),
     )
@@ -191,6 +211,10 @@ def begin_episodes(st, kp, eg, ep, mask):
         eg.steps[b] = 0
         eg.interventions[b] = 0
         eg.capped[b] = 0
+        eg.override[b] = 0.0
+        road_measures(st, kp, b, ep.stretch_lo, ep.stretch_hi, ep.x_count, eg.measures[b])
+        eg.measures[b, 0] = 0.0                      # nothing passed in a step not yet made
+        eg.queued_seen[b] = eg.measures[b, M_QUEUED]
         eg.terms[b, :] = 0.0
         eg.reward[b] = 0.0
         eg.terminated[b] = False
@@ -199,8 +223,8 @@ def begin_episodes(st, kp, eg, ep, mask):
 
 
 @kernel
-def measure_terms(st, eg, ep, b, v_before, capped):
-    """Reward terms (`reward.REWARD_TERMS`) of the step the ego of b just made, into
+def measure_terms(st, eg, ep, b, v_before):
+    """Local reward terms (`reward.LOCAL_TERMS`) of the step the ego of b just made, into
     eg.terms[b]: gathers the merge-zone reference speed and the followers' speed drops (m/s)."""
     row = eg.row[b]
     v = row[_V]
@@ -215,8 +239,8 @@ def measure_terms(st, eg, ep, b, v_before, capped):
         v_now = follower_speed(st, b, eg.fol_vid[b, k], eg.lane[b], eg.slot[b], eg.n_fol[b])
         if v_now >= 0:
             drops += max(0.0, eg.fol_v[b, k] - v_now / 100.0)
-    write_terms(eg.terms[b], v, v_before, eg.v_ref[b], in_zone, drops, row[_GAP], capped,
-                ep.v_free, ep.a_max, ep.headway_max)
+    write_local_terms(eg.terms[b], v, v_before, eg.v_ref[b], in_zone, drops, row[_GAP],
+                      eg.override[b], ep.v_free, ep.a_max, ep.band_lo, ep.band_hi)
 
 
 @kernel
@@ -231,6 +255,7 @@ def ego_step(st, kp, noise, rec, active, accel, eg, ep):
         v_before[b] = eg.row[b, _V]
         if eg.present[b]:
             st.a_ext[b, eg.lane[b], eg.slot[b]] = accel[b]
+            eg.override[b] = row_override_mps(eg.row[b], accel[b], kp)
     advance(st, kp, noise, rec, 1, active)
     width = ep.src.shape[0]
     for b in range(n):
@@ -242,10 +267,14 @@ def ego_step(st, kp, noise, rec, active, accel, eg, ep):
         eg.capped[b] = capped
         eg.interventions[b] += capped
         eg.terms[b, :] = 0.0
+        road_measures(st, kp, b, ep.stretch_lo, ep.stretch_hi, ep.x_count, eg.measures[b])
+        write_system_terms(eg.terms[b], eg.measures[b], eg.queued_seen[b], ep.per_vehicle,
+                           ep.v_free)
+        eg.queued_seen[b] = eg.measures[b, M_QUEUED]
         if locate_ego(st, kp, eg, b):
             eg.terminated[b] = False
             eg.truncated[b] = eg.steps[b] >= ep.max_steps
-            measure_terms(st, eg, ep, b, v_before[b], capped)
+            measure_terms(st, eg, ep, b, v_before[b])
             size = eg.obs.shape[1]
             for k in range(size - width):                # drop the oldest frame, in place
                 eg.obs[b, k] = eg.obs[b, k + width]
@@ -254,5 +283,5 @@ def ego_step(st, kp, noise, rec, active, accel, eg, ep):
         else:
             eg.terminated[b] = True
             eg.truncated[b] = False
-            eg.terms[b, R_SAFETY] = safety(capped)
+            eg.terms[b, R_SAFETY] = safety(eg.override[b], ep.a_max)
         eg.reward[b] = weighted_sum(ep.weights, eg.terms[b])

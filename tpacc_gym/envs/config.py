@@ -10,7 +10,7 @@ import copy
 import dataclasses
 
 from tpacc_gym.control.episode import MAX_FOLLOWERS
-from tpacc_gym.control.reward import DEFAULT_WEIGHTS, REWARD_TERMS
+from tpacc_gym.control.reward import DEFAULT_HEADWAY_BAND, DEFAULT_WEIGHTS, REWARD_TERMS
 from tpacc_gym.core.params import (
     GRID,
     ACCParams,
@@ -37,12 +37,16 @@ def default_config() -> dict:
         "acc": {}, "tpacc": {}, "kk": {}, "road": {}, "warmup": None,
         # the ego: one externally controlled vehicle
         "ego_lane": "main",              # "main": on the main road; "ramp": on the on-ramp
-        "ego_start": 1000.0,             # m upstream of x_on (main) / of the ramp end (ramp)
+        "ego_start": [200.0, 1000.0],    # m upstream of x_on (main) / of the ramp end (ramp):
+                                         # a number, or [lo, hi] drawn uniformly per episode
         "a_max": 3.0, "b_max": 3.0,      # m/s², action range [-b_max, a_max]
         # episode
         "max_steps": 600,                # s of simulated time before truncation
         "traffic_horizon": 1800.0,       # s of traffic (after the warm-up) that successive
                                          # episodes share; later resets warm a new road up
+        "fresh_road_probability": 0.5,   # chance that a reset warms a new road up anyway, so
+                                         # episodes start in free flow as well as in the
+                                         # congested traffic that a long-run road ends up in
         # records
         "record_episode": False,         # keep a speed map for `plot_episode` (10 s x 50 m)
         # observation
@@ -53,7 +57,7 @@ def default_config() -> dict:
         "discrete_actions": [-3.0, -1.5, -0.5, 0.0, 0.5, 1.5, 3.0],   # m/s²
         # reward: weighted sum of named terms (tpacc_gym.control.reward says why each is there)
         "reward_weights": dict(DEFAULT_WEIGHTS),
-        "headway_max": 2.5,              # s, time headway beyond which hanging back costs
+        "headway_band": list(DEFAULT_HEADWAY_BAND),   # s, [τ_low, τ_high]: free headways
         "disturbance_followers": 3,      # followers whose speed drops count
     }
 
@@ -99,7 +103,9 @@ def validate(config: dict) -> None:
     if config["ego_lane"] not in ("main", "ramp"):
         raise ValueError(f"config['ego_lane'] = {config['ego_lane']!r} is not one of "
                          f"['main', 'ramp']")
-    check_number("config", "ego_start", config["ego_start"], 0.0, 100000.0)
+    start = ego_start_range(config)
+    check_number("config", "fresh_road_probability", config["fresh_road_probability"], 0.0,
+                 1.0)
     for key in ("a_max", "b_max"):
         check_number("config", key, config[key], GRID, 10.0)
     check_number("config", "max_steps", config["max_steps"], 1, 10**7, integer=True)
@@ -120,7 +126,11 @@ def validate(config: dict) -> None:
         check_number("config", f"discrete_actions[{i}]", a, -config["b_max"], config["a_max"])
     for term, w in config["reward_weights"].items():
         check_number("config", f"reward_weights['{term}']", w, -1e6, 1e6)
-    check_number("config", "headway_max", config["headway_max"], 0.1, 100.0)
+    band = config["headway_band"]
+    if not isinstance(band, (list, tuple)) or len(band) != 2:
+        raise ValueError(f"config['headway_band'] = {band!r} must be [τ_low, τ_high] in s")
+    check_number("config", "headway_band[0]", band[0], 0.1, 100.0)
+    check_number("config", "headway_band[1]", band[1], band[0], 100.0)
     check_number("config", "disturbance_followers", config["disturbance_followers"], 0,
                  MAX_FOLLOWERS, integer=True)
     lane_flow = "q_in" if config["ego_lane"] == "main" else "q_on"
@@ -132,12 +142,27 @@ def validate(config: dict) -> None:
         if road.x_on < 1.0:
             raise ValueError(f"config['road']['x_on'] = {road.x_on!r}: ego_lane = 'main' needs "
                              f"x_on >= 1 m (the ego starts upstream of the merge)")
-        check_number("config", "ego_start", config["ego_start"], 0.0, road.x_on - 1.0)
+        for k, value in enumerate(start):
+            check_number("config", f"ego_start[{k}]" if k or start[0] != start[1] else
+                         "ego_start", value, 0.0, road.x_on - 1.0)
     elif road.ramp_length < road.v_free_on * 1.0:
         raise ValueError(f"config['road']['ramp_length'] = {road.ramp_length!r} m: "
                          f"ego_lane = 'ramp' needs an on-ramp of at least v_free_on · 1 s = "
                          f"{road.v_free_on:g} m, so that an entering vehicle is on it for a "
                          f"step before it can merge (and can become the ego)")
+
+
+def ego_start_range(config: dict) -> tuple[float, float]:
+    """(lo, hi) m of config['ego_start'] (a number is lo = hi); ValueError naming the key."""
+    value = config["ego_start"]
+    if isinstance(value, (list, tuple)):
+        if len(value) != 2:
+            raise ValueError(f"config['ego_start'] = {value!r} must be a number or [lo, hi] in m")
+        check_number("config", "ego_start[0]", value[0], 0.0, 100000.0)
+        check_number("config", "ego_start[1]", value[1], value[0], 100000.0)
+        return float(value[0]), float(value[1])
+    check_number("config", "ego_start", value, 0.0, 100000.0)
+    return float(value), float(value)
 
 
 def scenario(config: dict) -> Scenario:

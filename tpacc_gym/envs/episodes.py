@@ -3,7 +3,8 @@ single env (N = 1) and the native vector env have in common.
 
 Starting: a realisation is warmed up afresh (a new traffic stream) when asked to, when it has
 never run, or when its traffic has run `traffic_horizon` s past the warm-up; otherwise the next
-episode continues its traffic with a new ego. The ego is the vehicle nearest to `ego_start` m
+episode continues its traffic with a new ego (unless `fresh_road_probability` draws a fresh
+road). The ego is the vehicle nearest to `ego_start` m (a number, or drawn from [lo, hi])
 upstream of the merge; the previous ego, if still on the road, gets its own type back.
 
 Stepping: one kernel call (`control.episode.ego_step`) applies every ego's request, advances all
@@ -24,12 +25,21 @@ from tpacc_gym.control.episode import (
     ego_step,
 )
 from tpacc_gym.control.external import OBS_INDEX
-from tpacc_gym.control.reward import REWARD_TERMS, time_headway, time_headways, weight_vector
+from tpacc_gym.control.reward import (
+    M_PASSED,
+    M_QUEUED,
+    M_SPEED,
+    REWARD_TERMS,
+    stretch_cm,
+    time_headway,
+    time_headways,
+    weight_vector,
+)
 from tpacc_gym.core._jit import compiled_entry
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import BatchSimulator
 from tpacc_gym.core.state import MAIN, RAMP, VTYPE_EXTERNAL
-from tpacc_gym.envs.config import scenario
+from tpacc_gym.envs.config import ego_start_range, scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_layout, detector_series
 
@@ -53,10 +63,12 @@ def ego_params(config: dict, sc) -> EgoParams:
     """The ego kernels' constants of a config."""
     src, scale, low, high = obs_layout.plan(config["follower"])
     road = sc.road
+    lo, hi, x_count = stretch_cm(sc.kernel_params())
     return EgoParams(
         weights=weight_vector(config["reward_weights"]),
         v_free=float(sc.kk.v_free), a_max=float(config["a_max"]),
-        headway_max=float(config["headway_max"]),
+        band_lo=float(config["headway_band"][0]), band_hi=float(config["headway_band"][1]),
+        per_vehicle=3600.0 / sc.q_sum, stretch_lo=lo, stretch_hi=hi, x_count=x_count,
         n_followers=int(config["disturbance_followers"]), max_steps=int(config["max_steps"]),
         zone_lo=road.x_on - MERGE_ZONE_M, zone_hi=road.x_on + road.merge_length + MERGE_ZONE_M,
         x_on=float(road.x_on), src=src, scale=scale, low=low, high=high)
@@ -96,8 +108,11 @@ class EgoBatch:
         afresh (force, or `needs_warmup`) takes its traffic stream from rngs[i]."""
         sim, eg = self.sim, self.egos
         fresh = np.zeros(self.n, np.bool_)
+        p_fresh = self.config["fresh_road_probability"]
         for i in indices:
-            if force or self.needs_warmup(i):
+            # a fresh road by chance (p_fresh), so that episodes start in free flow too
+            chance = p_fresh > 0 and self.streams[i] is not None and rngs[i].random() < p_fresh
+            if force or chance or self.needs_warmup(i):
                 self.streams[i] = int(rngs[i].integers(0, 2**63 - 1))
                 sim.reset_realisation(i, realisation_rng(self.streams[i], 0))
                 self._traffic.forget(i)
@@ -108,8 +123,10 @@ class EgoBatch:
             sim.advance(self.scenario.warmup_steps, fresh)
         self._wait_for_vehicles(indices, self.lane)
         mask = np.zeros(self.n, np.bool_)
+        lo, hi = ego_start_range(self.config)
         for i in indices:
-            eg.vid[i], eg.vtype_orig[i] = self._pick_ego(i)
+            start_m = lo if hi == lo else float(rngs[i].uniform(lo, hi))
+            eg.vid[i], eg.vtype_orig[i] = self._pick_ego(i, start_m)
             sim.set_vehicle_type(i, int(eg.vid[i]), VTYPE_EXTERNAL)
             self.tracks[i] = []
             mask[i] = True
@@ -133,11 +150,12 @@ class EgoBatch:
                 return
             self.sim.advance(1, empty)
 
-    def _pick_ego(self, i: int) -> tuple[int, int]:
-        """(id, type) of the vehicle nearest to ego_start m upstream of the merge."""
+    def _pick_ego(self, i: int, start_m: float) -> tuple[int, int]:
+        """(id, type) of the vehicle nearest to start_m m upstream of the merge (the end of the
+        on-ramp for an ego on it)."""
         st, road, lane = self.sim.state, self.scenario.road, self.lane
         end = road.x_on if lane == MAIN else road.x_on + road.merge_length
-        target = round((end - self.config["ego_start"]) * 100)
+        target = round((end - start_m) * 100)
         lo, n = int(st.head[i, lane]), int(st.count[i, lane])
         if n == 0:
             raise RuntimeError(f"no vehicle on the {self.config['ego_lane']} lane to become the "
@@ -179,6 +197,10 @@ class EgoBatch:
         return {
             "rewards": dict(zip(REWARD_TERMS, eg.terms[i].tolist(), strict=True)),
             "safety_interventions": int(eg.capped[i]),
+            "safety_override_mps": float(eg.override[i]),
+            "road": {"passed": int(eg.measures[i, M_PASSED]),
+                     "queued": int(eg.measures[i, M_QUEUED]),
+                     "bottleneck_speed_mps": _or_none(float(eg.measures[i, M_SPEED]))},
             "safety_interventions_total": int(eg.interventions[i]),
             "ego": {"vid": int(eg.vid[i]), "v": v, "x_rel_merge": float(row[_X_REL]),
                     "lane": int(row[_LANE]),
@@ -204,6 +226,10 @@ class EgoBatch:
         return _masked({
             "rewards": {t: terms[:, k] for k, t in enumerate(REWARD_TERMS)},
             "safety_interventions": eg.capped.copy(),
+            "safety_override_mps": eg.override.copy(),
+            "road": {"passed": eg.measures[:, M_PASSED].astype(np.int64),
+                     "queued": eg.measures[:, M_QUEUED].astype(np.int64),
+                     "bottleneck_speed_mps": eg.measures[:, M_SPEED].copy()},
             "safety_interventions_total": eg.interventions.copy(),
             "ego": {"vid": eg.vid.copy(), "v": v, "x_rel_merge": row[:, _X_REL],
                     "lane": row[:, _LANE].astype(np.int64), "time_headway": headway,

@@ -1,0 +1,199 @@
+"""The fleet env as a PettingZoo `ParallelEnv`: one road, every automated vehicle an agent.
+
+## Agents
+A share γ of both inflows (config `av_share`; presets "2pct", "20pct") are automated vehicles
+(AVs). Each AV on the road is an agent named `"av_<vehicle id>"`, from the step it enters (or
+the reset, for those already there) until it leaves the road's end (terminated) or the road's
+episode ends after `max_steps` s (truncated). Agents appear as AVs enter: `env.agents` changes
+from step to step. During the warm-up the AVs drive TPACC; from the reset on, the policy.
+
+## Observation and action (each agent; the same as TPACC-OnRamp-v0's defaults)
+Observation: `Box` float32 with the layout `control.observation.feature_names(False, 1)`.
+Action: `Box(-1, 1, (1,), float32)`, mapped linearly to [-b_max, a_max] m/s²; clipped outside
+the box; NaN or inf raise ValueError. The request goes through the core's (C2)-(C3) (grid,
+clip, cap by the safe speed). So every model drives this env, TPACC-OnRamp-v0 and the
+leaderboard alike.
+
+## Reward
+Per agent and step, Σ_k w_k · term_k over `control.reward.FLEET_TERMS` (weights: config
+`reward_weights`, defaults `FLEET_DEFAULT_WEIGHTS`): the agent's own efficiency, comfort,
+headway band and safety override, plus the system terms of its road (throughput, queue growth,
+bottleneck speed drop, breakdown), which every agent of the road shares. `infos[agent]`
+holds every term (`"rewards"`), the override in m/s and the vehicle id; `infos[agent]["road"]`
+the road's measures.
+
+## Steps without agents
+A step after which no AV is on the road (thin shares) simulates on until one enters or the
+episode ends; `infos[agent]["t"]` is the road's step count, so such steps show as a jump.
+
+## Arguments
+`tpacc_gym.envs.fleet.parallel_env(config={...})` (PettingZoo's convention);
+`reset(seed=..., options={"config": {...}})`; other option keys are ignored with a warning
+(PettingZoo's API test passes some). Unknown config keys and bad values raise at construction.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from tpacc_gym.control import observation as obs_layout
+from tpacc_gym.control.fleet import FleetRoads
+from tpacc_gym.control.policy import DEFAULT_LAYOUT, action_to_accel, observations_from_rows
+from tpacc_gym.control.reward import FLEET_TERMS, M_PASSED, M_QUEUED, M_SPEED, REWARD_TERMS
+from tpacc_gym.envs.fleet.config import default_config, fleet_params, merge_config, scenario
+
+_TERM_COLUMNS = [REWARD_TERMS.index(t) for t in FLEET_TERMS]
+
+
+def observation_space() -> gym.spaces.Box:
+    """One agent's observation space (the default layout of TPACC-OnRamp-v0)."""
+    low, high = obs_layout.bounds(*DEFAULT_LAYOUT)
+    return gym.spaces.Box(low, high, dtype=np.float32)
+
+
+def action_space() -> gym.spaces.Box:
+    """One agent's action space."""
+    return gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+
+def observations(rows: np.ndarray) -> np.ndarray:
+    """Observations (K, F) float32 of control rows (K, N_OBS), as TPACC-OnRamp-v0 builds them."""
+    return observations_from_rows(rows).astype(np.float32)
+
+
+def accelerations(actions: np.ndarray, config: dict) -> np.ndarray:
+    """Accelerations (K,) m/s² of actions (K,) in [-1, 1] (clipped); ValueError on NaN/inf."""
+    a = np.asarray(actions, np.float64).reshape(-1)
+    if not np.isfinite(a).all():
+        bad = np.flatnonzero(~np.isfinite(a))[:5]
+        raise ValueError(f"actions must be finite numbers in [-1, 1]; got {a[bad].tolist()}")
+    return action_to_accel(np.clip(a, -1.0, 1.0), config["a_max"], config["b_max"])
+
+
+def agent_name(vid: int) -> str:
+    return f"av_{vid}"
+
+
+class FleetParallelEnv(ParallelEnv):
+    """See the module docstring."""
+
+    metadata = {"name": "tpacc_fleet_v0", "render_modes": [], "is_parallelizable": True}
+
+    def __init__(self, config: dict | None = None, render_mode: str | None = None):
+        if render_mode is not None:
+            raise ValueError(f"render_mode = {render_mode!r} is not supported; allowed: None")
+        self.render_mode = None
+        self._configure(merge_config(default_config(), config))
+        self._rng = seeding.np_random(None)[0]
+        self.agents: list[str] = []
+        self._obs_space, self._act_space = observation_space(), action_space()
+
+    def _configure(self, config: dict) -> None:
+        self.config = config
+        sc = scenario(config)
+        self.roads = FleetRoads(sc, 1, fleet_params(config, sc), config["max_steps"])
+        bound = (sc.q_in * (sc.warmup_steps + config["max_steps"])
+                 + sc.q_on * config["max_steps"]) / 3600.0 + 2
+        self.possible_agents = [agent_name(v) for v in range(int(bound) + 1)]
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019  (PettingZoo: the same object each time)
+    def observation_space(self, agent):
+        return self._obs_space
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def action_space(self, agent):
+        return self._act_space
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if options:
+            other = sorted(set(options) - {"config"})
+            if other:
+                warnings.warn(f"reset options: key(s) {other} ignored; the fleet env takes only "
+                              f"'config'", stacklevel=2)
+            if options.get("config") is not None:
+                self._configure(merge_config(self.config, options["config"]))
+        if seed is not None:
+            self._rng = seeding.np_random(seed)[0]
+        self.roads.reset([int(self._rng.integers(0, 2**63 - 1))])
+        self._wait_for_avs()
+        self.agents = [agent_name(v) for v in self.roads.where[:, 3].tolist()]
+        obs = self._last_obs = observations(self.roads.rows)
+        return (dict(zip(self.agents, obs, strict=True)),
+                {a: self._info(k, None) | {"vid": int(a[3:])} for k, a in enumerate(self.agents)})
+
+    def _wait_for_avs(self) -> None:
+        """Advance while no AV is on the road and the episode has not ended."""
+        while self.roads.n_rows == 0 and self.roads.steps < self.config["max_steps"]:
+            self.roads.step(np.zeros(0))
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("the episode has ended (no agents): call reset()")
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict agent -> action, not "
+                            f"{type(actions).__name__}")
+        missing = [a for a in self.agents if a not in actions]
+        extra = sorted(set(actions) - set(self.agents))
+        if missing or extra:
+            raise ValueError(f"actions: missing for {missing[:5]}, for no live agent "
+                             f"{extra[:5]} (live agents: {len(self.agents)})")
+        values = np.array([np.asarray(actions[a], np.float64).reshape(-1)[0]
+                           for a in self.agents])
+        out = self.roads.step(accelerations(values, self.config))
+        old = self.agents
+        truncated = self.roads.steps >= self.config["max_steps"]
+        if not truncated:
+            self._wait_for_avs()
+            truncated = self.roads.steps >= self.config["max_steps"]
+        new_names = [agent_name(v) for v in self.roads.where[:, 3].tolist()]
+        obs_all = observations(self.roads.rows)
+        last, self._last_obs = self._last_obs, obs_all
+        obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
+        for k, a in enumerate(old):
+            j = int(out.next_index[k])
+            left = j < 0
+            obs[a] = last[k] if left else obs_all[j]        # a leaver keeps its last one
+            rewards[a] = float(out.reward[k])
+            terms[a] = bool(left)
+            truncs[a] = bool(truncated and not left)
+            infos[a] = self._info(j, out, k)
+            infos[a]["vid"] = int(a[3:])
+        live = [a for a, j in zip(old, out.next_index.tolist(), strict=True) if j >= 0]
+        entered_rows = np.flatnonzero(out.entered).tolist()
+        entered = [new_names[j] for j in entered_rows]
+        for a, j in zip(entered, entered_rows, strict=True):
+            obs[a], rewards[a], terms[a], truncs[a] = obs_all[j], 0.0, False, bool(truncated)
+            infos[a] = self._info(j, None)
+            infos[a]["vid"] = int(a[3:])
+        self.agents = [] if truncated else live + entered
+        return obs, rewards, terms, truncs, infos
+
+    def _info(self, j: int, out, k: int | None = None) -> dict:
+        """An agent's info: its reward terms and override (k: its old row), its speed (j: its
+        new row, -1 if it left) and the road's measures; the caller adds the vehicle id."""
+        m = self.roads.measures[0]
+        info = {"t": self.roads.steps,
+                "road": {"passed": int(m[M_PASSED]), "queued": int(m[M_QUEUED]),
+                         "bottleneck_speed_mps": None if m[M_SPEED] != m[M_SPEED]
+                         else float(m[M_SPEED])}}
+        if j >= 0:
+            info["v"] = float(self.roads.rows[j, 0])
+        if out is not None and k is not None:
+            info["rewards"] = dict(zip(FLEET_TERMS, out.terms[k, _TERM_COLUMNS].tolist(),
+                                       strict=True))
+            info["safety_override_mps"] = float(out.override[k])
+        return info
+
+    def close(self) -> None:
+        pass
+
+
+def parallel_env(config: dict | None = None, render_mode: str | None = None) -> FleetParallelEnv:
+    """The fleet env (PettingZoo's `parallel_env` convention); config: see `default_config()`."""
+    return FleetParallelEnv(config=config, render_mode=render_mode)
