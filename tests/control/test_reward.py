@@ -15,26 +15,44 @@ import tpacc_gym  # noqa: F401  (registers the env)
 from tpacc_gym.control.external import NO_LEADER_GAP_M, OBS_INDEX
 from tpacc_gym.control.reward import (
     DEFAULT_WEIGHTS,
+    FLEET_DEFAULT_WEIGHTS,
+    FLEET_TERMS,
     HEADWAY_MIN_SPEED_MPS,
+    M_PASSED,
+    M_QUEUED,
+    M_SPEED,
+    N_MEASURES,
+    R_BOTTLENECK,
+    R_BREAKDOWN,
     R_COMFORT,
     R_DISTURBANCE,
     R_EFFICIENCY,
     R_HEADWAY,
+    R_QUEUE,
     R_SAFETY,
     R_SPEED_DIP,
+    R_THROUGHPUT,
     REWARD_TERMS,
     comfort,
     disturbance,
     efficiency,
     headway,
+    override_mps,
     safety,
     speed_dip,
     time_headway,
     time_headways,
     weight_vector,
     weighted_sum,
-    write_terms,
+    write_local_terms,
+    write_system_terms,
 )
+from tpacc_gym.core.scenario import Scenario
+
+
+def tg_kernel_params():
+    """The default road's kernel parameters (v_free 30, v_free_on 22.2 m/s, a_max = b_max 3)."""
+    return Scenario().kernel_params()
 
 NO_LEADER = NO_LEADER_GAP_M / 2          # gaps from here on mean "no leader"
 
@@ -43,16 +61,28 @@ NO_LEADER = NO_LEADER_GAP_M / 2          # gaps from here on mean "no leader"
 
 def test_term_names_slots_and_default_weights():
     assert REWARD_TERMS == ("efficiency", "comfort", "speed_dip", "disturbance", "headway",
-                            "safety")
-    slots = (R_EFFICIENCY, R_COMFORT, R_SPEED_DIP, R_DISTURBANCE, R_HEADWAY, R_SAFETY)
+                            "safety", "throughput", "queue", "bottleneck", "breakdown")
+    slots = (R_EFFICIENCY, R_COMFORT, R_SPEED_DIP, R_DISTURBANCE, R_HEADWAY, R_SAFETY,
+             R_THROUGHPUT, R_QUEUE, R_BOTTLENECK, R_BREAKDOWN)
     assert [REWARD_TERMS[k] for k in slots] == list(REWARD_TERMS)
-    assert set(DEFAULT_WEIGHTS) == set(REWARD_TERMS)
+    assert set(DEFAULT_WEIGHTS) == set(REWARD_TERMS) == set(FLEET_DEFAULT_WEIGHTS)
+    assert set(FLEET_TERMS) <= set(REWARD_TERMS)
+    # the fleet env does not measure speed_dip and disturbance: their weights are 0 there
+    assert all(FLEET_DEFAULT_WEIGHTS[t] == 0.0 for t in REWARD_TERMS if t not in FLEET_TERMS)
 
 
 def test_efficiency():
-    assert efficiency(15.0, 30.0) == pytest.approx(0.5)          # 15 / 30
-    assert efficiency(0.0, 30.0) == 0.0                          # standing: 0 / 30
-    assert efficiency(33.0, 30.0) == pytest.approx(1.1)          # 33 / 30, not clipped
+    assert efficiency(15.0, 30.0) == pytest.approx(-0.5)         # 15 / 30 − 1
+    assert efficiency(0.0, 30.0) == -1.0                         # standing: the whole step lost
+    assert efficiency(30.0, 30.0) == 0.0                         # at v_free nothing is lost
+    assert efficiency(33.0, 30.0) == pytest.approx(0.1)          # 33 / 30 − 1, not clipped
+
+
+def test_efficiency_sums_to_minus_the_travel_time_over_a_fixed_distance():
+    # 600 m at 30 m/s (20 s) vs at 20 m/s (30 s): Σ (v/30 − 1) = 600/30 − T = 20 − T
+    fast = sum(efficiency(30.0, 30.0) for _ in range(20))
+    slow = sum(efficiency(20.0, 30.0) for _ in range(30))
+    assert fast == pytest.approx(0.0) and slow == pytest.approx(-10.0)   # 20 − 20, 20 − 30
 
 
 def test_comfort():
@@ -83,23 +113,74 @@ def test_disturbance():
     assert disturbance(0.0, 30.0) == 0.0
 
 
-def test_headway():
-    # headway_max=2.5: h=4 → −max(0, 4 − 2.5)/2.5 = −1.5/2.5 = −0.6
-    assert headway(4.0, 2.5) == pytest.approx(-0.6)
-    # h=10, headway_max=2 → −(10 − 2)/2 = −4
-    assert headway(10.0, 2.0) == pytest.approx(-4.0)
-    # at or below headway_max: 0 (close following is not this term's business)
-    assert headway(2.5, 2.5) == 0.0
-    assert headway(1.0, 2.5) == 0.0
-    assert headway(-0.3, 2.5) == 0.0                             # negative gap (merging)
+def test_headway_band():
+    # band [1, 3] s, v_free 30 m/s
+    # below: h = 0.6 → −(1 − 0.6)/1 = −0.4; h = 0.25 → −0.75; a negative gap (merging) −1.3
+    assert headway(0.6, 20.0, 30.0, 1.0, 3.0) == pytest.approx(-0.4)
+    assert headway(0.25, 20.0, 30.0, 1.0, 3.0) == pytest.approx(-0.75)
+    assert headway(-0.3, 20.0, 30.0, 1.0, 3.0) == pytest.approx(-1.3)
+    # inside, edges included: 0
+    for h in (1.0, 1.3, 2.9, 3.0):
+        assert headway(h, 20.0, 30.0, 1.0, 3.0) == 0.0
+    # above while slower than v_free − 1: −min(1, (h − 3)/3): h = 4 → −1/3; h = 12 → −1 (capped)
+    assert headway(4.0, 20.0, 30.0, 1.0, 3.0) == pytest.approx(-1.0 / 3.0)
+    assert headway(12.0, 20.0, 30.0, 1.0, 3.0) == -1.0
+    # above at (nearly) free speed: the long gap is the traffic's, not hanging back: 0
+    assert headway(4.0, 29.5, 30.0, 1.0, 3.0) == 0.0
+    assert headway(4.0, 29.0, 30.0, 1.0, 3.0) == 0.0             # exactly v_free − 1: not below
+    assert headway(4.0, 28.99, 30.0, 1.0, 3.0) == pytest.approx(-1.0 / 3.0)
+    # another band [1.5, 2]: h = 0.75 → −0.5; h = 3 → −0.5
+    assert headway(0.75, 10.0, 30.0, 1.5, 2.0) == pytest.approx(-0.5)
+    assert headway(3.0, 10.0, 30.0, 1.5, 2.0) == pytest.approx(-0.5)
     # undefined headway (standing, or no leader): 0
-    assert headway(math.nan, 2.5) == 0.0
+    assert headway(math.nan, 0.0, 30.0, 1.0, 3.0) == 0.0
 
 
-def test_safety():
-    assert safety(0) == 0.0
-    assert safety(1) == -1.0
-    assert safety(3) == -3.0
+def test_safety_is_proportional_to_the_override():
+    assert safety(0.0, 3.0) == 0.0
+    assert safety(1.5, 3.0) == pytest.approx(-0.5)               # 1.5 m/s of a_max = 3
+    assert safety(3.0, 2.0) == pytest.approx(-1.5)
+    # twice the override costs twice as much (a count would not tell them apart)
+    assert safety(0.2, 3.0) * 2 == pytest.approx(safety(0.4, 3.0))
+
+
+def test_override_by_hand():
+    kp = tg_kernel_params()
+    # v = 20 m/s requests +2 m/s² → wants 22; v_s = 21.5: cut by 0.5 m/s
+    assert override_mps(20.0, 21.5, 0, 2.0, kp) == pytest.approx(0.5)
+    # the same with v_s above the want: no override
+    assert override_mps(20.0, 22.5, 0, 2.0, kp) == 0.0
+    # at v_free (30 m/s main road) the want is capped by v_free first: 29 + 3 → 30; v_s 29.6
+    assert override_mps(29.0, 29.6, 0, 3.0, kp) == pytest.approx(0.4)
+    # on the on-ramp v_free_on = 22.2: 21 + 3 → 22.2; v_s 22.0 → 0.2
+    assert override_mps(21.0, 22.0, 1, 3.0, kp) == pytest.approx(0.2)
+    # a request beyond a_max is clipped to it first (3 m/s² of ExternalParams): 10 + 3 = 13
+    assert override_mps(10.0, 12.0, 0, 9.0, kp) == pytest.approx(1.0)
+    # the request is floored to the 0.01 m/s² grid: 1.239 → 1.23, want 11.23, v_s 11.0
+    assert override_mps(10.0, 11.0, 0, 1.239, kp) == pytest.approx(0.23)
+    # braking past zero: the want is max(0, ·) = 0 and v_s = 0: nothing to cut
+    assert override_mps(1.0, 0.0, 0, -3.0, kp) == 0.0
+
+
+def test_system_terms_by_hand():
+    out = np.zeros(len(REWARD_TERMS))
+    per_vehicle = 3600.0 / 2400.0                 # q_sum 2400 veh/h: 1.5 s per vehicle due
+    measures = np.zeros(N_MEASURES)
+    measures[M_PASSED], measures[M_QUEUED], measures[M_SPEED] = 1.0, 5.0, 18.0
+    write_system_terms(out, measures, 3.0, per_vehicle, 30.0)
+    got = dict(zip(REWARD_TERMS, out.tolist(), strict=True))
+    assert got["throughput"] == pytest.approx(1 * 1.5 - 1.0)       # 0.5: above the demand
+    assert got["queue"] == pytest.approx(-(5.0 - 3.0) * 1.5)       # the queue grew by 2: −3
+    assert got["bottleneck"] == pytest.approx(-(30.0 - 18.0) / 30.0)   # −0.4
+    assert got["breakdown"] == -1.0                                # 18 < 20 m/s
+    measures[M_PASSED], measures[M_SPEED] = 0.0, 20.0
+    write_system_terms(out, measures, 5.0, per_vehicle, 30.0)
+    got = dict(zip(REWARD_TERMS, out.tolist(), strict=True))
+    assert got["throughput"] == -1.0 and got["queue"] == 0.0       # nothing passed, no growth
+    assert got["breakdown"] == 0.0                                 # exactly 20: not below
+    measures[M_SPEED] = math.nan                                   # nobody in the stretch
+    write_system_terms(out, measures, 5.0, per_vehicle, 30.0)
+    assert out[R_BOTTLENECK] == 0.0 and out[R_BREAKDOWN] == 0.0
 
 
 # ------------------------------------------------------------------ time headway -------------
@@ -148,57 +229,64 @@ def test_time_headways_equals_the_scalar_kernel_elementwise(pairs):
 
 # ------------------------------------------------------------------ all terms, the sum -------
 
-def test_write_terms_puts_each_term_in_its_slot():
+def test_write_local_terms_puts_each_term_in_its_slot():
     out = np.full(len(REWARD_TERMS), 99.0)
     # v=20 after v_before=23 (a_max=3), inside the zone entered at v_ref=26, followers dropped
-    # 1.5 m/s in all, gap 70 m, 2 interventions, v_free=30, headway_max=2.5
-    write_terms(out, 20.0, 23.0, 26.0, True, 1.5, 70.0, 2, 30.0, 3.0, 2.5)
+    # 1.5 m/s in all, gap 70 m (h = 3.5 s), override 0.75 m/s, v_free=30, band [1, 2.5]
+    write_local_terms(out, 20.0, 23.0, 26.0, True, 1.5, 70.0, 0.75, 30.0, 3.0, 1.0, 2.5)
     expected = {
-        "efficiency": 20.0 / 30.0,                   # 0.6667
+        "efficiency": 20.0 / 30.0 - 1.0,             # −0.3333
         "comfort": -((20.0 - 23.0) / 3.0) ** 2,      # −(−1)² = −1
         "speed_dip": -(26.0 - 20.0) / 30.0,          # −0.2
         "disturbance": -1.5 / 30.0,                  # −0.05
-        "headway": -(70.0 / 20.0 - 2.5) / 2.5,       # h = 3.5 s → −1/2.5 = −0.4
-        "safety": -2.0,
+        "headway": -(3.5 - 2.5) / 2.5,               # −0.4 (20 < 29 m/s: hanging back)
+        "safety": -0.75 / 3.0,                       # −0.25
     }
-    assert dict(zip(REWARD_TERMS, out.tolist(), strict=True)) == pytest.approx(expected)
-    assert len(set(np.round(out, 9))) == len(out)    # all distinct: a slot swap shows
+    got = dict(zip(REWARD_TERMS[:6], out[:6].tolist(), strict=True))
+    assert got == pytest.approx(expected)
+    assert len(set(np.round(out[:6], 9))) == 6       # all distinct: a slot swap shows
+    assert (out[6:] == 99.0).all()                   # the system slots are left alone
 
 
-def test_write_terms_outside_the_zone_and_without_leader():
-    out = np.full(len(REWARD_TERMS), 99.0)
-    write_terms(out, 12.0, 12.0, math.nan, False, 0.0, NO_LEADER_GAP_M, 0, 30.0, 3.0, 2.5)
-    np.testing.assert_allclose(out, [12.0 / 30.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+def test_write_local_terms_outside_the_zone_and_without_leader():
+    out = np.zeros(len(REWARD_TERMS))
+    write_local_terms(out, 12.0, 12.0, math.nan, False, 0.0, NO_LEADER_GAP_M, 0.0, 30.0, 3.0,
+                      1.0, 3.0)
+    np.testing.assert_allclose(out[:6], [12.0 / 30.0 - 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     # standing right behind a leader: headway undefined, 0
-    write_terms(out, 0.0, 0.5, 10.0, True, 0.0, 2.0, 0, 30.0, 3.0, 2.5)
-    np.testing.assert_allclose(out, [0.0, -(0.5 / 3.0) ** 2, -10.0 / 30.0, 0.0, 0.0, 0.0])
-    # crawling at exactly 1 m/s, 100 m behind: g/v would be 100 s (−39 with headway_max 2.5),
-    # but below the headway's speed it is undefined, so 0
-    write_terms(out, HEADWAY_MIN_SPEED_MPS, 1.0, math.nan, False, 0.0, 100.0, 0, 30.0, 3.0, 2.5)
-    np.testing.assert_allclose(out, [1.0 / 30.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    write_local_terms(out, 0.0, 0.5, 10.0, True, 0.0, 2.0, 0.0, 30.0, 3.0, 1.0, 3.0)
+    np.testing.assert_allclose(out[:6], [-1.0, -(0.5 / 3.0) ** 2, -10.0 / 30.0, 0.0, 0.0, 0.0])
+    # crawling at exactly 1 m/s, 100 m behind: g/v would be 100 s, but below the headway's
+    # speed it is undefined, so 0
+    write_local_terms(out, HEADWAY_MIN_SPEED_MPS, 1.0, math.nan, False, 0.0, 100.0, 0.0, 30.0,
+                      3.0, 1.0, 3.0)
+    np.testing.assert_allclose(out[:6], [1.0 / 30.0 - 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
 def test_weighted_sum_with_hand_weights():
     weights = weight_vector({"efficiency": 2.0, "comfort": 0.5, "speed_dip": 3.0,
                              "disturbance": 0.25, "headway": 4.0, "safety": 10.0})
-    np.testing.assert_array_equal(weights, [2.0, 0.5, 3.0, 0.25, 4.0, 10.0])
-    terms = np.array([0.8, -0.4, -0.1, -0.2, -0.5, -1.0])
+    np.testing.assert_array_equal(weights, [2.0, 0.5, 3.0, 0.25, 4.0, 10.0, 0, 0, 0, 0])
+    terms = np.array([0.8, -0.4, -0.1, -0.2, -0.5, -1.0, -7.0, -7.0, -7.0, -7.0])
     # 2·0.8 + 0.5·(−0.4) + 3·(−0.1) + 0.25·(−0.2) + 4·(−0.5) + 10·(−1)
     # = 1.6 − 0.2 − 0.3 − 0.05 − 2 − 10 = −10.95
     assert weighted_sum(weights, terms) == pytest.approx(-10.95)
-    assert weighted_sum(weight_vector(DEFAULT_WEIGHTS), np.zeros(6)) == 0.0
+    assert weighted_sum(weight_vector(DEFAULT_WEIGHTS), np.zeros(10)) == 0.0
 
 
 # ------------------------------------------------------------------ through the env ----------
 
-# Non-default, pairwise distinct weights and scales: a weight, a_max or headway_max taken from
+# Non-default, pairwise distinct weights and scales: a weight, a_max or the band taken from
 # the wrong place changes the reward. A busy on-ramp (q_on 600 veh/h): vehicles merging in front
 # of a full-throttle ego make the safe speed cap it (safety interventions).
 WEIGHTS = {"efficiency": 0.7, "comfort": 0.3, "speed_dip": 1.3, "disturbance": 0.9,
-           "headway": 0.2, "safety": 2.0}
+           "headway": 0.2, "safety": 2.0, "throughput": 0.15, "queue": 0.45,
+           "bottleneck": 0.35, "breakdown": 0.05}
+BAND = (1.2, 2.0)
 CONFIG = {"road": {"length": 6000.0, "x_on": 4000.0}, "q_on": 600.0, "max_steps": 150,
           "a_max": 2.5, "b_max": 3.5, "discrete_actions": [-3.5, 0.0, 2.5],
-          "headway_max": 2.0, "reward_weights": WEIGHTS}
+          "headway_band": list(BAND), "reward_weights": WEIGHTS, "ego_start": 1000.0,
+          "fresh_road_probability": 0.0}
 ZONE_BEFORE_M = 500.0                   # control.episode.MERGE_ZONE_M, before and after
 
 
@@ -239,6 +327,7 @@ def test_env_reward_terms_follow_the_formulas(episodes):
     env, runs = episodes
     v_free = float(env.scenario.kk.v_free)
     assert v_free == 30.0
+    per_vehicle = 3600.0 / (2000.0 + 600.0)                  # q_sum = q_in + q_on
     zone = (-ZONE_BEFORE_M, float(env.scenario.road.merge_length) + ZONE_BEFORE_M)
     seen = dict.fromkeys(REWARD_TERMS, 0)                    # steps where a term is ≠ 0
     for infos, rewards, ended in runs:
@@ -246,25 +335,43 @@ def test_env_reward_terms_follow_the_formulas(episodes):
         v_ref = None
         for k, (before, info, r, left) in enumerate(
                 zip(infos, infos[1:], rewards, ended, strict=False), 1):
-            terms, ego = info["rewards"], info["ego"]
+            terms, ego, road = info["rewards"], info["ego"], info["road"]
             where = (k, info)
-            if left:                   # the ego left the road: only its interventions count
-                assert terms == dict.fromkeys(REWARD_TERMS, 0.0) | {
-                    "safety": -float(info["safety_interventions"])}, where
-                assert r == pytest.approx(WEIGHTS["safety"] * terms["safety"]), where
+            speed = road["bottleneck_speed_mps"]
+            system = {
+                "throughput": road["passed"] * per_vehicle - 1.0,
+                "queue": -(road["queued"] - before["road"]["queued"]) * per_vehicle,
+                "bottleneck": 0.0 if speed is None else -max(0.0, v_free - speed) / v_free,
+                "breakdown": 0.0 if speed is None else -float(speed < 20.0),
+            }
+            override = info["safety_override_mps"]
+            # an override exactly when the core counted a safety intervention
+            assert (override > 0) == (info["safety_interventions"] > 0), where
+            if left:           # the ego left the road: its override and the road's terms count
+                local = dict.fromkeys(REWARD_TERMS[:6], 0.0) | {
+                    "safety": -override / CONFIG["a_max"]}
+                assert terms == pytest.approx(local | system, rel=1e-9, abs=1e-12), where
                 continue
             v, v_prev, x_rel = ego["v"], before["ego"]["v"], ego["x_rel_merge"]
             h = ego["time_headway"]
             in_zone = zone[0] <= x_rel <= zone[1]
             if in_zone and v_ref is None:
                 v_ref = v_prev                               # speed on entering the zone
+            if h is None:
+                band = 0.0
+            elif h < BAND[0]:
+                band = -(BAND[0] - h) / BAND[0]
+            elif h > BAND[1] and v < v_free - 1.0:
+                band = -min(1.0, (h - BAND[1]) / BAND[1])
+            else:
+                band = 0.0
             expected = {
-                "efficiency": v / v_free,
+                "efficiency": v / v_free - 1.0,
                 "comfort": -(((v - v_prev) / CONFIG["a_max"]) ** 2),
-                "headway": -max(0.0, (h or 0.0) - CONFIG["headway_max"]) / CONFIG["headway_max"],
-                "safety": -float(info["safety_interventions"]),
+                "headway": band,
+                "safety": -override / CONFIG["a_max"],
                 "speed_dip": -max(0.0, v_ref - v) / v_free if in_zone else 0.0,
-            }
+            } | system
             for term, value in expected.items():
                 assert terms[term] == pytest.approx(value, rel=1e-9, abs=1e-12), (term, *where)
             if x_rel < zone[0]:
@@ -282,5 +389,6 @@ def test_env_reward_terms_follow_the_formulas(episodes):
             for t in REWARD_TERMS:
                 seen[t] += terms[t] != 0.0
         assert v_ref is not None                             # it entered the merge zone
-    # the episodes exercise every term (else a zeroed term would pass unnoticed)
-    assert all(n > 0 for n in seen.values()), seen
+    # the episodes exercise every term (else a zeroed term would pass unnoticed), except
+    # queue, which needs a starved entrance (the fleet tests see it)
+    assert all(n > 0 for t, n in seen.items() if t != "queue"), seen

@@ -8,12 +8,14 @@ import sys
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import tpacc_gym  # noqa: F401
 from tpacc_gym.core.state import VTYPE_EXTERNAL, VTYPE_HUMAN
 from tpacc_gym.envs import ENV_ID, REWARD_TERMS, TPACCOnRampVectorEnv
 
-CFG = {"road": {"length": 6000.0, "x_on": 4000.0}, "max_steps": 30}
+CFG = {"road": {"length": 6000.0, "x_on": 4000.0}, "max_steps": 30,
+       "fresh_road_probability": 0.0}
 
 
 def vtype_of(sim, vid):
@@ -44,6 +46,44 @@ def test_resets_without_seed_share_the_traffic_until_the_horizon():
     assert env.stream != stream and info["traffic_t"] == 0
     _, info = env.reset(seed=2)                               # a seed always starts afresh
     assert env.stream == stream and info["traffic_t"] == 0 and env.ego == first_ego
+
+
+def test_fresh_road_probability_mixes_fresh_and_continued_roads():
+    env = gym.make(ENV_ID, config={**CFG, "traffic_horizon": 10000.0,
+                                   "fresh_road_probability": 0.5}).unwrapped
+    env.reset(seed=5)
+    fresh = []
+    for _ in range(16):
+        stream = env.stream
+        env.step(np.array([0.0], np.float32))
+        _, info = env.reset()
+        fresh.append(env.stream != stream)
+        assert (info["traffic_t"] == 0) == fresh[-1]          # a fresh road starts at 0
+    assert 2 <= sum(fresh) <= 14                             # both kinds, about half each
+    never = gym.make(ENV_ID, config={**CFG, "traffic_horizon": 10000.0}).unwrapped
+    never.reset(seed=5)
+    stream = never.stream
+    for _ in range(5):
+        never.step(np.array([0.0], np.float32))
+        never.reset()
+    assert never.stream == stream                            # probability 0: always continued
+
+
+def test_ego_start_range_draws_the_start_per_episode():
+    env = gym.make(ENV_ID, config={**CFG, "ego_start": [100.0, 1500.0],
+                                   "traffic_horizon": 0.0}).unwrapped
+    starts = []
+    for seed in range(6):
+        _, info = env.reset(seed=seed)
+        starts.append(info["ego"]["x_rel_merge"])
+    # the nearest vehicle to a start drawn from [-1500, -100] m; spread over the range
+    assert all(-1700.0 <= x <= 100.0 for x in starts) and np.ptp(starts) > 300.0
+    with pytest.raises(ValueError, match=r"ego_start\[1\]"):
+        gym.make(ENV_ID, config={**CFG, "ego_start": [900.0, 100.0]})
+    with pytest.raises(ValueError, match="ego_start"):
+        gym.make(ENV_ID, config={**CFG, "ego_start": [1.0, 2.0, 3.0]})
+    with pytest.raises(ValueError, match="fresh_road_probability"):
+        gym.make(ENV_ID, config={**CFG, "fresh_road_probability": 1.5})
 
 
 def test_zero_horizon_warms_up_at_every_reset():

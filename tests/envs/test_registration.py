@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 import tpacc_gym
+from tpacc_gym.control.reward import REWARD_TERMS
 from tpacc_gym.core._jit import cache_enabled
 from tpacc_gym.registration import ENV_ID, HIGHWAY_ENV_ID, register
 
@@ -63,7 +64,7 @@ def test_make_by_module_prefix_without_importing_tpacc_gym():
     """)
     assert not result["before"]                  # gymnasium imported the package itself
     assert result["obs"] == result["obs2"] == list(OBS_SHAPE)
-    assert np.isfinite(result["r"]) and len(result["terms"]) == 6
+    assert np.isfinite(result["r"]) and len(result["terms"]) == len(REWARD_TERMS)
     assert result["entry"] == "tpacc_gym.envs.onramp_env:TPACCOnRampEnv"
 
 

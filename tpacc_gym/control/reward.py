@@ -24,9 +24,14 @@ Local terms (what the vehicle itself does):
   request: max(0, min(v_free, v + a) − v_s) with a the request on the 0.01 m/s² grid, clipped
   (docs/model.md 4.3); proportional to the size of the override, not a count of caps.
 
-System terms (shared by every controlled vehicle of a road; `road_measures` counts them):
-- throughput = (vehicles passing x_on + L_m + 500 m in the step) · 3600 / q_sum: 1 on average
-  when the road carries its whole demand q_sum = q_in + q_on (veh/h);
+System terms (of the road; `road_measures` counts them). In the fleet env the AVs of a road
+share them: each of the N AVs on the road in a step gets 1/N of the road's terms, so a road's
+return counts them once per step whatever the share of AVs (and copying them to every AV would
+let them swamp the local terms at 20 %); the single ego gets them whole.
+- throughput = (vehicles passing x_on + L_m + 500 m in the step) · 3600 / q_sum − 1: 0 on
+  average when the road carries its whole demand q_sum = q_in + q_on (veh/h), −1 when nothing
+  passes. It is a deficit, like every term (each is ≤ 0 on average), so that no vehicle gains
+  by staying on the road longer: a positive reward per step would pay for lingering;
 - queue = −(growth of the entrance queues in the step, vehicles) · 3600 / q_sum: a starved
   entrance (gaps too long to let the demand in) costs as much as the flow it turns away;
 - bottleneck = −max(0, v_free − v̄) / v_free, v̄ the mean speed of the main-road vehicles in
@@ -59,11 +64,11 @@ SYSTEM_TERMS = REWARD_TERMS[6:]
 # only the single-ego env keeps; the system terms say the same for a whole fleet).
 FLEET_TERMS = ("efficiency", "comfort", "headway", "safety") + SYSTEM_TERMS
 DEFAULT_WEIGHTS = {"efficiency": 1.0, "comfort": 0.1, "speed_dip": 0.5, "disturbance": 0.5,
-                   "headway": 0.5, "safety": 2.0, "throughput": 0.0, "queue": 0.0,
+                   "headway": 0.5, "safety": 5.0, "throughput": 0.0, "queue": 0.0,
                    "bottleneck": 0.0, "breakdown": 0.0}
 FLEET_DEFAULT_WEIGHTS = {"efficiency": 1.0, "comfort": 0.1, "speed_dip": 0.0,
-                         "disturbance": 0.0, "headway": 0.5, "safety": 2.0, "throughput": 1.0,
-                         "queue": 1.0, "bottleneck": 1.0, "breakdown": 0.5}
+                         "disturbance": 0.0, "headway": 0.5, "safety": 5.0, "throughput": 1.0,
+                         "queue": 1.0, "bottleneck": 1.0, "breakdown": 1.0}
 # Below this speed (m/s) a time headway is not defined (a standing or crawling vehicle).
 HEADWAY_MIN_SPEED_MPS = 1.0
 # The default headway band [τ_safe, τ_G], s: KK's safe time gap τ = 1 s and G = k v τ, k = 3.
@@ -194,7 +199,7 @@ def road_measures(st, kp, b, lo_cm, hi_cm, x_count_cm, out):
 def write_system_terms(out, measures, queued_before, per_vehicle, v_free):
     """The system terms of one step into out[6:] from `road_measures` (measures) and the queue
     before the step; per_vehicle = 3600 / q_sum (s/veh), the flow unit."""
-    out[R_THROUGHPUT] = measures[M_PASSED] * per_vehicle
+    out[R_THROUGHPUT] = measures[M_PASSED] * per_vehicle - 1.0
     out[R_QUEUE] = -(measures[M_QUEUED] - queued_before) * per_vehicle
     v = measures[M_SPEED]
     if math.isnan(v):
@@ -210,11 +215,18 @@ def fleet_terms(old_rows, new_rows, next_index, override, roads, measures, queue
                 weights, v_free, a_max, band_lo, band_hi, per_vehicle, terms, reward):
     """Reward terms (K, 10) and rewards (K,) of the K AVs of old_rows after a step: each one's
     local terms from its old row and its new one (new_rows[next_index[k]]; next_index -1: it
-    left the road, only its safety term counts), and the system terms of its road (roads[k])
-    from `road_measures` (measures (B, N_MEASURES)) and the queues before the step."""
-    system = np.zeros((measures.shape[0], terms.shape[1]))
-    for b in range(measures.shape[0]):
+    left the road, only its safety and system terms count), and its share of the system terms
+    of its road (roads[k]): the road's terms from `road_measures` (measures (B, N_MEASURES))
+    and the queues before the step, divided by the number of the road's AVs in old_rows."""
+    n_roads = measures.shape[0]
+    system = np.zeros((n_roads, terms.shape[1]))
+    share = np.zeros(n_roads)
+    for k in range(old_rows.shape[0]):
+        share[roads[k]] += 1.0
+    for b in range(n_roads):
         write_system_terms(system[b], measures[b], queued_before[b], per_vehicle, v_free)
+        if share[b] > 0:
+            system[b] /= share[b]                  # split among the road's AVs
     for k in range(old_rows.shape[0]):
         terms[k, :] = system[roads[k]]
         j = next_index[k]

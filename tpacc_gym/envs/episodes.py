@@ -110,9 +110,10 @@ class EgoBatch:
         fresh = np.zeros(self.n, np.bool_)
         p_fresh = self.config["fresh_road_probability"]
         for i in indices:
-            # a fresh road by chance (p_fresh), so that episodes start in free flow too
-            chance = p_fresh > 0 and self.streams[i] is not None and rngs[i].random() < p_fresh
-            if force or chance or self.needs_warmup(i):
+            fresh_road = force or self.needs_warmup(i)
+            if not fresh_road and p_fresh > 0:   # by chance, so that episodes start in free
+                fresh_road = rngs[i].random() < p_fresh      # flow too
+            if fresh_road:
                 self.streams[i] = int(rngs[i].integers(0, 2**63 - 1))
                 sim.reset_realisation(i, realisation_rng(self.streams[i], 0))
                 self._traffic.forget(i)

@@ -1,0 +1,166 @@
+"""The reward's acceptance check: before any long training, the return must rank the adversaries
+(floor-it, hang-back) and classical ACC K2 = 0.3 below TPACC K_Δv = 0.6, on the same episodes,
+in both envs (the fleet env at 20 % and 2 % share, TPACC-OnRamp-v0).
+
+- Fleet env: one road per seed (its noise stream is the seed), the policy driving every AV,
+  `max_steps` s; the return of a road is the sum of every AV's rewards over the episode (the
+  cooperative objective), also given per AV-step.
+- Single-ego env: `episodes` consecutive episodes on each of `seeds` sub-envs of the native
+  vector env (sub-env i seeded seed0 + i), so later episodes meet the traffic that a long-run
+  road ends up in, as in training; the return is the mean over all those episodes.
+
+`table()` gives one row per (env, policy); `ranking_holds(rows)` whether TPACC tops its env.
+`python -m training.acceptance` prints the table (results/reward_acceptance/ keeps it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from agents import make_policy
+from tpacc_gym.control.fleet import KEY_SHIFT, FleetRoads
+from tpacc_gym.control.reward import FLEET_TERMS, REWARD_TERMS
+from tpacc_gym.envs.fleet.config import fleet_params, preset_config, scenario
+from tpacc_gym.envs.fleet.parallel import accelerations, observations
+from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
+
+REFERENCE = "tpacc-kdv-0.6"
+RIVALS = ("acc-k2-0.3", "floor-it", "hang-back")
+POLICIES = (REFERENCE, *RIVALS)
+FLEET_PRESETS = ("20pct", "2pct")
+
+
+def fleet_returns(policy, preset: str, seeds, max_steps: int = 1200) -> dict:
+    """Returns of `policy` driving every AV of one fleet road per seed: per-road totals (n,),
+    per-term sums (n, 10), AV-steps (n,)."""
+    config = preset_config(preset) | {"max_steps": int(max_steps)}
+    sc = scenario(config)
+    roads = FleetRoads(sc, len(seeds), fleet_params(config, sc), config["max_steps"])
+    roads.reset([int(s) for s in seeds])
+    n = len(seeds)
+    total, terms, steps = np.zeros(n), np.zeros((n, len(REWARD_TERMS))), np.zeros(n, np.int64)
+    for _ in range(config["max_steps"]):
+        road = (roads.keys >> KEY_SHIFT).astype(np.int64)
+        accel = np.zeros(0)
+        if roads.n_rows:
+            actions, _ = policy.predict(observations(roads.rows), deterministic=True)
+            accel = accelerations(actions, config)
+        out = roads.step(accel)
+        np.add.at(total, road, out.reward)
+        np.add.at(terms, road, out.terms)
+        np.add.at(steps, road, 1)
+    return {"total": total, "terms": terms, "av_steps": steps}
+
+
+def ego_returns(policy, seeds, episodes: int = 3, config: dict | None = None) -> dict:
+    """Mean return of `policy` as the ego over `episodes` consecutive episodes of each of
+    len(seeds) sub-envs (sub-env i seeded seeds[0] + i): returns (len(seeds) · episodes,),
+    per-term sums (same, 10)."""
+    env = TPACCOnRampVectorEnv(num_envs=len(seeds), config=config)
+    obs, _ = env.reset(seed=int(seeds[0]))
+    n = len(seeds)
+    ret, terms = np.zeros(n), np.zeros((n, len(REWARD_TERMS)))
+    done_returns, done_terms = [], []
+    count = np.zeros(n, np.int64)
+    while (count < episodes).any():
+        actions, _ = policy.predict(obs, deterministic=True)
+        obs, r, term, trunc, infos = env.step(np.asarray(actions, np.float32).reshape(n, 1))
+        ended = term | trunc
+        for i in range(n):
+            step_terms = (env.final_infos[i] if ended[i] else None) or None
+            source = step_terms["rewards"] if step_terms else {
+                t: infos["rewards"][t][i] for t in REWARD_TERMS}
+            if count[i] < episodes:
+                ret[i] += r[i]
+                terms[i] += [source[t] for t in REWARD_TERMS]
+            if ended[i]:
+                if count[i] < episodes:
+                    done_returns.append(ret[i])
+                    done_terms.append(terms[i].copy())
+                count[i] += 1
+                ret[i], terms[i] = 0.0, 0.0
+    return {"returns": np.array(done_returns), "terms": np.array(done_terms)}
+
+
+def table(fleet_seeds=range(4), ego_seeds=range(8), fleet_steps: int = 1200,
+          ego_episodes: int = 3, presets=FLEET_PRESETS, policies=POLICIES,
+          progress=None) -> list[dict]:
+    """One row per (env, policy): mean return, its sd over seeds/episodes, the term sums."""
+    rows = []
+    for name in policies:
+        policy = make_policy(name)
+        for preset in presets:
+            t0 = time.perf_counter()
+            res = fleet_returns(policy, preset, list(fleet_seeds), fleet_steps)
+            rows.append(_row(f"fleet {preset}", name, res["total"], res["terms"],
+                             res["av_steps"], FLEET_TERMS, time.perf_counter() - t0))
+            if progress:
+                progress(rows[-1])
+        t0 = time.perf_counter()
+        res = ego_returns(policy, list(ego_seeds), ego_episodes)
+        rows.append(_row("single ego", name, res["returns"], res["terms"], None, REWARD_TERMS,
+                         time.perf_counter() - t0))
+        if progress:
+            progress(rows[-1])
+    return rows
+
+
+def _row(env: str, policy: str, returns, terms, av_steps, names, seconds: float) -> dict:
+    idx = [REWARD_TERMS.index(t) for t in names]
+    row = {"env": env, "policy": policy, "return": float(np.mean(returns)),
+           "sd": float(np.std(returns, ddof=1)) if len(returns) > 1 else 0.0,
+           "n": int(len(returns)), "seconds": seconds,
+           "terms": dict(zip(names, np.asarray(terms)[:, idx].mean(axis=0).tolist(),
+                             strict=True))}
+    if av_steps is not None:
+        row["per_av_step"] = float(np.sum(returns) / max(1, np.sum(av_steps)))
+        row["av_steps"] = float(np.mean(av_steps))
+    return row
+
+
+def ranking_holds(rows: list[dict]) -> dict[str, list[str]]:
+    """For each env, the rivals whose mean return is not below the reference's (empty: holds)."""
+    out = {}
+    for env in dict.fromkeys(r["env"] for r in rows):
+        ret = {r["policy"]: r["return"] for r in rows if r["env"] == env}
+        out[env] = [p for p in RIVALS if p in ret and ret[p] >= ret[REFERENCE]]
+    return out
+
+
+def markdown(rows: list[dict]) -> str:
+    """The table as markdown: return ± sd, per-AV-step return, and the term sums."""
+    terms = list(dict.fromkeys(t for r in rows for t in r["terms"]))
+    lines = ["| env | policy | return (mean ± sd, n) | per AV-step | "
+             + " | ".join(terms) + " |", "|---|---|---|---|" + "---|" * len(terms)]
+    for r in rows:
+        cells = [f"{r['terms'][t]:.1f}" if t in r["terms"] else "—" for t in terms]
+        per = f"{r['per_av_step']:.4f}" if "per_av_step" in r else "—"
+        lines.append(f"| {r['env']} | {r['policy']} | {r['return']:.1f} ± {r['sd']:.1f} "
+                     f"({r['n']}) | {per} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m training.acceptance",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("--fleet-seeds", type=int, default=4)
+    parser.add_argument("--ego-seeds", type=int, default=8)
+    parser.add_argument("--fleet-steps", type=int, default=1200)
+    parser.add_argument("--ego-episodes", type=int, default=3)
+    args = parser.parse_args(argv)
+    rows = table(range(args.fleet_seeds), range(args.ego_seeds), args.fleet_steps,
+                 args.ego_episodes,
+                 progress=lambda r: print(f"{r['env']:12s} {r['policy']:14s} "
+                                          f"{r['return']:10.1f} ({r['seconds']:.1f} s)",
+                                          flush=True))
+    print(markdown(rows))
+    broken = {k: v for k, v in ranking_holds(rows).items() if v}
+    print("ranking holds" if not broken else f"ranking broken: {broken}")
+    return 0 if not broken else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
