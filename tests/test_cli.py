@@ -72,9 +72,12 @@ def test_bench_core_json():
 
 def test_bench_env_json():
     out = run_cli("bench", "env", "--steps", "40", "--vector-envs", "4", "--repeats", "1",
-                  "--json")
+                  "--fleet-steps", "20", "--json")
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["env_steps_per_s"] > 0 and result["vector_env_steps_per_s"] > 0
+    # the fleet env at 20 %: about 55 AVs on the 15 km road right after its warm-up
+    assert result["fleet_agent_steps_per_s"] > 0 and 30 < result["fleet_avs_per_road"] < 90
+    assert result["fleet_to_single_env"] > 0
     assert result["vehicles_on_road"] > 250
     assert result["highway_merge_steps_per_s"] is None or result["highway_merge_steps_per_s"] > 0

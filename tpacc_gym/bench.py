@@ -123,12 +123,60 @@ def _env_rate(step, n_steps: int, repeats: int, per_step: int = 1) -> tuple[floa
 FREE_FLOW_300 = {"q_in": 2200.0, "q_on": 0.0}
 
 
+class _ZeroDriver:
+    """The fleet bench's driver of AVs without a slot: action 0 for every row."""
+
+    observation_space = None
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return np.zeros((len(observation), 1), np.float32), None
+
+
+def bench_fleet(steps: int = 2000, n_roads: int = 8, slots_per_road: int = 48,
+                repeats: int = 3, preset: str = "20pct") -> dict | None:
+    """Agent-steps per second of `FleetVecEnv` (every AV of every road stepped: the slots' and
+    the driver's), road episodes of the default 1800 s including their warm-ups; None without
+    stable-baselines3 (the "train" extra)."""
+    from tpacc_gym.extras import available
+
+    if not available("stable_baselines3"):
+        return None
+    from tpacc_gym.envs.fleet import FleetVecEnv
+
+    env = FleetVecEnv(n_roads=n_roads, slots_per_road=slots_per_road,
+                      config={"preset": preset}, seed=0, driver=_ZeroDriver())
+    env.reset()
+    actions = np.zeros((env.num_envs, 1), np.float32)
+    roads = env.roads
+
+    def fleet_step() -> int:
+        n = roads.n_rows                        # AVs driven in this step
+        env.step(actions)
+        return n
+
+    rates, avs = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        n_agent_steps = 0
+        for _ in range(steps):
+            n = fleet_step()
+            n_agent_steps += n
+            avs.append(n / n_roads)
+        rates.append(n_agent_steps / (time.perf_counter() - t0))
+    return {"fleet_agent_steps_per_s": round(statistics.median(rates), 1),
+            "fleet_avs_per_road": round(float(np.mean(avs)), 1), "fleet_roads": n_roads,
+            "fleet_slots_per_road": slots_per_road, "fleet_preset": preset,
+            "fleet_vacant_share": round(env.vacant_steps / max(1, env.slot_steps), 3)}
+
+
 def bench_env(steps: int = 20000, vector_envs: int = 32, vector_steps: int = 4000,
-              repeats: int = 3, highway_steps: int = 200, config: dict | None = None) -> dict:
+              repeats: int = 3, highway_steps: int = 200, config: dict | None = None,
+              fleet_steps: int = 2000) -> dict:
     """Env steps per second, everything an agent's loop costs included (episode resets, fresh
     warm-ups after the traffic horizon): gym.make("TPACC-OnRamp-v0") with its wrappers for
     `steps` steps, the native vector env for `vector_steps` steps of `vector_envs` sub-envs,
-    and highway-env's merge-v0, in one run; medians of `repeats`. `config`: the env config
+    the fleet env (`bench_fleet`, 20 % AVs, `fleet_steps` steps of 8 roads; 0: skipped) and
+    highway-env's merge-v0, in one run; medians of `repeats`. `config`: the env config
     (default: the env's defaults)."""
     import gymnasium as gym
 
@@ -157,6 +205,7 @@ def bench_env(steps: int = 20000, vector_envs: int = 32, vector_steps: int = 400
         return int(vcount.sum()) // vector_envs
 
     vector, vector_veh = _env_rate(vector_step, vector_steps, repeats, per_step=vector_envs)
+    fleet = bench_fleet(steps=fleet_steps, repeats=repeats) if fleet_steps > 0 else None
     highway = None
     try:
         import highway_env
@@ -179,6 +228,9 @@ def bench_env(steps: int = 20000, vector_envs: int = 32, vector_steps: int = 400
         "env_steps_per_s": round(single, 1), "vector_env_steps_per_s": round(vector, 1),
         "vector_num_envs": vector_envs, "vehicles_on_road": round(single_veh, 1),
         "vector_vehicles_on_road": round(vector_veh, 1),
+        **(fleet or {"fleet_agent_steps_per_s": None}),
+        "fleet_to_single_env": None if fleet is None else round(
+            fleet["fleet_agent_steps_per_s"] / single, 1),
         "highway_merge_steps_per_s": None if highway is None else round(highway, 1),
         "ratio_to_highway_merge": None if highway is None else {
             "env": round(single / highway, 1), "vector_env": round(vector / highway, 1)},

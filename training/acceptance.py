@@ -24,7 +24,7 @@ from agents import make_policy
 from tpacc_gym.control.fleet import KEY_SHIFT, FleetRoads
 from tpacc_gym.control.reward import FLEET_TERMS, REWARD_TERMS
 from tpacc_gym.envs.fleet.config import fleet_params, preset_config, scenario
-from tpacc_gym.envs.fleet.parallel import accelerations, observations
+from tpacc_gym.envs.fleet.spaces import accelerations, observations
 from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 
 REFERENCE = "tpacc-kdv-0.6"

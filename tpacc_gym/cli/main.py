@@ -170,7 +170,8 @@ def cmd_bench_env(args) -> int:
 
     result = bench_env(steps=args.steps, vector_envs=args.vector_envs,
                        vector_steps=args.vector_steps, repeats=args.repeats,
-                       config=_checked_json("--config", args.config))
+                       config=_checked_json("--config", args.config),
+                       fleet_steps=args.fleet_steps)
     if args.json:
         print(json.dumps(result))
     else:
@@ -180,6 +181,11 @@ def cmd_bench_env(args) -> int:
         print(f"  TPACC-OnRamp-v0 (gym.make): {result['env_steps_per_s']:10.1f} steps/s")
         print(f"  native vector env ({result['vector_num_envs']} envs): "
               f"{result['vector_env_steps_per_s']:10.1f} env-steps/s")
+        if result["fleet_agent_steps_per_s"] is not None:
+            print(f"  fleet env (FleetVecEnv, {result['fleet_roads']} roads, "
+                  f"{result['fleet_avs_per_road']} AVs per road): "
+                  f"{result['fleet_agent_steps_per_s']:10.1f} agent-steps/s "
+                  f"({result['fleet_to_single_env']} x the single env)")
         if result["highway_merge_steps_per_s"] is not None:
             print(f"  highway-env merge-v0:        {result['highway_merge_steps_per_s']:10.1f} "
                   f"steps/s (ratios {result['ratio_to_highway_merge']})")
@@ -323,6 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='env config as JSON (default "{}": the defaults), e.g. '
                         '\'{"q_in": 2200, "q_on": 0}\' for a free road of 300 vehicles')
     b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--fleet-steps", type=int, default=2000,
+                   help="fleet-env steps per repeat (8 roads, 20 %% AVs; 0 skips it; needs the "
+                        "train extra)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench_env)
     b = bsub.add_parser("sweep", help="wall time of one full P(B) curve, local backend")

@@ -13,6 +13,7 @@ multiplies back gets the control row exactly); the env hands out float32.
 
 from __future__ import annotations
 
+import functools
 import importlib
 from typing import Any, Protocol, runtime_checkable
 
@@ -49,15 +50,23 @@ def accel_to_action(accel, a_max: float, b_max: float):
     return 2.0 * (np.asarray(accel, np.float64) + b_max) / (a_max + b_max) - 1.0
 
 
+@functools.lru_cache(maxsize=1)
+def _default_plan() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(columns, derived mask, scale, low, high) of the default layout (computed once)."""
+    src, scale, low, high = obs_layout.plan(DEFAULT_LAYOUT[0])
+    return np.maximum(src, 0), src < 0, scale, low, high
+
+
 def observations_from_rows(rows: np.ndarray) -> np.ndarray:
     """Observations (K, F) float64 of the default layout from control rows (K, N_OBS): each
     feature scaled and clipped to its bounds as the env does (without the float32 cast)."""
-    src, scale, low, high = obs_layout.plan(DEFAULT_LAYOUT[0])
+    columns, derived, scale, low, high = _default_plan()
     rows = np.asarray(rows, np.float64)
-    values = rows[:, np.maximum(src, 0)]
+    values = rows[:, columns]
     dv = rows[:, C_V_LEADER] - rows[:, C_V]            # v_leader - v, m/s
-    values[:, src < 0] = dv[:, None]                   # the default layout's only derived one
-    return np.clip(values / scale, low, high)
+    values[:, derived] = dv[:, None]                   # the default layout's only derived one
+    values /= scale
+    return np.clip(values, low, high, out=values)
 
 
 def expected_shape() -> tuple[int]:

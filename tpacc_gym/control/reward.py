@@ -67,7 +67,7 @@ DEFAULT_WEIGHTS = {"efficiency": 1.0, "comfort": 0.1, "speed_dip": 0.5, "disturb
                    "headway": 0.5, "safety": 5.0, "throughput": 0.0, "queue": 0.0,
                    "bottleneck": 0.0, "breakdown": 0.0}
 FLEET_DEFAULT_WEIGHTS = {"efficiency": 1.0, "comfort": 0.1, "speed_dip": 0.0,
-                         "disturbance": 0.0, "headway": 0.5, "safety": 5.0, "throughput": 1.0,
+                         "disturbance": 0.0, "headway": 0.5, "safety": 20.0, "throughput": 1.0,
                          "queue": 1.0, "bottleneck": 1.0, "breakdown": 1.0}
 # Below this speed (m/s) a time headway is not defined (a standing or crawling vehicle).
 HEADWAY_MIN_SPEED_MPS = 1.0

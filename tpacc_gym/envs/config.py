@@ -44,7 +44,7 @@ def default_config() -> dict:
         "max_steps": 600,                # s of simulated time before truncation
         "traffic_horizon": 1800.0,       # s of traffic (after the warm-up) that successive
                                          # episodes share; later resets warm a new road up
-        "fresh_road_probability": 0.5,   # chance that a reset warms a new road up anyway, so
+        "fresh_road_probability": 0.25,  # chance that a reset warms a new road up anyway, so
                                          # episodes start in free flow as well as in the
                                          # congested traffic that a long-run road ends up in
         # records

@@ -37,43 +37,21 @@ from __future__ import annotations
 import functools
 import warnings
 
-import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from tpacc_gym.control import observation as obs_layout
 from tpacc_gym.control.fleet import FleetRoads
-from tpacc_gym.control.policy import DEFAULT_LAYOUT, action_to_accel, observations_from_rows
 from tpacc_gym.control.reward import FLEET_TERMS, M_PASSED, M_QUEUED, M_SPEED, REWARD_TERMS
 from tpacc_gym.envs.fleet.config import default_config, fleet_params, merge_config, scenario
+from tpacc_gym.envs.fleet.spaces import (
+    accelerations,
+    action_space,
+    observation_space,
+    observations,
+)
 
 _TERM_COLUMNS = [REWARD_TERMS.index(t) for t in FLEET_TERMS]
-
-
-def observation_space() -> gym.spaces.Box:
-    """One agent's observation space (the default layout of TPACC-OnRamp-v0)."""
-    low, high = obs_layout.bounds(*DEFAULT_LAYOUT)
-    return gym.spaces.Box(low, high, dtype=np.float32)
-
-
-def action_space() -> gym.spaces.Box:
-    """One agent's action space."""
-    return gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
-
-
-def observations(rows: np.ndarray) -> np.ndarray:
-    """Observations (K, F) float32 of control rows (K, N_OBS), as TPACC-OnRamp-v0 builds them."""
-    return observations_from_rows(rows).astype(np.float32)
-
-
-def accelerations(actions: np.ndarray, config: dict) -> np.ndarray:
-    """Accelerations (K,) m/s² of actions (K,) in [-1, 1] (clipped); ValueError on NaN/inf."""
-    a = np.asarray(actions, np.float64).reshape(-1)
-    if not np.isfinite(a).all():
-        bad = np.flatnonzero(~np.isfinite(a))[:5]
-        raise ValueError(f"actions must be finite numbers in [-1, 1]; got {a[bad].tolist()}")
-    return action_to_accel(np.clip(a, -1.0, 1.0), config["a_max"], config["b_max"])
 
 
 def agent_name(vid: int) -> str:
@@ -102,11 +80,11 @@ class FleetParallelEnv(ParallelEnv):
                  + sc.q_on * config["max_steps"]) / 3600.0 + 2
         self.possible_agents = [agent_name(v) for v in range(int(bound) + 1)]
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019  (PettingZoo: the same object each time)
+    @functools.cache  # noqa: B019  (PettingZoo: the same object each time)
     def observation_space(self, agent):
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent):
         return self._act_space
 
@@ -151,27 +129,26 @@ class FleetParallelEnv(ParallelEnv):
         if not truncated:
             self._wait_for_avs()
             truncated = self.roads.steps >= self.config["max_steps"]
-        new_names = [agent_name(v) for v in self.roads.where[:, 3].tolist()]
+        # the agents now on the road, in the order of the rows (the next step's actions)
+        names = [agent_name(v) for v in self.roads.where[:, 3].tolist()]
+        row_of = {a: j for j, a in enumerate(names)}
         obs_all = observations(self.roads.rows)
         last, self._last_obs = self._last_obs, obs_all
         obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
         for k, a in enumerate(old):
-            j = int(out.next_index[k])
+            j = row_of.get(a, -1)            # -1: it left the road in this step
             left = j < 0
             obs[a] = last[k] if left else obs_all[j]        # a leaver keeps its last one
             rewards[a] = float(out.reward[k])
             terms[a] = bool(left)
             truncs[a] = bool(truncated and not left)
-            infos[a] = self._info(j, out, k)
-            infos[a]["vid"] = int(a[3:])
-        live = [a for a, j in zip(old, out.next_index.tolist(), strict=True) if j >= 0]
-        entered_rows = np.flatnonzero(out.entered).tolist()
-        entered = [new_names[j] for j in entered_rows]
-        for a, j in zip(entered, entered_rows, strict=True):
-            obs[a], rewards[a], terms[a], truncs[a] = obs_all[j], 0.0, False, bool(truncated)
-            infos[a] = self._info(j, None)
-            infos[a]["vid"] = int(a[3:])
-        self.agents = [] if truncated else live + entered
+            infos[a] = self._info(j, out, k) | {"vid": int(a[3:])}
+        known = set(old)
+        for j, a in enumerate(names):        # entered in this step (or while the road was empty)
+            if a not in known:
+                obs[a], rewards[a], terms[a], truncs[a] = obs_all[j], 0.0, False, bool(truncated)
+                infos[a] = self._info(j, None) | {"vid": int(a[3:])}
+        self.agents = [] if truncated else names
         return obs, rewards, terms, truncs, infos
 
     def _info(self, j: int, out, k: int | None = None) -> dict:

@@ -42,8 +42,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from tpacc_gym.control.fleet import FleetRoads
 from tpacc_gym.control.policy import check_policy
 from tpacc_gym.envs.fleet.config import default_config, fleet_params, merge_config, scenario
-from tpacc_gym.envs.fleet.parallel import accelerations, action_space, observation_space
-from tpacc_gym.envs.fleet.parallel import observations as row_observations
+from tpacc_gym.envs.fleet.spaces import accelerations, action_space, observation_space
+from tpacc_gym.envs.fleet.spaces import observations as row_observations
 
 
 class FleetVecEnv(VecEnv):
@@ -127,11 +127,14 @@ class FleetVecEnv(VecEnv):
             self.ep_return[free[:k]] = 0.0
             self.ep_length[free[:k]] = 0
 
-    def _observations(self) -> np.ndarray:
+    def _observations(self, row_obs: np.ndarray | None = None) -> np.ndarray:
+        """Each slot's observation (zeros when vacant); row_obs: those of every row, if known."""
         obs = np.zeros((self.num_envs,) + self.observation_space.shape, np.float32)
         held = self.slot_row >= 0
         if held.any():
-            obs[held] = row_observations(self.roads.rows[self.slot_row[held]])
+            if row_obs is None:
+                row_obs = row_observations(self.roads.rows)
+            obs[held] = row_obs[self.slot_row[held]]
         return obs
 
     # ------------------------------------------------------------------ step ------------------
@@ -162,41 +165,41 @@ class FleetVecEnv(VecEnv):
     def step_wait(self):
         out = self.roads.step(self._requests())
         held = self.slot_row >= 0
-        rows = self.slot_row.clip(0)
-        rewards = np.where(held, out.reward[rows] if out.reward.size else 0.0, 0.0)
-        next_row = np.where(held, out.next_index[rows] if out.next_index.size else -1, -1)
+        if out.reward.size:
+            rows = self.slot_row.clip(0)
+            rewards = np.where(held, out.reward[rows], 0.0)
+            next_row = np.where(held, out.next_index[rows], -1)
+        else:
+            rewards, next_row = np.zeros(self.num_envs), np.full(self.num_envs, -1)
         left = held & (next_row < 0)
         truncated = self.roads.steps >= self.config["max_steps"]
         self.ep_return[held] += rewards[held]
         self.ep_length[held] += 1
         self.slot_steps += self.num_envs
         self.vacant_steps += int((~held).sum())
-        dones = ~held | left | (held & truncated)
-        final_obs = row_observations(self.roads.rows[next_row[held & ~left]]) if (
-            held & ~left).any() else None
-        infos = [self._info(i, held[i], left[i], truncated) for i in range(self.num_envs)]
+        ended = left | (held & truncated)
+        dones = ~held | ended
+        row_obs = row_observations(self.roads.rows)
+        infos = [{"vid": v} if v >= 0 else {"vacant": True} for v in self.slot_vid.tolist()]
+        for i in np.flatnonzero(ended).tolist():
+            infos[i].update(self._final_info(i, bool(left[i]), truncated, row_obs, next_row[i]))
         if truncated:
-            for i, o in zip(np.flatnonzero(held & ~left).tolist(), final_obs, strict=True):
-                infos[i]["terminal_observation"] = o
             self._new_roads()
+            row_obs = None
         else:
             self.slot_row[:] = next_row
             self.slot_vid[left] = -1
             self._fill_slots(out.entered)
-        return self._observations(), rewards.astype(np.float32), dones, infos
+        return self._observations(row_obs), rewards.astype(np.float32), dones, infos
 
-    def _info(self, i: int, held: bool, left: bool, truncated: bool) -> dict:
-        if not held:
-            return {"vacant": True}
-        info = {"vid": int(self.slot_vid[i])}
-        if left or truncated:
-            info["episode"] = {"r": float(self.ep_return[i]), "l": int(self.ep_length[i]),
-                               "t": round(time.time() - self._t0, 6)}
-            info["TimeLimit.truncated"] = bool(truncated and not left)
-            if left:        # terminated: SB3 does not bootstrap, any observation will do
-                info["terminal_observation"] = np.zeros(self.observation_space.shape,
-                                                        np.float32)
-        return info
+    def _final_info(self, i: int, left: bool, truncated: bool, row_obs, row: int) -> dict:
+        """The info of slot i whose AV's episode ended in this step (SB3's keys)."""
+        return {"episode": {"r": float(self.ep_return[i]), "l": int(self.ep_length[i]),
+                            "t": round(time.time() - self._t0, 6)},
+                "TimeLimit.truncated": bool(truncated and not left),
+                # truncated: SB3 bootstraps from it; terminated: not used, zeros
+                "terminal_observation": (np.zeros(self.observation_space.shape, np.float32)
+                                         if left else row_obs[row])}
 
     # ------------------------------------------------------------------ VecEnv rest -----------
 
