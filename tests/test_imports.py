@@ -32,7 +32,8 @@ LAYERS = (
 )
 PROJECT_ROOTS = ("tpacc_gym", "agents", "training", "results")
 # Libraries the physics core (and the control layer on it) must never import.
-HEAVY = ("gymnasium", "matplotlib", "torch", "stable_baselines3", "yaml", "highway_env", "ray")
+HEAVY = ("gymnasium", "matplotlib", "torch", "stable_baselines3", "yaml", "highway_env", "ray",
+         "pettingzoo")
 
 
 def layer_of(module: str) -> tuple[int, str]:

@@ -3,6 +3,11 @@
 import re
 from pathlib import Path
 
+import numpy as np
+import pytest
+
+from tpacc_gym.control.reward import DEFAULT_WEIGHTS, REWARD_TERMS
+
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
 
@@ -16,9 +21,24 @@ def test_quick_start_runs(tmp_path, monkeypatch):
     (code,) = blocks("## Quick start")
     namespace: dict = {}
     exec(compile(code, "README quick start", "exec"), namespace)
-    assert namespace["done"] and namespace["ret"] > 0
+    assert namespace["done"] and np.isfinite(namespace["ret"])
+    terms = namespace["terms"]                   # every term's episode sum, all costs here
+    assert set(terms) == set(REWARD_TERMS) and terms["efficiency"] < 0.0
+    assert sum(w * terms[t] for t, w in DEFAULT_WEIGHTS.items()) == pytest.approx(
+        namespace["ret"])
     assert (tmp_path / "episode.png").stat().st_size > 5000
     assert list((tmp_path / "videos").glob("*.mp4"))
+
+
+def test_fleet_env_example_runs(tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("pettingzoo")
+    monkeypatch.chdir(tmp_path)
+    (code,) = blocks("## The fleet env")
+    namespace: dict = {}
+    exec(compile(code, "README fleet env", "exec"), namespace)
+    assert namespace["total"] < 0.0 and not namespace["env"].agents
+    assert namespace["model"].num_timesteps >= 3 * 64 * namespace["vec"].num_envs
 
 
 def test_using_it_examples_run(tmp_path, monkeypatch):

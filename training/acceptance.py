@@ -16,13 +16,20 @@ in both envs (the fleet env at 20 % and 2 % share, TPACC-OnRamp-v0).
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
 from agents import make_policy
 from tpacc_gym.control.fleet import KEY_SHIFT, FleetRoads
-from tpacc_gym.control.reward import FLEET_TERMS, REWARD_TERMS
+from tpacc_gym.control.reward import (
+    DEFAULT_WEIGHTS,
+    FLEET_DEFAULT_WEIGHTS,
+    FLEET_TERMS,
+    REWARD_TERMS,
+)
 from tpacc_gym.envs.fleet.config import fleet_params, preset_config, scenario
 from tpacc_gym.envs.fleet.spaces import accelerations, observations
 from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
@@ -130,6 +137,32 @@ def ranking_holds(rows: list[dict]) -> dict[str, list[str]]:
     return out
 
 
+def safety_window(rows: list[dict], weights: dict[str, float]) -> dict[str, tuple[float, float]]:
+    """For each env, the range (lo, hi) of the safety weight in which the ranking holds with the
+    other weights as they are: for a fixed policy the return is linear in each weight,
+    R(w) = R(w₀) + (w − w₀) · S with S the safety term's sum, so each rival gives one bound."""
+    out = {}
+    for env in dict.fromkeys(r["env"] for r in rows):
+        w0 = weights[env]
+        by = {r["policy"]: r for r in rows if r["env"] == env}
+        ref = by[REFERENCE]
+        lo, hi = 0.0, float("inf")
+        for p in RIVALS:
+            if p not in by:
+                continue
+            # ref(w) − rival(w) = d0 + (w − w0) · ds > 0
+            d0 = ref["return"] - by[p]["return"]
+            ds = ref["terms"]["safety"] - by[p]["terms"]["safety"]
+            if ds > 0:
+                lo = max(lo, w0 - d0 / ds)
+            elif ds < 0:
+                hi = min(hi, w0 - d0 / ds)
+            elif d0 <= 0:
+                lo, hi = float("inf"), -float("inf")
+        out[env] = (lo, hi)
+    return out
+
+
 def markdown(rows: list[dict]) -> str:
     """The table as markdown: return ± sd, per-AV-step return, and the term sums."""
     terms = list(dict.fromkeys(t for r in rows for t in r["terms"]))
@@ -150,7 +183,13 @@ def main(argv=None) -> int:
     parser.add_argument("--ego-seeds", type=int, default=8)
     parser.add_argument("--fleet-steps", type=int, default=1200)
     parser.add_argument("--ego-episodes", type=int, default=3)
+    parser.add_argument("--out", default=None,
+                        help="folder for table.md and acceptance.json (default: print only)")
     args = parser.parse_args(argv)
+    for name in ("fleet_seeds", "ego_seeds", "fleet_steps", "ego_episodes"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} = {getattr(args, name)} must be >= 1")
+    t0 = time.perf_counter()
     rows = table(range(args.fleet_seeds), range(args.ego_seeds), args.fleet_steps,
                  args.ego_episodes,
                  progress=lambda r: print(f"{r['env']:12s} {r['policy']:14s} "
@@ -158,7 +197,24 @@ def main(argv=None) -> int:
                                           flush=True))
     print(markdown(rows))
     broken = {k: v for k, v in ranking_holds(rows).items() if v}
-    print("ranking holds" if not broken else f"ranking broken: {broken}")
+    verdict = "ranking holds" if not broken else f"ranking broken: {broken}"
+    window = safety_window(rows, {env: (FLEET_DEFAULT_WEIGHTS if env.startswith("fleet")
+                                        else DEFAULT_WEIGHTS)["safety"]
+                                  for env in {r["env"] for r in rows}})
+    verdict += "; the ranking holds for safety weights " + ", ".join(
+        f"{env} in ({lo:.2f}, {hi:.2f})" for env, (lo, hi) in sorted(window.items()))
+    print(verdict)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        command = "python -m training.acceptance " + " ".join(
+            f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
+            if k != "out" and v is not None) + f" --out {args.out}"
+        (out / "table.md").write_text(
+            f"{markdown(rows)}\n\n{verdict} (command: `{command}`, "
+            f"{time.perf_counter() - t0:.0f} s)\n")
+        (out / "acceptance.json").write_text(json.dumps(
+            {"command": command, "rows": rows, "broken": broken}, indent=1) + "\n")
     return 0 if not broken else 1
 
 
