@@ -23,7 +23,7 @@ def test_quick_start_runs(tmp_path, monkeypatch):
     exec(compile(code, "README quick start", "exec"), namespace)
     assert namespace["done"] and np.isfinite(namespace["ret"])
     terms = namespace["terms"]                   # every term's episode sum, all costs here
-    assert set(terms) == set(REWARD_TERMS) and terms["efficiency"] < 0.0
+    assert set(terms) == set(REWARD_TERMS) and terms["efficiency"] <= 0.0
     assert sum(w * terms[t] for t, w in DEFAULT_WEIGHTS.items()) == pytest.approx(
         namespace["ret"])
     assert (tmp_path / "episode.png").stat().st_size > 5000

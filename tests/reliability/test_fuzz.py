@@ -160,8 +160,9 @@ def env_configs(draw) -> dict:
         "traffic_horizon": draw(st.sampled_from([0.0, 60.0, 1800.0])),
         "follower": draw(st.booleans()), "frames": draw(st.integers(1, 4)),
         "action": draw(st.sampled_from(["continuous", "discrete"])),
-        "reward_weights": {"safety": draw(edge(-1e6, 1e6)), "comfort": draw(gain)},
-        "headway_max": draw(edge(0.1, 100.0)),
+        "reward_weights": {"safety": draw(edge(-1e6, 1e6)), "comfort": draw(gain),
+                           "queue": draw(gain)},
+        "fresh_road_probability": draw(unit),
         "disturbance_followers": draw(st.integers(0, 8)),
         "warmup": draw(st.sampled_from([None, 0.0, 60.0])),
     }
@@ -177,6 +178,10 @@ def env_configs(draw) -> dict:
     cfg[lane_flow] = max(cfg[lane_flow], 1.0)     # a vehicle to become the ego within 1 h
     cfg["ego_start"] = (draw(edge(0.0, x_on - 1.0)) if cfg["ego_lane"] == "main"
                         else draw(edge(0.0, 1000.0)))
+    if draw(st.booleans()):                       # a range instead of a number
+        cfg["ego_start"] = [cfg["ego_start"] / 2, cfg["ego_start"]]
+    low = draw(edge(0.1, 100.0))
+    cfg["headway_band"] = [low, draw(edge(low, 100.0))]
     cfg["discrete_actions"] = [-cfg["b_max"], 0.0, cfg["a_max"]]
     return cfg
 
