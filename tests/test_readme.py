@@ -49,3 +49,12 @@ def test_using_it_examples_run(tmp_path, monkeypatch):
     exec(compile(code, "README using it", "exec"), namespace)
     assert namespace["est"].runs == 2
     assert namespace["est"].queue_max == 0 and not namespace["est"].throttled
+
+
+def test_ci_runs_the_readme_commands_as_written():
+    part = README.split("## Two commands on a fresh machine", 1)[1].split("\n## ", 1)[0]
+    commands = [c.strip() for c in re.findall(r"```bash\n(.*?)```", part, flags=re.S)]
+    assert len(commands) == 2
+    ci = (Path(__file__).resolve().parents[1] / ".ci" / "run").read_text()
+    for command in commands:
+        assert command in ci, command
