@@ -15,7 +15,7 @@ from tpacc_gym.core.state import VTYPE_EXTERNAL, VTYPE_HUMAN
 from tpacc_gym.envs import ENV_ID, REWARD_TERMS, TPACCOnRampVectorEnv
 
 CFG = {"road": {"length": 6000.0, "x_on": 4000.0}, "max_steps": 30,
-       "fresh_road_probability": 0.0}
+       "fresh_road_probability": 0.0, "ego_lane": "main"}
 
 
 def vtype_of(sim, vid):
@@ -84,6 +84,25 @@ def test_ego_start_range_draws_the_start_per_episode():
         gym.make(ENV_ID, config={**CFG, "ego_start": [1.0, 2.0, 3.0]})
     with pytest.raises(ValueError, match="fresh_road_probability"):
         gym.make(ENV_ID, config={**CFG, "fresh_road_probability": 1.5})
+
+
+def test_ego_lane_both_starts_some_episodes_on_the_on_ramp():
+    env = gym.make(ENV_ID, config={**CFG, "ego_lane": "both", "ramp_probability": 0.5,
+                                   "traffic_horizon": 10000.0}).unwrapped
+    _, info = env.reset(seed=1)
+    lanes = [info["ego"]["lane"]]
+    for _ in range(15):
+        env.step(np.array([0.0], np.float32))
+        _, info = env.reset()
+        lanes.append(info["ego"]["lane"])
+    assert 3 <= sum(lanes) <= 13                             # 1 = on-ramp, about half
+    ramp = gym.make(ENV_ID, config={**CFG, "ego_lane": "both", "ramp_probability": 1.0})
+    _, info = ramp.reset(seed=1)
+    assert info["ego"]["lane"] == 1
+    with pytest.raises(ValueError, match="ramp_probability"):
+        gym.make(ENV_ID, config={**CFG, "ego_lane": "both", "ramp_probability": -0.1})
+    with pytest.raises(ValueError, match="q_on"):             # "both" needs both inflows
+        gym.make(ENV_ID, config={**CFG, "ego_lane": "both", "q_on": 0.0})
 
 
 def test_zero_horizon_warms_up_at_every_reset():

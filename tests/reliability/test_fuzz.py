@@ -154,7 +154,8 @@ def env_configs(draw) -> dict:
     cfg = {
         "q_in": draw(flow), "q_on": draw(flow), "av_share": draw(unit),
         "av_model": draw(st.sampled_from(["acc", "tpacc"])), "road": road,
-        "ego_lane": draw(st.sampled_from(["main", "ramp"])),
+        "ego_lane": draw(st.sampled_from(["main", "ramp", "both"])),
+        "ramp_probability": draw(unit),
         "a_max": draw(limit), "b_max": draw(limit),
         "max_steps": draw(st.integers(1, 300)),
         "traffic_horizon": draw(st.sampled_from([0.0, 60.0, 1800.0])),
@@ -174,9 +175,11 @@ def env_configs(draw) -> dict:
         if x_on < 1.0 and not ramp_ok:
             cfg["road"] = {}
             x_on = 10000.0
-    lane_flow = "q_in" if cfg["ego_lane"] == "main" else "q_on"
-    cfg[lane_flow] = max(cfg[lane_flow], 1.0)     # a vehicle to become the ego within 1 h
-    cfg["ego_start"] = (draw(edge(0.0, x_on - 1.0)) if cfg["ego_lane"] == "main"
+    lanes = ("main", "ramp") if cfg["ego_lane"] == "both" else (cfg["ego_lane"],)
+    for lane in lanes:
+        flow_key = "q_in" if lane == "main" else "q_on"
+        cfg[flow_key] = max(cfg[flow_key], 1.0)   # a vehicle to become the ego within 1 h
+    cfg["ego_start"] = (draw(edge(0.0, x_on - 1.0)) if "main" in lanes
                         else draw(edge(0.0, 1000.0)))
     if draw(st.booleans()):                       # a range instead of a number
         cfg["ego_start"] = [cfg["ego_start"] / 2, cfg["ego_start"]]

@@ -22,8 +22,9 @@ from tpacc_gym.core.params import (
 )
 from tpacc_gym.core.scenario import Scenario
 
-__all__ = ["REWARD_TERMS", "default_config", "merge_config", "reset_config_update", "scenario",
-           "validate"]
+__all__ = ["REWARD_TERMS", "default_config", "ego_lanes", "merge_config", "reset_config_update",
+           "scenario", "validate"]
+EGO_LANES = ("main", "ramp", "both")
 # Smallest inflow of the ego's lane, veh/h: a vehicle to become the ego arrives within 1 h.
 MIN_EGO_LANE_FLOW = 1.0
 GROUPS = {"acc": ACCParams, "tpacc": TPACCParams, "kk": KKParams, "road": RoadParams}
@@ -36,7 +37,10 @@ def default_config() -> dict:
         "q_in": 2000.0, "q_on": 320.0, "av_share": 0.0, "av_model": "tpacc",
         "acc": {}, "tpacc": {}, "kk": {}, "road": {}, "warmup": None,
         # the ego: one externally controlled vehicle
-        "ego_lane": "main",              # "main": on the main road; "ramp": on the on-ramp
+        "ego_lane": "main",              # "main": on the main road; "ramp": on the on-ramp;
+                                         # "both": on the on-ramp with ramp_probability
+        "ramp_probability": 0.25,        # chance of an on-ramp ego with ego_lane = "both" (it
+                                         # has to merge: merge-heavy episodes)
         "ego_start": [200.0, 1000.0],    # m upstream of x_on (main) / of the ramp end (ramp):
                                          # a number, or [lo, hi] drawn uniformly per episode
         "a_max": 3.0, "b_max": 3.0,      # m/s², action range [-b_max, a_max]
@@ -100,9 +104,10 @@ def merge_config(base: dict, update: dict | None) -> dict:
 def validate(config: dict) -> None:
     """Raise ValueError/TypeError naming the key and the allowed values."""
     road = scenario(config).road
-    if config["ego_lane"] not in ("main", "ramp"):
+    if config["ego_lane"] not in EGO_LANES:
         raise ValueError(f"config['ego_lane'] = {config['ego_lane']!r} is not one of "
-                         f"['main', 'ramp']")
+                         f"{list(EGO_LANES)}")
+    check_number("config", "ramp_probability", config["ramp_probability"], 0.0, 1.0)
     start = ego_start_range(config)
     check_number("config", "fresh_road_probability", config["fresh_road_probability"], 0.0,
                  1.0)
@@ -133,23 +138,37 @@ def validate(config: dict) -> None:
     check_number("config", "headway_band[1]", band[1], band[0], 100.0)
     check_number("config", "disturbance_followers", config["disturbance_followers"], 0,
                  MAX_FOLLOWERS, integer=True)
-    lane_flow = "q_in" if config["ego_lane"] == "main" else "q_on"
+    for lane in ego_lanes(config):
+        _check_ego_lane(config, road, lane, start)
+
+
+def ego_lanes(config: dict) -> tuple[str, ...]:
+    """The lanes an ego of this config can start on ("main", "ramp")."""
+    return ("main", "ramp") if config["ego_lane"] == "both" else (config["ego_lane"],)
+
+
+def _check_ego_lane(config: dict, road, lane: str, start: tuple[float, float]) -> None:
+    """An ego can start on `lane`: an inflow, room upstream of the merge, an on-ramp long
+    enough to be on it for a step."""
+    lane_flow = "q_in" if lane == "main" else "q_on"
     if config[lane_flow] < MIN_EGO_LANE_FLOW:
         raise ValueError(f"config['{lane_flow}'] = {config[lane_flow]!r}: the ego lane "
                          f"(ego_lane = {config['ego_lane']!r}) needs an inflow of at least "
                          f"{MIN_EGO_LANE_FLOW:g} veh/h so that a vehicle can become the ego")
-    if config["ego_lane"] == "main":
+    if lane == "main":
         if road.x_on < 1.0:
-            raise ValueError(f"config['road']['x_on'] = {road.x_on!r}: ego_lane = 'main' needs "
-                             f"x_on >= 1 m (the ego starts upstream of the merge)")
+            raise ValueError(f"config['road']['x_on'] = {road.x_on!r}: an ego on the main road "
+                             f"(ego_lane = {config['ego_lane']!r}) needs x_on >= 1 m (it starts "
+                             f"upstream of the merge)")
         for k, value in enumerate(start):
             check_number("config", f"ego_start[{k}]" if k or start[0] != start[1] else
                          "ego_start", value, 0.0, road.x_on - 1.0)
     elif road.ramp_length < road.v_free_on * 1.0:
-        raise ValueError(f"config['road']['ramp_length'] = {road.ramp_length!r} m: "
-                         f"ego_lane = 'ramp' needs an on-ramp of at least v_free_on · 1 s = "
-                         f"{road.v_free_on:g} m, so that an entering vehicle is on it for a "
-                         f"step before it can merge (and can become the ego)")
+        raise ValueError(f"config['road']['ramp_length'] = {road.ramp_length!r} m: an ego on "
+                         f"the on-ramp (ego_lane = {config['ego_lane']!r}) needs an on-ramp of "
+                         f"at least v_free_on · 1 s = {road.v_free_on:g} m, so that an entering "
+                         f"vehicle is on it for a step before it can merge (and can become the "
+                         f"ego)")
 
 
 def ego_start_range(config: dict) -> tuple[float, float]:

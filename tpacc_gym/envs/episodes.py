@@ -5,7 +5,9 @@ Starting: a realisation is warmed up afresh (a new traffic stream) when asked to
 never run, or when its traffic has run `traffic_horizon` s past the warm-up; otherwise the next
 episode continues its traffic with a new ego (unless `fresh_road_probability` draws a fresh
 road). The ego is the vehicle nearest to `ego_start` m (a number, or drawn from [lo, hi])
-upstream of the merge; the previous ego, if still on the road, gets its own type back.
+upstream of the merge on its lane (`ego_lane`; with "both" the on-ramp with probability
+`ramp_probability`, measured from the on-ramp's end); the previous ego, if still on the road,
+gets its own type back.
 
 Stepping: one kernel call (`control.episode.ego_step`) applies every ego's request, advances all
 realisations, finds the egos again, writes their observations and measures their reward terms.
@@ -79,7 +81,7 @@ class EgoBatch:
 
     def __init__(self, config: dict, n: int):
         self.config, self.n = config, n
-        self.lane = MAIN if config["ego_lane"] == "main" else RAMP    # the ego's lane
+        self.lanes = np.full(n, MAIN if config["ego_lane"] == "main" else RAMP)  # egos' lanes
         self.sim = make_simulator(config, n)
         self.scenario = self.sim.scenario
         self.params = ego_params(config, self.scenario)
@@ -122,7 +124,11 @@ class EgoBatch:
                 sim.set_vehicle_type(i, int(eg.vid[i]), int(eg.vtype_orig[i]))
         if fresh.any():
             sim.advance(self.scenario.warmup_steps, fresh)
-        self._wait_for_vehicles(indices, self.lane)
+        if self.config["ego_lane"] == "both":        # on the on-ramp by chance: it must merge
+            p_ramp = self.config["ramp_probability"]
+            for i in indices:
+                self.lanes[i] = RAMP if p_ramp > 0 and rngs[i].random() < p_ramp else MAIN
+        self._wait_for_vehicles(indices)
         mask = np.zeros(self.n, np.bool_)
         lo, hi = ego_start_range(self.config)
         for i in indices:
@@ -137,7 +143,7 @@ class EgoBatch:
         for i in indices:
             self._track(i)
 
-    def _wait_for_vehicles(self, indices, lane: int) -> None:
+    def _wait_for_vehicles(self, indices) -> None:
         """Advance the realisations in `indices` whose ego lane is empty until a vehicle is on
         it: at most 1 h, as the lane's inflow is at least 1 veh/h (`config.validate`). A fresh
         road has no on-ramp vehicle (q_on starts with the observation), and a thin inflow on a
@@ -146,7 +152,7 @@ class EgoBatch:
         for _ in range(3601):
             empty = np.zeros(self.n, np.bool_)
             for i in indices:
-                empty[i] = st.count[i, lane] == 0
+                empty[i] = st.count[i, self.lanes[i]] == 0
             if not empty.any():
                 return
             self.sim.advance(1, empty)
@@ -154,12 +160,12 @@ class EgoBatch:
     def _pick_ego(self, i: int, start_m: float) -> tuple[int, int]:
         """(id, type) of the vehicle nearest to start_m m upstream of the merge (the end of the
         on-ramp for an ego on it)."""
-        st, road, lane = self.sim.state, self.scenario.road, self.lane
+        st, road, lane = self.sim.state, self.scenario.road, int(self.lanes[i])
         end = road.x_on if lane == MAIN else road.x_on + road.merge_length
         target = round((end - start_m) * 100)
         lo, n = int(st.head[i, lane]), int(st.count[i, lane])
         if n == 0:
-            raise RuntimeError(f"no vehicle on the {self.config['ego_lane']} lane to become the "
+            raise RuntimeError(f"no vehicle on the {('main', 'ramp')[lane]} lane to become the "
                                f"ego; raise q_in/q_on or the warm-up")
         k = lo + int(np.argmin(np.abs(st.x[i, lane, lo: lo + n] - target)))
         return int(st.vid[i, lane, k]), int(st.vtype[i, lane, k])

@@ -3,9 +3,13 @@
 ## Description
 A single-lane road with an on-ramp bottleneck (seed paper; docs/model.md 3): human drivers
 follow the stochastic KK model, a share of automated vehicles classical ACC or TPACC. After the
-warm-up the vehicle nearest to `ego_start` m upstream of the merge (main road, or on-ramp with
-`ego_lane="ramp"`) becomes the ego, an externally controlled vehicle whose acceleration the agent
-sets each 1-s step.
+warm-up the vehicle nearest to `ego_start` m upstream of the merge (a distance, or drawn from
+[lo, hi]; default [200, 1000] m) becomes the ego, an externally controlled vehicle whose
+acceleration the agent sets each 1-s step. Its lane: `ego_lane` "main" (default), "ramp" or
+"both" (the on-ramp with `ramp_probability`, default 0.25: that share of the episodes begins
+with a merge). A reset continues the running traffic with a new ego unless `traffic_horizon` has
+passed or `fresh_road_probability` (0.25) draws a fresh road: episodes start in free flow,
+congestion and at the merge.
 
 ## Action Space
 `Box(-1, 1, (1,), float32)`, mapped linearly to [-b_max, a_max] m/s² (`action_to_accel`);
