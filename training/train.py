@@ -178,7 +178,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reward-weights", default=None,
                    help='JSON overrides of the env reward weights, e.g. \'{"disturbance": 2}\'')
     p.add_argument("--env-config", default=None,
-                   help='JSON overrides of the env config, e.g. \'{"headway_max": 1.5}\'')
+                   help='JSON overrides of the env config, e.g. \'{"headway_band": [1.0, 2.0]}\'')
     p.add_argument("--checkpoint-every", type=int, default=50_000)
     p.add_argument("--eval-every", type=int, default=50_000)
     p.add_argument("--eval-seeds", type=int, default=8)

@@ -127,7 +127,18 @@ def report(args) -> str:
     return text
 
 
+# The commit of the reward this study was made with (its variants use `headway_max`, which the
+# env has no longer: docs/model.md 4.7).
+REWARD_COMMIT = "f210a2b"
+
+
 def main(argv=None) -> int:
+    if "--plot-only" not in (sys.argv[1:] if argv is None else argv):
+        print(f"make_reward_study.py: this study was made with the first reward; its variants "
+              f"name env keys that no longer exist (headway_max). Check out {REWARD_COMMIT} to "
+              f"train it again; --plot-only still redraws table.md from study.json.",
+              file=sys.stderr)
+        return 2
     parser = result_parser(__doc__, HERE, workers=(int, 2, "worker processes of the sweeps"),
                            runs_dir=(Path, ROOT / "runs", "folder of the training runs"))
     return run_script(parser, argv, "results/reward_study/make_reward_study.py", make, report)
