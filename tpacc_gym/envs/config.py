@@ -79,26 +79,50 @@ def reset_config_update(options: dict | None) -> dict | None:
 
 def merge_config(base: dict, update: dict | None) -> dict:
     """`base` with `update` applied (unknown keys are an error), validated."""
-    config = copy.deepcopy(base)
-    if update:
-        if not isinstance(update, dict):
-            raise TypeError(f"config must be a dict, not {type(update).__name__}")
-        unknown = sorted(set(update) - set(config))
-        if unknown:
-            raise ValueError(f"unknown config key(s) {unknown}; allowed keys: {sorted(config)}")
-        for key, value in update.items():
-            if key == "reward_weights":
-                if not isinstance(value, dict):
-                    raise TypeError("config['reward_weights'] must be a dict")
-                bad = sorted(set(value) - set(REWARD_TERMS))
-                if bad:
-                    raise ValueError(f"config['reward_weights']: unknown term(s) {bad}; "
-                                     f"allowed terms: {list(REWARD_TERMS)}")
-                config[key] = {**config[key], **value}
-            else:
-                config[key] = copy.deepcopy(value)
+    config = apply_update(base, update, REWARD_TERMS)
     validate(config)
     return config
+
+
+def apply_update(base: dict, update: dict | None, terms: tuple[str, ...],
+                 terms_note: str = "allowed terms") -> dict:
+    """A copy of `base` with `update` applied, not validated: unknown keys, and reward-weight
+    terms outside `terms`, are errors naming them (terms_note says what `terms` are)."""
+    config = copy.deepcopy(base)
+    if not update:
+        return config
+    if not isinstance(update, dict):
+        raise TypeError(f"config must be a dict, not {type(update).__name__}")
+    unknown = sorted(set(update) - set(config))
+    if unknown:
+        raise ValueError(f"unknown config key(s) {unknown}; allowed keys: {sorted(config)}")
+    for key, value in update.items():
+        if key == "reward_weights":
+            if not isinstance(value, dict):
+                raise TypeError("config['reward_weights'] must be a dict")
+            bad = sorted(set(value) - set(terms))
+            if bad:
+                raise ValueError(f"config['reward_weights']: unknown term(s) {bad}; "
+                                 f"{terms_note}: {list(terms)}")
+            config[key] = {**config[key], **value}
+        else:
+            config[key] = copy.deepcopy(value)
+    return config
+
+
+def parameter_groups(config: dict, groups: dict) -> dict:
+    """The parameter dataclasses of a config's groups (key -> class; a dict of fields or an
+    instance each), TypeError naming a group that is neither."""
+    out = {}
+    for key, cls in groups.items():
+        value = config[key]
+        if dataclasses.is_dataclass(value):
+            out[key] = value
+        elif isinstance(value, dict):
+            out[key] = cls(**value)
+        else:
+            raise TypeError(f"config['{key}'] must be a dict of {cls.__name__} fields")
+    return out
 
 
 def validate(config: dict) -> None:
@@ -189,15 +213,7 @@ def scenario(config: dict) -> Scenario:
     if config["av_model"] not in ("acc", "tpacc"):
         raise ValueError(f"config['av_model'] = {config['av_model']!r} is not one of "
                          f"['acc', 'tpacc'] (the ego is the one externally controlled vehicle)")
-    groups = {}
-    for key, cls in GROUPS.items():
-        value = config[key]
-        if dataclasses.is_dataclass(value):
-            groups[key] = value
-        elif isinstance(value, dict):
-            groups[key] = cls(**value)
-        else:
-            raise TypeError(f"config['{key}'] must be a dict of {cls.__name__} fields")
+    groups = parameter_groups(config, GROUPS)
     return Scenario(q_in=config["q_in"], q_on=config["q_on"], av_share=config["av_share"],
                     av_model=config["av_model"], warmup=config["warmup"],
                     external=ExternalParams(a_max=config["a_max"], b_max=config["b_max"]),

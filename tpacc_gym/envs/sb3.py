@@ -13,7 +13,33 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 
 
-class TPACCOnRampSB3VecEnv(VecEnv):
+class OneObjectVecEnv(VecEnv):
+    """An SB3 VecEnv whose sub-envs are slots of one object (`_target()`), not env objects of
+    their own: attributes are read from and written to that object for every index, and
+    per-sub-env methods do not exist."""
+
+    def _target(self):
+        return self
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self._target(), attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        setattr(self._target(), attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        raise NotImplementedError(f"{type(self).__name__} has no per-sub-env objects")
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False for _ in self._indices(indices)]
+
+    def _indices(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else indices
+
+
+class TPACCOnRampSB3VecEnv(OneObjectVecEnv):
     """`TPACCOnRampVectorEnv` as an SB3 VecEnv (one kernel call per step for all sub-envs)."""
 
     def __init__(self, num_envs: int = 1, config: dict | None = None, seed: int | None = None):
@@ -54,19 +80,6 @@ class TPACCOnRampSB3VecEnv(VecEnv):
     def close(self) -> None:
         pass
 
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self.venv, attr_name) for _ in self._indices(indices)]
+    def _target(self):
+        return self.venv
 
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        setattr(self.venv, attr_name, value)
-
-    def env_method(self, method_name, *args, indices=None, **kwargs):
-        raise NotImplementedError("TPACCOnRampSB3VecEnv has no per-sub-env objects")
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._indices(indices)]
-
-    def _indices(self, indices):
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else indices

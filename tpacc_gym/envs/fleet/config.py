@@ -8,7 +8,6 @@ key and what is allowed; a config whose share yields no automated vehicle is ref
 from __future__ import annotations
 
 import copy
-import dataclasses
 
 from tpacc_gym.control.fleet import FleetParams
 from tpacc_gym.control.reward import (
@@ -21,6 +20,7 @@ from tpacc_gym.control.reward import (
 from tpacc_gym.core.params import GRID, ExternalParams, KKParams, RoadParams, TPACCParams
 from tpacc_gym.core.params import check_number as _check_number
 from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.envs.config import apply_update, parameter_groups
 
 # The leaderboard's P(B) points: q_in 2000 veh/h, q_on 320 veh/h (q_sum 2320), 2 % or 20 % AVs.
 PRESETS = {
@@ -68,21 +68,9 @@ def merge_config(base: dict, update: dict | None) -> dict:
         if name not in PRESETS:
             raise ValueError(f"config['preset'] = {name!r} is not one of {sorted(PRESETS)}")
         config.update(copy.deepcopy(PRESETS[name]))
-    unknown = sorted(set(update) - set(config))
-    if unknown:
-        raise ValueError(f"unknown config key(s) {unknown}; allowed keys: "
-                         f"{sorted(config) + ['preset']}")
-    for key, value in update.items():
-        if key == "reward_weights":
-            if not isinstance(value, dict):
-                raise TypeError("config['reward_weights'] must be a dict")
-            bad = sorted(set(value) - set(FLEET_TERMS))
-            if bad:
-                raise ValueError(f"config['reward_weights']: term(s) {bad} are not measured "
-                                 f"by the fleet env; its terms: {list(FLEET_TERMS)}")
-            config[key] = {**config[key], **value}
-        else:
-            config[key] = copy.deepcopy(value)
+    config = apply_update(config, update, FLEET_TERMS,
+                          "terms the fleet env measures (speed_dip and disturbance are the "
+                          "single ego's)")
     validate(config)
     return config
 
@@ -120,15 +108,7 @@ def expected_avs(config: dict) -> float:
 def scenario(config: dict) -> Scenario:
     """The traffic `Scenario` of a config (its own validation names the field)."""
     check_number("av_share", config["av_share"], 0.0, 1.0)
-    groups = {}
-    for key, cls in GROUPS.items():
-        value = config[key]
-        if dataclasses.is_dataclass(value):
-            groups[key] = value
-        elif isinstance(value, dict):
-            groups[key] = cls(**value)
-        else:
-            raise TypeError(f"config['{key}'] must be a dict of {cls.__name__} fields")
+    groups = parameter_groups(config, GROUPS)
     return Scenario(q_in=config["q_in"], q_on=config["q_on"], av_share=config["av_share"],
                     av_model="tpacc", warmup=config["warmup"],
                     external=ExternalParams(a_max=config["a_max"], b_max=config["b_max"]),

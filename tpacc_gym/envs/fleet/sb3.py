@@ -37,16 +37,16 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from tpacc_gym.control.fleet import FleetRoads
 from tpacc_gym.control.policy import check_policy
 from tpacc_gym.envs.fleet.config import default_config, fleet_params, merge_config, scenario
 from tpacc_gym.envs.fleet.spaces import accelerations, action_space, observation_space
 from tpacc_gym.envs.fleet.spaces import observations as row_observations
+from tpacc_gym.envs.sb3 import OneObjectVecEnv
 
 
-class FleetVecEnv(VecEnv):
+class FleetVecEnv(OneObjectVecEnv):
     """See the module docstring."""
 
     def __init__(self, n_roads: int = 4, slots_per_road: int = 32, config: dict | None = None,
@@ -209,20 +209,3 @@ class FleetVecEnv(VecEnv):
 
     def close(self) -> None:
         pass
-
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self, attr_name) for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name, *args, indices=None, **kwargs):
-        raise NotImplementedError("FleetVecEnv has no per-slot env objects")
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False for _ in self._indices(indices)]
-
-    def _indices(self, indices):
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else indices
