@@ -118,6 +118,7 @@ def table(fleet_seeds=range(4), ego_seeds=range(8), fleet_steps: int = 1200,
 def _row(env: str, policy: str, returns, terms, av_steps, names, seconds: float) -> dict:
     idx = [REWARD_TERMS.index(t) for t in names]
     row = {"env": env, "policy": policy, "return": float(np.mean(returns)),
+           "returns": [float(r) for r in returns],
            "sd": float(np.std(returns, ddof=1)) if len(returns) > 1 else 0.0,
            "n": int(len(returns)), "seconds": seconds,
            "terms": dict(zip(names, np.asarray(terms)[:, idx].mean(axis=0).tolist(),
@@ -163,16 +164,35 @@ def safety_window(rows: list[dict], weights: dict[str, float]) -> dict[str, tupl
     return out
 
 
+def paired_wins(rows: list[dict]) -> dict[tuple[str, str], tuple[int, int, int]]:
+    """(env, rival) -> (episodes or roads in which the reference's return is higher, those
+    within 1e-6 of each other (ties), all): the same seeds in the same order, so the
+    comparison is paired."""
+    ref = {r["env"]: r["returns"] for r in rows if r["policy"] == REFERENCE}
+    out = {}
+    for r in rows:
+        if r["policy"] == REFERENCE or r["env"] not in ref:
+            continue
+        pairs = list(zip(ref[r["env"]], r["returns"], strict=True))
+        ties = sum(abs(a - b) <= 1e-6 for a, b in pairs)
+        out[(r["env"], r["policy"])] = (sum(a > b + 1e-6 for a, b in pairs), ties, r["n"])
+    return out
+
+
 def markdown(rows: list[dict]) -> str:
-    """The table as markdown: return ± sd, per-AV-step return, and the term sums."""
+    """The table as markdown: return ± sd, the reference's paired wins, per-AV-step return,
+    and the term sums."""
     terms = list(dict.fromkeys(t for r in rows for t in r["terms"]))
-    lines = ["| env | policy | return (mean ± sd, n) | per AV-step | "
-             + " | ".join(terms) + " |", "|---|---|---|---|" + "---|" * len(terms)]
+    wins = paired_wins(rows)
+    lines = ["| env | policy | return (mean ± sd, n) | TPACC higher in | per AV-step | "
+             + " | ".join(terms) + " |", "|---|---|---|---|---|" + "---|" * len(terms)]
     for r in rows:
         cells = [f"{r['terms'][t]:.1f}" if t in r["terms"] else "—" for t in terms]
         per = f"{r['per_av_step']:.4f}" if "per_av_step" in r else "—"
+        k, ties, n = wins.get((r["env"], r["policy"]), (None, 0, None))
+        won = "—" if k is None else f"{k}/{n}" + (f" ({ties} ties)" if ties else "")
         lines.append(f"| {r['env']} | {r['policy']} | {r['return']:.1f} ± {r['sd']:.1f} "
-                     f"({r['n']}) | {per} | " + " | ".join(cells) + " |")
+                     f"({r['n']}) | {won} | {per} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -57,3 +57,12 @@ def test_safety_window_by_hand():
     rows[3] = _row("e", "acc-k2-0.3", -5.0, -1.0)
     lo, hi = safety_window(rows, {"e": 2.0})["e"]
     assert lo > hi
+
+
+def test_paired_wins_count_ties_apart():
+    from training.acceptance import paired_wins
+
+    ref = {"env": "e", "policy": "tpacc-kdv-0.6", "returns": [-1.0, -2.0, -3.0, -4.0], "n": 4}
+    rival = {"env": "e", "policy": "floor-it", "returns": [-2.0, -2.0, -1.0, -5.0], "n": 4}
+    # seed 0: −1 > −2 (win), seed 1: tie, seed 2: −3 < −1 (loss), seed 3: −4 > −5 (win)
+    assert paired_wins([ref, rival]) == {("e", "floor-it"): (2, 1, 4)}
