@@ -40,6 +40,7 @@ from tpacc_gym.control.reward import (
     override_mps,
     safety,
     speed_dip,
+    stretch_cm,
     time_headway,
     time_headways,
     weight_vector,
@@ -233,7 +234,7 @@ def test_write_local_terms_puts_each_term_in_its_slot():
     out = np.full(len(REWARD_TERMS), 99.0)
     # v=20 after v_before=23 (a_max=3), inside the zone entered at v_ref=26, followers dropped
     # 1.5 m/s in all, gap 70 m (h = 3.5 s), override 0.75 m/s, v_free=30, band [1, 2.5]
-    write_local_terms(out, 20.0, 23.0, 26.0, True, 1.5, 70.0, 0.75, 30.0, 3.0, 1.0, 2.5)
+    write_local_terms(out, 20.0, 23.0, 26.0, True, 1.5, 70.0, 0.75, 30.0, 3.0, 1.0, 2.5, 30.0)
     expected = {
         "efficiency": 20.0 / 30.0 - 1.0,             # −0.3333
         "comfort": -((20.0 - 23.0) / 3.0) ** 2,      # −(−1)² = −1
@@ -251,16 +252,24 @@ def test_write_local_terms_puts_each_term_in_its_slot():
 def test_write_local_terms_outside_the_zone_and_without_leader():
     out = np.zeros(len(REWARD_TERMS))
     write_local_terms(out, 12.0, 12.0, math.nan, False, 0.0, NO_LEADER_GAP_M, 0.0, 30.0, 3.0,
-                      1.0, 3.0)
+                      1.0, 3.0, 30.0)
     np.testing.assert_allclose(out[:6], [12.0 / 30.0 - 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     # standing right behind a leader: headway undefined, 0
-    write_local_terms(out, 0.0, 0.5, 10.0, True, 0.0, 2.0, 0.0, 30.0, 3.0, 1.0, 3.0)
+    write_local_terms(out, 0.0, 0.5, 10.0, True, 0.0, 2.0, 0.0, 30.0, 3.0, 1.0, 3.0, 30.0)
     np.testing.assert_allclose(out[:6], [-1.0, -(0.5 / 3.0) ** 2, -10.0 / 30.0, 0.0, 0.0, 0.0])
     # crawling at exactly 1 m/s, 100 m behind: g/v would be 100 s, but below the headway's
     # speed it is undefined, so 0
     write_local_terms(out, HEADWAY_MIN_SPEED_MPS, 1.0, math.nan, False, 0.0, 100.0, 0.0, 30.0,
-                      3.0, 1.0, 3.0)
+                      3.0, 1.0, 3.0, 30.0)
     np.testing.assert_allclose(out[:6], [1.0 / 30.0 - 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    # on the on-ramp (free speed 22.2 m/s) at 22 m/s with h = 4 s: at its lane's free speed, no
+    # hang-back cost, though 22 < 30 − 1 (the main road's)
+    write_local_terms(out, 22.0, 22.0, math.nan, False, 0.0, 88.0, 0.0, 30.0, 3.0, 1.0, 3.0,
+                      22.2)
+    assert out[R_HEADWAY] == 0.0
+    write_local_terms(out, 22.0, 22.0, math.nan, False, 0.0, 88.0, 0.0, 30.0, 3.0, 1.0, 3.0,
+                      30.0)
+    assert out[R_HEADWAY] == pytest.approx(-1.0 / 3.0)
 
 
 def test_weighted_sum_with_hand_weights():
@@ -392,3 +401,29 @@ def test_env_reward_terms_follow_the_formulas(episodes):
     # the episodes exercise every term (else a zeroed term would pass unnoticed), except
     # queue, which needs a starved entrance (the fleet tests see it)
     assert all(n > 0 for t, n in seen.items() if t != "queue"), seen
+
+
+def test_throughput_is_counted_where_no_vehicle_can_leave_the_road_in_the_same_step():
+    """On a road that ends 500 m after the merge the counting point moves up to v_free · 1 s
+    before the end, so every vehicle that leaves the road has been counted (found in review:
+    counted 1 m before the end, 19 of 338 exits were seen)."""
+    from tpacc_gym.control.fleet import FleetRoads
+    from tpacc_gym.envs.fleet.config import default_config, fleet_params, merge_config, scenario
+
+    config = merge_config(default_config(), {"road": {"length": 10800.0}, "max_steps": 400})
+    sc = scenario(config)
+    kp = sc.kernel_params()
+    lo, hi, x_count = stretch_cm(kp)
+    assert x_count == kp.length - kp.v_free - 1 < kp.merge_end + 50000
+    roads = FleetRoads(sc, 2, fleet_params(config, sc), 400)
+    roads.reset([0, 1])
+    exited0 = roads.sim.state.exited.copy()
+    passed = np.zeros(2)
+    for _ in range(400):
+        roads.step(np.zeros(roads.n_rows))
+        passed += roads.measures[:, M_PASSED]
+    exited = roads.sim.state.exited - exited0
+    assert (exited > 200).all()
+    # the two counts differ only by the vehicles between the point and the end (at most
+    # v_free · 1 s of road, 30 m / 7.5 m + 1) at the start or the end of the window
+    assert (np.abs(passed - exited) <= 30.0 / 7.5 + 1).all(), (passed, exited)

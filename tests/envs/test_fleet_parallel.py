@@ -261,3 +261,17 @@ def test_each_agent_stays_with_its_vehicle():
         # (internal) the invariant step() relies on: agent k is the vehicle of row k
         if env.agents:
             assert env.agents == [f"av_{v}" for v in env.roads.where[:, 3].tolist()], step
+
+
+def test_an_action_of_more_than_one_number_is_refused():
+    env = parallel_env(config={**SHORT, "max_steps": 20})
+    env.reset(seed=0)
+    actions = {a: np.zeros(1, np.float32) for a in env.agents}
+    actions[env.agents[0]] = np.zeros(3, np.float32)
+    with pytest.raises(ValueError, match=r"expected \(1,\)"):
+        env.step(actions)
+    actions[env.agents[0]] = np.zeros(0, np.float32)
+    with pytest.raises(ValueError, match=r"expected \(1,\)"):
+        env.step(actions)
+    actions[env.agents[0]] = 0.5                       # a plain number is one action
+    env.step(actions)

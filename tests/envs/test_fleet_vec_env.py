@@ -269,3 +269,14 @@ def test_fleet_vec_env_needs_only_the_train_extra(monkeypatch):
         monkeypatch.delitem(sys.modules, name, raising=False)
     sb3 = importlib.import_module("tpacc_gym.envs.fleet.sb3")
     assert sb3.FleetVecEnv.__name__ == "FleetVecEnv"
+
+
+def test_actions_of_the_wrong_size_are_refused():
+    env = FleetVecEnv(n_roads=1, slots_per_road=4, config={"max_steps": 20},
+                      driver=ZeroDriver())
+    env.reset()
+    for bad in (np.zeros((8, 1)), np.zeros(7), np.zeros((4, 2)), np.zeros((1, 4, 1))):
+        with pytest.raises(ValueError, match=r"expected one per slot"):
+            env.step_async(bad)
+    env.step_async(np.zeros(4))                      # (n,) and (n, 1) are both fine
+    env.step_wait()

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tpacc_gym.control.external import N_OBS, OBS_INDEX, write_observation
+from tpacc_gym.control.external import C_LANE, N_OBS, OBS_INDEX, write_observation
 from tpacc_gym.control.reward import (
     M_QUEUED,
     N_MEASURES,
@@ -76,6 +76,7 @@ class EgoParams(NamedTuple):
 
     weights: np.ndarray        # (10,) float64, reward weights in REWARD_TERMS order
     v_free: float              # m/s, speed scale of efficiency, speed_dip, disturbance
+    v_free_on: float           # m/s, free speed of the on-ramp (the headway band's exemption)
     a_max: float               # m/s², scale of comfort and safety
     band_lo: float             # s, headway band [band_lo, band_hi]
     band_hi: float
@@ -239,8 +240,9 @@ def measure_terms(st, eg, ep, b, v_before):
         v_now = follower_speed(st, b, eg.fol_vid[b, k], eg.lane[b], eg.slot[b], eg.n_fol[b])
         if v_now >= 0:
             drops += max(0.0, eg.fol_v[b, k] - v_now / 100.0)
+    v_lane = ep.v_free if row[C_LANE] == MAIN else ep.v_free_on
     write_local_terms(eg.terms[b], v, v_before, eg.v_ref[b], in_zone, drops, row[_GAP],
-                      eg.override[b], ep.v_free, ep.a_max, ep.band_lo, ep.band_hi)
+                      eg.override[b], ep.v_free, ep.a_max, ep.band_lo, ep.band_hi, v_lane)
 
 
 @kernel

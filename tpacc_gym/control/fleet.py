@@ -45,6 +45,7 @@ class FleetParams(NamedTuple):
 
     weights: np.ndarray        # (10,) float64, reward weights in REWARD_TERMS order
     v_free: float              # m/s, scale of efficiency and bottleneck
+    v_free_on: float           # m/s, free speed of the on-ramp (the headway band's exemption)
     a_max: float               # m/s², scale of comfort and safety
     band_lo: float             # s, headway band [band_lo, band_hi]
     band_hi: float
@@ -210,8 +211,8 @@ class FleetRoads:
         reward = np.zeros(old_keys.size)
         roads = (old_keys >> KEY_SHIFT).astype(np.int64)
         fleet_terms(old_rows, self.rows, next_index, override, roads, self.measures,
-                    self.queued_before, p.weights, p.v_free, p.a_max, p.band_lo, p.band_hi,
-                    p.per_vehicle, terms, reward)
+                    self.queued_before, p.weights, p.v_free, p.v_free_on, p.a_max, p.band_lo,
+                    p.band_hi, p.per_vehicle, terms, reward)
         self.queued_before[:] = self.measures[:, M_QUEUED]
         return FleetStep(terms=terms, reward=reward, override=override,
                          next_index=next_index, entered=entered)

@@ -18,8 +18,9 @@ Local terms (what the vehicle itself does):
 - headway = a band [τ_low, τ_high] (config `headway_band`, default [τ_safe, τ_G] = [1, 3] s: the
   KK safe time gap τ and the synchronization range G = k v τ, docs/model.md 2) inside which
   the time headway h is free: −(τ_low − h) / τ_low below it (tailgating), and above it
-  −min(1, (h − τ_high) / τ_high) while the vehicle drives slower than v_free − 1 m/s (hanging
-  back; at free speed a long gap is the traffic's, not the driver's); 0 where h is undefined;
+  −min(1, (h − τ_high) / τ_high) while the vehicle drives slower than its lane's free speed
+  (v_free, v_free_on on the on-ramp) − 1 m/s (hanging back; at free speed a long gap is the
+  traffic's, not the driver's); 0 where h is undefined;
 - safety = −override / a_max, override (m/s) = how far the safe speed v_s (A7) had to cut the
   request: max(0, min(v_free, v + a) − v_s) with a the request on the 0.01 m/s² grid, clipped
   (docs/model.md 4.3); proportional to the size of the override, not a count of caps.
@@ -161,13 +162,15 @@ def row_override_mps(row, accel_mps2, kp):
 
 @kernel
 def write_local_terms(out, v, v_before, v_ref, in_zone, drops, gap, override, v_free, a_max,
-                      band_lo, band_hi):
-    """The local terms of one step into out[:6] (REWARD_TERMS order, SI inputs)."""
+                      band_lo, band_hi, v_free_lane):
+    """The local terms of one step into out[:6] (REWARD_TERMS order, SI inputs); v_free_lane:
+    the free speed of the vehicle's lane (v_free, or v_free_on on the on-ramp), for the
+    headway band's exemption at free speed."""
     out[R_EFFICIENCY] = efficiency(v, v_free)
     out[R_COMFORT] = comfort(v, v_before, a_max)
     out[R_SPEED_DIP] = speed_dip(v, v_ref, in_zone, v_free)
     out[R_DISTURBANCE] = disturbance(drops, v_free)
-    out[R_HEADWAY] = headway(time_headway(gap, v), v, v_free, band_lo, band_hi)
+    out[R_HEADWAY] = headway(time_headway(gap, v), v, v_free_lane, band_lo, band_hi)
     out[R_SAFETY] = safety(override, a_max)
 
 
@@ -212,7 +215,7 @@ def write_system_terms(out, measures, queued_before, per_vehicle, v_free):
 
 @kernel
 def fleet_terms(old_rows, new_rows, next_index, override, roads, measures, queued_before,
-                weights, v_free, a_max, band_lo, band_hi, per_vehicle, terms, reward):
+                weights, v_free, v_free_on, a_max, band_lo, band_hi, per_vehicle, terms, reward):
     """Reward terms (K, 10) and rewards (K,) of the K AVs of old_rows after a step: each one's
     local terms from its old row and its new one (new_rows[next_index[k]]; next_index -1: it
     left the road, only its safety and system terms count), and its share of the system terms
@@ -234,7 +237,8 @@ def fleet_terms(old_rows, new_rows, next_index, override, roads, measures, queue
             v = new_rows[j, C_V]
             terms[k, R_EFFICIENCY] = efficiency(v, v_free)
             terms[k, R_COMFORT] = comfort(v, old_rows[k, C_V], a_max)
-            terms[k, R_HEADWAY] = headway(time_headway(new_rows[j, C_GAP], v), v, v_free,
+            v_lane = v_free if new_rows[j, C_LANE] == MAIN else v_free_on
+            terms[k, R_HEADWAY] = headway(time_headway(new_rows[j, C_GAP], v), v, v_lane,
                                           band_lo, band_hi)
         terms[k, R_SAFETY] = safety(override[k], a_max)
         reward[k] = weighted_sum(weights, terms[k])
@@ -255,9 +259,12 @@ def weight_vector(weights: dict) -> np.ndarray:
 
 
 def stretch_cm(kp) -> tuple[int, int, int]:
-    """(lo, hi, x_count) of `road_measures` on a road (kernel params, cm); on a road ending
-    less than 500 m after the merge the throughput is counted 1 m before its end."""
-    x_count = min(int(kp.merge_end + round(THROUGHPUT_AFTER_M * 100)), int(kp.length) - 100)
+    """(lo, hi, x_count) of `road_measures` on a road (kernel params, cm). On a road ending
+    less than 500 m + v_free · 1 s after the merge the throughput is counted v_free · 1 s + 1 cm
+    before its end: a vehicle crossing that point in a step is still on the road after it (the
+    step removes vehicles beyond the end before the road is measured)."""
+    x_count = min(int(kp.merge_end + round(THROUGHPUT_AFTER_M * 100)),
+                  int(kp.length) - int(kp.v_free) - 1)
     return int(kp.x_on - round(BOTTLENECK_BEFORE_M * 100)), int(kp.merge_end), x_count
 
 

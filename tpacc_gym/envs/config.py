@@ -168,7 +168,9 @@ def validate(config: dict) -> None:
 
 def ego_lanes(config: dict) -> tuple[str, ...]:
     """The lanes an ego of this config can start on ("main", "ramp")."""
-    return ("main", "ramp") if config["ego_lane"] == "both" else (config["ego_lane"],)
+    if config["ego_lane"] == "both":
+        return ("main", "ramp") if config["ramp_probability"] > 0 else ("main",)
+    return (config["ego_lane"],)
 
 
 def _check_ego_lane(config: dict, road, lane: str, start: tuple[float, float]) -> None:

@@ -68,7 +68,8 @@ def ego_params(config: dict, sc) -> EgoParams:
     lo, hi, x_count = stretch_cm(sc.kernel_params())
     return EgoParams(
         weights=weight_vector(config["reward_weights"]),
-        v_free=float(sc.kk.v_free), a_max=float(config["a_max"]),
+        v_free=float(sc.kk.v_free), v_free_on=float(road.v_free_on),
+        a_max=float(config["a_max"]),
         band_lo=float(config["headway_band"][0]), band_hi=float(config["headway_band"][1]),
         per_vehicle=3600.0 / sc.q_sum, stretch_lo=lo, stretch_hi=hi, x_count=x_count,
         n_followers=int(config["disturbance_followers"]), max_steps=int(config["max_steps"]),

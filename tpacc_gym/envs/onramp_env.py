@@ -33,17 +33,18 @@ float32 `Box` with finite bounds, layout `envs.observation.feature_names(followe
 | follower_gap, follower_v, has_follower | (follower=True) the one behind | m / 128, m/s / 32 |
 
 ## Rewards
-Weighted sum (weights `reward_weights`) of named terms, each in `info["rewards"]`, defined in
-`tpacc_gym.control.reward`:
-- efficiency = v / v_free: moving is the point;
-- comfort = −(Δv / a_max)², Δv the speed change of the step: no needless jerks;
-- speed_dip = −max(0, v_ref − v) / v_free inside the merge zone (x_on − 500 m … end + 500 m),
-  v_ref the ego's speed on entering it: the paper's criterion, dips at the bottleneck;
-- disturbance = −Σ max(0, −Δv_f) / v_free over the next `disturbance_followers` followers: the
-  disturbance the ego passes upstream (string stability in traffic);
-- headway = −max(0, g/v − headway_max) / headway_max (0 where g/v is undefined: v ≤ 1 m/s or
-  no leader; the same `time_headway` the infos report): hanging back is not free;
-- safety = −1 per safety intervention (the safe speed had to cap the request).
+Weighted sum (weights `reward_weights`, defaults `control.reward.DEFAULT_WEIGHTS`) of named
+terms, each in `info["rewards"]`, every one a cost (≤ 0 on average); formulas and the choice of
+the weights: `tpacc_gym.control.reward`, docs/model.md 4.7:
+- efficiency = v / v_free − 1 (summed over the trip: minus its travel time, plus a constant);
+- comfort = −(Δv / a_max)²;
+- speed_dip: the dip below the entry speed in the merge zone (x_on − 500 m … end + 500 m);
+- disturbance: the speed drops of the next `disturbance_followers` followers;
+- headway: a band `headway_band` (default [1, 3] s) of free time headways; tailgating below it
+  and hanging back above it (while slower than the lane's free speed − 1 m/s) cost;
+- safety = −override / a_max, the m/s by which the safe speed (A7) cut the request
+  (`info["safety_override_mps"]`);
+- throughput, queue, bottleneck, breakdown: the road's (weight 0 by default; `info["road"]`).
 
 ## Starting State
 Warm-up with q_in only (L/v_free + 5 min), then q_on on and the ego chosen as above (if the

@@ -119,5 +119,6 @@ def fleet_params(config: dict, sc: Scenario) -> FleetParams:
     """The reward constants of a config."""
     weights = {t: 0.0 for t in REWARD_TERMS} | config["reward_weights"]
     return FleetParams(weights=weight_vector(weights), v_free=float(sc.kk.v_free),
+                       v_free_on=float(sc.road.v_free_on),
                        a_max=float(config["a_max"]), band_lo=float(config["headway_band"][0]),
                        band_hi=float(config["headway_band"][1]), per_vehicle=3600.0 / sc.q_sum)

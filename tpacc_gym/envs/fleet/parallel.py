@@ -24,7 +24,9 @@ the road's measures.
 
 ## Steps without agents
 A step after which no AV is on the road (thin shares) simulates on until one enters or the
-episode ends; `infos[agent]["t"]` is the road's step count, so such steps show as a jump.
+episode ends; `infos[agent]["t"]` is the road's step count, so such steps show as a jump. The
+system terms of those steps reach no agent, and the `"road"` info of the agents that left in
+the step shows the last simulated step.
 
 ## Arguments
 `tpacc_gym.envs.fleet.parallel_env(config={...})` (PettingZoo's convention);
@@ -52,6 +54,15 @@ from tpacc_gym.envs.fleet.spaces import (
 )
 
 _TERM_COLUMNS = [REWARD_TERMS.index(t) for t in FLEET_TERMS]
+
+
+def _one_action(agent: str, action) -> float:
+    """The one number of an agent's action (shape (1,) or a scalar); ValueError otherwise."""
+    a = np.asarray(action, np.float64)
+    if a.size != 1:
+        raise ValueError(f"actions[{agent!r}] has shape {a.shape}; expected (1,), a number in "
+                         f"[-1, 1]")
+    return float(a.reshape(-1)[0])
 
 
 def agent_name(vid: int) -> str:
@@ -121,8 +132,7 @@ class FleetParallelEnv(ParallelEnv):
         if missing or extra:
             raise ValueError(f"actions: missing for {missing[:5]}, for no live agent "
                              f"{extra[:5]} (live agents: {len(self.agents)})")
-        values = np.array([np.asarray(actions[a], np.float64).reshape(-1)[0]
-                           for a in self.agents])
+        values = np.array([_one_action(a, actions[a]) for a in self.agents])
         out = self.roads.step(accelerations(values, self.config))
         old = self.agents
         truncated = self.roads.steps >= self.config["max_steps"]

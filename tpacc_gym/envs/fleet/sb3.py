@@ -27,9 +27,14 @@ Vacant slots, and why SB3's statistics and advantages stay right:
 - Episode statistics: `info["episode"] = {"r", "l", "t"}` is written only when a real AV's
   episode ends, which is what SB3's `ep_info_buffer` (rollout/ep_rew_mean, ep_len_mean) reads.
   Do not wrap this env in `VecMonitor`: it would count vacant steps as episodes.
-- Vacant steps still enter the rollout buffer with advantage −V(zeros); the value net learns
-  V(zeros) = 0 (their only target), which makes their policy-gradient weight 0. Keep vacancy
-  low by choosing slots_per_road near the mean number of AVs on a road (`mean_avs()`).
+- Vacant steps still enter the rollout buffer, with advantage −V(zeros), which goes to 0 as
+  the value net learns V(zeros) = 0 (their only target). They are not weightless: PPO's
+  default `normalize_advantage=True` maps an advantage of 0 to −mean/std of the batch, and
+  vacant rows enter that mean and std, the entropy bonus and the clipping. Keep vacancy low by
+  choosing slots_per_road near the mean number of AVs on a road (`mean_avs()`; the vacant share
+  is `vacant_steps / slot_steps`).
+- The AVs without a slot drive and share their road's system terms, but their rewards reach no
+  slot: a road's system terms reach the rollouts only in the slotted AVs' shares.
 """
 
 from __future__ import annotations
@@ -140,7 +145,11 @@ class FleetVecEnv(OneObjectVecEnv):
     # ------------------------------------------------------------------ step ------------------
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, np.float64).reshape(self.num_envs, -1)[:, 0]
+        a = np.asarray(actions, np.float64)
+        if a.size != self.num_envs or a.ndim > 2:
+            raise ValueError(f"FleetVecEnv: actions of shape {a.shape}; expected one per slot, "
+                             f"({self.num_envs}, 1) or ({self.num_envs},)")
+        self._actions = a.reshape(self.num_envs)
 
     def _requests(self) -> np.ndarray:
         """Accelerations (K,) m/s² for every AV row: slots' actions, the driver for the rest."""
