@@ -172,7 +172,7 @@ class FleetRoads:
         """Apply accel (K,) m/s² (one per row, checked by the caller) and advance every road one
         step; returns the old rows' rewards and where their AVs are now."""
         sim, k_old = self.sim, self.n_rows
-        old_rows = self.rows.copy()
+        old_rows = self.rows               # a view: the step writes the other buffer
         old_keys = self.keys
         accel = np.ascontiguousarray(accel, np.float64)
         nxt = 1 - self._cur
