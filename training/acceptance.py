@@ -76,10 +76,9 @@ def ego_returns(policy, seeds, episodes: int = 3, config: dict | None = None) ->
         actions, _ = policy.predict(obs, deterministic=True)
         obs, r, term, trunc, infos = env.step(np.asarray(actions, np.float32).reshape(n, 1))
         ended = term | trunc
-        for i in range(n):
-            step_terms = (env.final_infos[i] if ended[i] else None) or None
-            source = step_terms["rewards"] if step_terms else {
-                t: infos["rewards"][t][i] for t in REWARD_TERMS}
+        for i in range(n):          # an ended sub-env's infos are its next episode's start
+            source = (env.final_infos[i]["rewards"] if ended[i] else
+                      {t: infos["rewards"][t][i] for t in REWARD_TERMS})
             if count[i] < episodes:
                 ret[i] += r[i]
                 terms[i] += [source[t] for t in REWARD_TERMS]

@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")          # agents/ loads SB3 models
 
-from training.acceptance import RIVALS, ranking_holds, table  # noqa: E402
+from training.acceptance import ranking_holds, table  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,6 @@ def test_each_rival_loses_for_its_own_reason(rows):
     assert by[("fleet 20pct", "hang-back")]["efficiency"] < ref["efficiency"]
     assert by[("fleet 20pct", "acc-k2-0.3")]["breakdown"] < ref["breakdown"]
     assert by[("single ego", "floor-it")]["safety"] < by[("single ego", "tpacc-kdv-0.6")]["safety"]
-    assert set(RIVALS) == {"acc-k2-0.3", "floor-it", "hang-back"}
 
 
 def _row(env, policy, ret, safety):

@@ -22,7 +22,6 @@ import numpy as np
 from tpacc_gym.control.external import N_OBS, apply_external, gather_external
 from tpacc_gym.control.reward import (
     M_QUEUED,
-    M_SPEED,
     N_MEASURES,
     REWARD_TERMS,
     fleet_terms,
@@ -141,10 +140,6 @@ class FleetRoads:
     def keys(self) -> np.ndarray:
         return keys_of(self.where)
 
-    def av_counts(self) -> np.ndarray:
-        """AVs on each road now, (N,)."""
-        return np.bincount(self.where[:, 0], minlength=self.n)
-
     def reset(self, streams) -> None:
         """Fresh roads: road i with the noise stream `core.noise.realisation_rng(streams[i],
         0)`, warmed up with TPACC AVs, which then become externally controlled."""
@@ -216,9 +211,3 @@ class FleetRoads:
         self.queued_before[:] = self.measures[:, M_QUEUED]
         return FleetStep(terms=terms, reward=reward, override=override,
                          next_index=next_index, entered=entered)
-
-    def bottleneck_speeds(self) -> np.ndarray:
-        """Mean speed (m/s, NaN with no vehicle) in each road's bottleneck stretch after the
-        last step."""
-        return self.measures[:, M_SPEED].copy()
-

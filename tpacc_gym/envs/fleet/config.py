@@ -14,7 +14,6 @@ from tpacc_gym.control.reward import (
     DEFAULT_HEADWAY_BAND,
     FLEET_DEFAULT_WEIGHTS,
     FLEET_TERMS,
-    REWARD_TERMS,
     weight_vector,
 )
 from tpacc_gym.core.params import GRID, ExternalParams, KKParams, RoadParams, TPACCParams
@@ -98,11 +97,16 @@ def validate(config: dict) -> None:
             f"max_steps)")
 
 
+def vehicles_due(config: dict) -> float:
+    """Vehicles due in one episode (warm-up and steps; the on-ramp flows after the warm-up)."""
+    sc = scenario(config)
+    return (sc.q_in * (sc.warmup_steps + config["max_steps"])
+            + sc.q_on * config["max_steps"]) / 3600.0
+
+
 def expected_avs(config: dict) -> float:
     """Automated vehicles expected to enter in one episode (warm-up and steps), vehicles."""
-    sc = scenario(config)
-    total = sc.q_in * (sc.warmup_steps + config["max_steps"]) + sc.q_on * config["max_steps"]
-    return float(config["av_share"]) * total / 3600.0
+    return float(config["av_share"]) * vehicles_due(config)
 
 
 def scenario(config: dict) -> Scenario:
@@ -117,8 +121,7 @@ def scenario(config: dict) -> Scenario:
 
 def fleet_params(config: dict, sc: Scenario) -> FleetParams:
     """The reward constants of a config."""
-    weights = {t: 0.0 for t in REWARD_TERMS} | config["reward_weights"]
-    return FleetParams(weights=weight_vector(weights), v_free=float(sc.kk.v_free),
+    return FleetParams(weights=weight_vector(config["reward_weights"]), v_free=float(sc.kk.v_free),
                        v_free_on=float(sc.road.v_free_on),
                        a_max=float(config["a_max"]), band_lo=float(config["headway_band"][0]),
                        band_hi=float(config["headway_band"][1]), per_vehicle=3600.0 / sc.q_sum)

@@ -45,7 +45,13 @@ from pettingzoo import ParallelEnv
 
 from tpacc_gym.control.fleet import FleetRoads
 from tpacc_gym.control.reward import FLEET_TERMS, M_PASSED, M_QUEUED, M_SPEED, REWARD_TERMS
-from tpacc_gym.envs.fleet.config import default_config, fleet_params, merge_config, scenario
+from tpacc_gym.envs.fleet.config import (
+    default_config,
+    fleet_params,
+    merge_config,
+    scenario,
+    vehicles_due,
+)
 from tpacc_gym.envs.fleet.spaces import (
     accelerations,
     action_space,
@@ -87,8 +93,7 @@ class FleetParallelEnv(ParallelEnv):
         self.config = config
         sc = scenario(config)
         self.roads = FleetRoads(sc, 1, fleet_params(config, sc), config["max_steps"])
-        bound = (sc.q_in * (sc.warmup_steps + config["max_steps"])
-                 + sc.q_on * config["max_steps"]) / 3600.0 + 2
+        bound = vehicles_due(config) + 2          # vehicle ids are given in order of entry
         self.possible_agents = [agent_name(v) for v in range(int(bound) + 1)]
 
     @functools.cache  # noqa: B019  (PettingZoo: the same object each time)

@@ -133,13 +133,14 @@ class FleetVecEnv(OneObjectVecEnv):
             self.ep_length[free[:k]] = 0
 
     def _observations(self, row_obs: np.ndarray | None = None) -> np.ndarray:
-        """Each slot's observation (zeros when vacant); row_obs: those of every row, if known."""
+        """Each slot's observation (zeros when vacant); row_obs: those of every row, if known.
+        Keeps the rows' observations for the next step's driver (`_row_obs`)."""
+        if row_obs is None:
+            row_obs = row_observations(self.roads.rows)
+        self._row_obs = row_obs
         obs = np.zeros((self.num_envs,) + self.observation_space.shape, np.float32)
         held = self.slot_row >= 0
-        if held.any():
-            if row_obs is None:
-                row_obs = row_observations(self.roads.rows)
-            obs[held] = row_obs[self.slot_row[held]]
+        obs[held] = row_obs[self.slot_row[held]]
         return obs
 
     # ------------------------------------------------------------------ step ------------------
@@ -165,8 +166,7 @@ class FleetVecEnv(OneObjectVecEnv):
                     f"FleetVecEnv: {int(free.sum())} AVs have no slot and no driver is set; set "
                     f"env.driver = model (the policy being trained) or raise slots_per_road "
                     f"(now {self.slots}; mean AVs per road {self.mean_avs():.1f})")
-            driven, _ = self._driver.predict(row_observations(self.roads.rows[free]),
-                                             deterministic=False)
+            driven, _ = self._driver.predict(self._row_obs[free], deterministic=False)
             actions[free] = np.asarray(driven, np.float64).reshape(-1)
             self.driven_steps += int(free.sum())
         return accelerations(actions, self.config)
