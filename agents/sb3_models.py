@@ -53,8 +53,10 @@ def algorithm_of(path: Path) -> str:
     return _ALGORITHMS[parts[1]]
 
 
-def load_policy(path) -> SB3Policy:
-    """Load an SB3 model file as a policy on the CPU; checks its spaces against the env's."""
+def load_policy(path):
+    """Load an SB3 model file as a policy on the CPU; checks its spaces against the env's. A
+    model whose folder holds `residual.json` is a correction to TPACC: the policy returned is
+    the `agents.residual.ResidualPolicy` of that record, named "<folder>/<stem> (residual)"."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"load_policy: model file {path} does not exist")
@@ -71,4 +73,10 @@ def load_policy(path) -> SB3Policy:
         check_policy(policy, where=f"load_policy: {path}")
     except ValueError as exc:
         raise ValueError(f"{exc} (the model was trained on another observation layout)") from exc
-    return policy
+    from agents.residual import ResidualPolicy, read_residual_file
+
+    residual = read_residual_file(path.parent)
+    if residual is None:
+        return policy
+    return ResidualPolicy(policy, residual["base"], residual["scale"],
+                          name=f"{policy.name} (residual)")

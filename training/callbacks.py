@@ -1,6 +1,6 @@
 """stable-baselines3 callbacks of a training run: reward terms, safety and traffic in TensorBoard
-(namespaced tags), the harness's quick metrics with best-model keeping, env throughput, and
-checkpoints that a kill cannot leave half-written."""
+(namespaced tags), the quick board (`training.quick_board`) with best-model keeping by the
+verdict rule, env throughput, and checkpoints that a kill cannot leave half-written."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
@@ -20,11 +19,7 @@ BEST_FILE = "best.json"
 BEST_MODEL_FILE = "best_model.zip"
 HISTORY_FILE = "eval_history.json"
 
-# Quick string-stability probe of the evaluation callback: few frequencies, short platoon.
-QUICK_OMEGAS = (0.1, 0.2, 0.4)
-GAIN_TOLERANCE = 0.02
-# Best-model score: mean eval return minus this per unit of sine-sweep gain above 1 + tolerance.
-GAIN_PENALTY = 200.0
+REFERENCES_FILE = "quick_references.json"
 
 
 class TrafficLogger(BaseCallback):
@@ -79,19 +74,67 @@ class TrafficLogger(BaseCallback):
         self._reset()
 
 
-class QuickEval(BaseCallback):
-    """Every `every` env steps: the harness's quick metrics of the current policy (sine-sweep
-    gain of a 4-vehicle platoon at QUICK_OMEGAS; `eval_seeds` env episodes: return, ego min
-    merge speed, interventions) as "eval/..." tags; keeps the best model (score = return −
-    GAIN_PENALTY · max(0, gain − 1 − tolerance)) in out/best_model.zip with out/best.json."""
+class FleetLogger(BaseCallback):
+    """The fleet env's own statistics (`FleetVecEnv.stats`: every AV of every road, slotted
+    or driven by the model outside the slots) at each rollout end: "reward_terms/<term>" per
+    AV-step, "safety/cap_share", "traffic/breakdown_share", and the env's slot use
+    ("fleet/vacant_share", "fleet/driven_share": slot-steps vacant; AV-steps driven outside
+    the slots, of all AV-steps)."""
 
-    def __init__(self, out: Path, every: int, seeds: int, env_config: dict):
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        env = self.training_env.unwrapped
+        st = env.stats()
+        if not st["av_steps"]:
+            return
+        for t, v in st["terms"].items():
+            self.logger.record(f"reward_terms/{t}", v)
+        self.logger.record("safety/cap_share", st["cap_share"])
+        self.logger.record("traffic/breakdown_share", st["breakdown_share"])
+        self.logger.record("fleet/vacant_share", env.vacant_steps / max(env.slot_steps, 1))
+        slotted = env.slot_steps - env.vacant_steps
+        self.logger.record("fleet/driven_share",
+                           env.driven_steps / max(slotted + env.driven_steps, 1))
+
+
+def agent_steps(env) -> dict:
+    """The real step counts of a training env: "slotted" (AV-steps that entered the buffers;
+    the fleet env's slot-steps less the vacant ones, else every env step) and "driven" (AV-steps
+    the model drove outside the slots: not trained on; 0 outside the fleet env), counted in
+    this process."""
+    base = env.unwrapped
+    if hasattr(base, "slot_steps"):
+        return {"slotted": int(base.slot_steps - base.vacant_steps),
+                "driven": int(base.driven_steps)}
+    return {"slotted": None, "driven": 0}
+
+
+class QuickEval(BaseCallback):
+    """Every `every` env steps: the quick board (`training.quick_board`: P(B) at 2 % and 20 %
+    share with the traffic each point served, throughput at 100 % share, the quick gain) of
+    the policy that the model is (`wrap(model)`: the residual policy of a correction), judged
+    by the leaderboard's verdict rule against the references (`quick_board.REFERENCE_SPECS`,
+    measured once per run folder and kept in out/quick_references.json). Keeps the best model
+    under `quick_board.selection_key` in out/best_model.zip with out/best.json, and every row
+    in out/eval_history.json with its env steps ("timesteps") and real AV-steps
+    ("agent_steps": slotted, "driven_steps": driven outside the slots; `agent_steps`). Tags:
+    eval/rank (Σ verdict points), eval/pb_<share>, eval/cap_share, eval/throughput, eval/gain."""
+
+    def __init__(self, out: Path, every: int, board=None, wrap=None):
         super().__init__()
-        self.out, self.every, self.seeds, self.env_config = Path(out), every, seeds, env_config
-        self.best = read_best_score(self.out)          # a resumed run keeps its best model
+        from training.quick_board import QuickBoard
+
+        self.out, self.every = Path(out), every
+        self.board = QuickBoard() if board is None else board
+        self.wrap = wrap if wrap is not None else (lambda model: model)
+        self.best = read_best_key(self.out)            # a resumed run keeps its best model
         self._next = every
         self.history: list[dict] = read_eval_history(self.out)
+        self.references: dict | None = None
         self.seconds = 0.0                              # wall time spent evaluating
+        self._steps_before = {"slotted": 0, "driven": 0}
 
     def _on_training_start(self) -> None:
         # a resumed run starts at the checkpoint's step count: the next evaluation is the next
@@ -100,6 +143,10 @@ class QuickEval(BaseCallback):
         # rows after the checkpoint belong to training that was lost with the kill; the
         # resumed run evaluates those step counts again
         self.history = [r for r in self.history if r.get("timesteps", 0) <= self.num_timesteps]
+        if self.history:                                # the real steps before the resume
+            last = self.history[-1]
+            self._steps_before = {"slotted": last.get("agent_steps") or 0,
+                                  "driven": last.get("driven_steps") or 0}
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
@@ -107,43 +154,83 @@ class QuickEval(BaseCallback):
             self.evaluate()
         return True
 
+    def reference_measures(self) -> dict:
+        """The references' quick measurements, from out/quick_references.json when it holds
+        this board's settings, else measured (and written)."""
+        from training.quick_board import measure_references
+
+        if self.references is None:
+            path = self.out / REFERENCES_FILE
+            cached = read_json(path, "quick-board references",
+                               "delete it to measure them again") if path.exists() else None
+            if isinstance(cached, dict) and cached.get("board") == self.board.key():
+                self.references = cached["references"]
+            else:
+                self.references = measure_references(self.board)
+                write_json_atomic(path, {"board": self.board.key(),
+                                         "references": self.references}, indent=1)
+        return self.references
+
     def evaluate(self) -> dict:
-        from tpacc_gym.metrics.string_stability import string_stability
-        from training.eval_runs import env_episodes
+        from training.quick_board import judge, measure, policy_agent
 
         t0 = time.perf_counter()
-        gain = string_stability(self.model, n_vehicles=4, omegas=QUICK_OMEGAS).gain
-        env = env_episodes(self.model, self.seeds, self.env_config)
-        score = env["return_mean"] - GAIN_PENALTY * max(0.0, gain - 1.0 - GAIN_TOLERANCE)
-        row = {"timesteps": int(self.num_timesteps), "gain": gain, "score": score,
-               "return": env["return_mean"], "min_merge_speed": env["min_merge_speed_mps"],
-               "interventions": env["interventions_mean"]}
-        for k in ("gain", "return", "min_merge_speed", "interventions", "score"):
-            self.logger.record(f"eval/{k}", row[k])
+        refs = self.reference_measures()
+        m = measure(policy_agent(self.wrap(self.model)), self.board)
+        j = judge(m, refs)
+        steps = {"slotted": None, "driven": 0}
+        if self.training_env is not None:
+            steps = agent_steps(self.training_env)
+        row = {"timesteps": int(self.num_timesteps),
+               "agent_steps": None if steps["slotted"] is None
+               else steps["slotted"] + self._steps_before["slotted"],
+               "driven_steps": steps["driven"] + self._steps_before["driven"],
+               "key": j["key"], "verdicts": j["verdicts"],
+               **{f"pb_{p['share']:g}": p["p"] for p in m["points"]},
+               "throttled": [p["share"] for p in m["points"] if p["throttled"]],
+               "realised_q_sum": {f"{p['share']:g}": p["realised_q_sum"] for p in m["points"]},
+               "cap_share": scores_cap_share(m), "throughput": m["throughput_veh_h"],
+               "gain": m["gain"], "gain_low": m["gain_low"], "gain_high": m["gain_high"],
+               "stable": m["stable"]}
+        self.logger.record("eval/rank", j["key"][0])
+        for p in m["points"]:
+            self.logger.record(f"eval/pb_{p['share']:g}", p["p"])
+        for k in ("cap_share", "throughput", "gain"):
+            if row[k] is not None:
+                self.logger.record(f"eval/{k}", row[k])
         self.history.append(row)
         write_json_atomic(self.out / HISTORY_FILE, self.history, indent=1)
-        if score > self.best:
-            self.best = score
+        if j["key"] > self.best:
+            self.best = j["key"]
             save_model_atomic(self.model, self.out / BEST_MODEL_FILE)   # model first: best.json
             write_json_atomic(self.out / BEST_FILE, row, indent=1)      # never names a missing one
         self.seconds += time.perf_counter() - t0
         return row
 
 
-def read_best_score(out: Path) -> float:
-    """The score in out/best.json (-inf if there is none yet); ValueError naming the file if it
-    is damaged: a resumed run would otherwise forget or misjudge its best model."""
+def scores_cap_share(m: dict) -> float | None:
+    """The mean cap share over a quick measurement's points (None without AVs)."""
+    from training.quick_board import scores
+
+    c = scores(m).cap_share
+    return None if math.isnan(c) else c
+
+
+def read_best_key(out: Path) -> list[float]:
+    """The selection key in out/best.json ([-inf] if there is none yet); ValueError naming the
+    file if it is damaged: a resumed run would otherwise forget or misjudge its best model."""
     path = Path(out) / BEST_FILE
     if not path.exists():
-        return -np.inf
+        return [-math.inf]
     advice = (f"restore it, or delete it and {BEST_MODEL_FILE} to let the resumed run pick a "
               f"new best model")
     best = read_json(path, "record of the best model", advice)
-    if not isinstance(best, dict) or not isinstance(best.get("score"), int | float) or (
-            not math.isfinite(best["score"])):
-        raise ValueError(damaged(path, "record of the best model", "holds no finite 'score'",
-                                 advice))
-    return float(best["score"])
+    key = best.get("key") if isinstance(best, dict) else None
+    if not isinstance(key, list) or not key or not all(
+            isinstance(k, int | float) and math.isfinite(k) for k in key):
+        raise ValueError(damaged(path, "record of the best model",
+                                 "holds no selection 'key' (a list of finite numbers)", advice))
+    return [float(k) for k in key]
 
 
 def read_eval_history(out: Path) -> list[dict]:

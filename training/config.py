@@ -1,8 +1,9 @@
 """The typed configuration of a training run and the rl-zoo3-format hyperparameter files.
 
-A hyperparameter file (training/hyperparams/<algo>.yml) maps the env id to rl-zoo3's keys:
-n_envs, n_timesteps, policy, policy_kwargs (a "dict(...)" string), env_kwargs and the
-algorithm's own constructor arguments. Everything is checked before any training starts: an
+A hyperparameter file (training/hyperparams/<algo>.yml for TPACC-OnRamp-v0,
+<algo>_fleet.yml for the fleet env) maps the env's key (`ENV_IDS`) to rl-zoo3's keys: n_envs,
+n_timesteps, policy, policy_kwargs (a "dict(...)" string), env_kwargs and the algorithm's own
+constructor arguments. Everything is checked before any training starts: an
 unknown algorithm, a malformed file, unknown keys, a resume folder without a checkpoint.
 PyYAML, stable-baselines3 and torch (the "train" extra) are imported by the functions that use
 them, so this module imports without them.
@@ -22,11 +23,23 @@ from tpacc_gym.core.params import check_number
 from tpacc_gym.extras import require
 
 ENV_ID = "TPACC-OnRamp-v0"
+# The env a run trains on -> its key in the hyperparameter files. "TPACC-Fleet-v0" is no
+# Gymnasium id: the fleet env (`tpacc_gym.envs.fleet.FleetVecEnv`, one slot per automated
+# vehicle, one shared policy) is built by `training.train` itself.
+ENV_IDS = {"onramp": ENV_ID, "fleet": "TPACC-Fleet-v0"}
+# env_kwargs each env takes from a hyperparameter file.
+ENV_KWARGS = {"onramp": {"config"}, "fleet": {"config", "n_roads", "slots_per_road"}}
 ALGORITHMS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
 OFF_POLICY = ("sac", "td3")                   # checkpoints include the replay buffer
+# Preset laws a PPO policy may start as a clone of (`training.imitation`).
+CLONE_TEACHERS = ("tpacc-kdv-0.6", "acc-k2-0.6")
 CHECKPOINT_NAME = re.compile(r"model_(\d+)_steps\.zip")
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
 ZOO_KEYS = {"n_envs", "n_timesteps", "policy", "policy_kwargs", "env_kwargs", "normalize"}
+# Keys of this project beside rl-zoo3's (only in the fleet files, which rl-zoo3 does not read):
+# action_bias, in [-1, 1]: the initial bias of the policy's action head (PPO's mean action
+# before any training; docs/training.md says why the fleet runs start at +0.3).
+OWN_KEYS = {"action_bias"}
 FEATURE = "training"                          # what MissingExtra names without the train extra
 
 
@@ -41,10 +54,14 @@ class TrainConfig:
     hyperparams_file: Path | None = None      # None: training/hyperparams/<algo>.yml
     checkpoint_every: int = 50_000
     eval_every: int = 50_000
-    eval_seeds: int = 8
+    eval_runs: int = 24                       # realisations per P(B) point of the quick board
     reward_weights: dict | None = None        # overrides of the env's reward weights
     env_config: dict | None = None            # overrides of the file's env config
     resume: bool = False                      # continue from the newest checkpoint in out
+    env: str = "onramp"                       # "onramp" (TPACC-OnRamp-v0) or "fleet"
+    residual: float = 0.0                     # > 0: learn a correction to TPACC of this reach
+    clone: str | None = None                  # PPO only: start as a clone of this preset law
+    eval_duration: int = 1800                 # T_ob of the quick board's P(B) runs, s
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -57,12 +74,24 @@ class TrainConfig:
                          integer=True)
         for f in ("checkpoint_every", "eval_every"):
             check_number("TrainConfig", f, getattr(self, f), 1, 10**10, integer=True)
-        check_number("TrainConfig", "eval_seeds", self.eval_seeds, 1, 1000, integer=True)
+        check_number("TrainConfig", "eval_runs", self.eval_runs, 1, 1000, integer=True)
+        if self.env not in ENV_IDS:
+            raise ValueError(f"TrainConfig.env = {self.env!r} is not one of {sorted(ENV_IDS)}")
+        check_number("TrainConfig", "residual", self.residual, 0.0, 1.0)
+        check_number("TrainConfig", "eval_duration", self.eval_duration, 60, 7200, integer=True)
+        if self.clone is not None:
+            if self.clone not in CLONE_TEACHERS:
+                raise ValueError(f"TrainConfig.clone = {self.clone!r} is not one of "
+                                 f"{list(CLONE_TEACHERS)}")
+            if self.algo != "ppo" or self.residual:
+                raise ValueError("TrainConfig.clone: cloning a teacher is for PPO without "
+                                 "--residual (a residual policy starts as TPACC already)")
 
     @property
     def hyperparams_path(self) -> Path:
+        suffix = "" if self.env == "onramp" else f"_{self.env}"
         return (Path(self.hyperparams_file) if self.hyperparams_file is not None
-                else HYPERPARAMS / f"{self.algo}.yml")
+                else HYPERPARAMS / f"{self.algo}{suffix}.yml")
 
 
 def algorithm_class(algo: str):
@@ -70,22 +99,29 @@ def algorithm_class(algo: str):
     return getattr(require("stable_baselines3", "train", FEATURE), ALGORITHMS[algo])
 
 
-def load_hyperparams(path: Path, algo: str) -> dict:
-    """The hyperparameters of ENV_ID in an rl-zoo3 file, checked against the algorithm."""
+def load_hyperparams(path: Path, algo: str, env: str = "onramp") -> dict:
+    """The hyperparameters of the env's key (`ENV_IDS`) in an rl-zoo3 file, checked against
+    the algorithm."""
     path = Path(path)
+    env_id = ENV_IDS[env]
     if not path.is_file():
         raise FileNotFoundError(f"hyperparameter file {path} does not exist")
     data = _read_yaml(path)
-    if not isinstance(data, dict) or not isinstance(data.get(ENV_ID), dict):
-        raise ValueError(f"hyperparameter file {path} must map {ENV_ID!r} to its "
-                         f"hyperparameters (rl-zoo3 format); {_what_it_holds(data)}")
-    hp = dict(data[ENV_ID])
+    if not isinstance(data, dict) or not isinstance(data.get(env_id), dict):
+        raise ValueError(f"hyperparameter file {path} must map {env_id!r} to its "
+                         f"hyperparameters (rl-zoo3 format); {_what_it_holds(data, env_id)}")
+    hp = dict(data[env_id])
     allowed = set(inspect.signature(algorithm_class(algo).__init__).parameters) - {
         "self", "env", "policy", "seed", "device", "tensorboard_log", "verbose"}
-    unknown = sorted(set(hp) - allowed - ZOO_KEYS)
+    unknown = sorted(set(hp) - allowed - ZOO_KEYS - OWN_KEYS)
     if unknown:
         raise ValueError(f"hyperparameter file {path}: unknown key(s) {unknown} for "
-                         f"{ALGORITHMS[algo]}; allowed: {sorted(allowed | ZOO_KEYS)}")
+                         f"{ALGORITHMS[algo]}; allowed: {sorted(allowed | ZOO_KEYS | OWN_KEYS)}")
+    if "action_bias" in hp:
+        if algo != "ppo":
+            raise ValueError(f"hyperparameter file {path}: action_bias is for PPO only "
+                             f"(SAC and TD3 squash their actions)")
+        check_number(str(path), "action_bias", hp["action_bias"], -1.0, 1.0)
     if hp.get("normalize"):
         raise ValueError(f"hyperparameter file {path}: normalize is not supported (the "
                          f"observations are already scaled to O(1))")
@@ -97,8 +133,9 @@ def load_hyperparams(path: Path, algo: str) -> dict:
     if isinstance(hp.get("policy_kwargs"), str):
         hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"], path)
     env_kwargs = hp.get("env_kwargs", {}) or {}
-    if not isinstance(env_kwargs, dict) or set(env_kwargs) - {"config"}:
-        raise ValueError(f"hyperparameter file {path}: env_kwargs may only hold 'config'")
+    if not isinstance(env_kwargs, dict) or set(env_kwargs) - ENV_KWARGS[env]:
+        raise ValueError(f"hyperparameter file {path}: env_kwargs may only hold "
+                         f"{sorted(ENV_KWARGS[env])}")
     hp["env_kwargs"] = env_kwargs
     return hp
 
@@ -125,14 +162,14 @@ def _read_yaml(path: Path):
         raise ValueError(f"hyperparameter file {path} is not valid YAML: {exc}") from exc
 
 
-def _what_it_holds(data) -> str:
+def _what_it_holds(data, env_id: str = ENV_ID) -> str:
     """What a hyperparameter file that is not in rl-zoo3 format holds instead."""
     if data is None:
         return "it holds nothing but comments"
     if not isinstance(data, dict):
         return f"its top level is a {type(data).__name__}"
-    if ENV_ID in data:
-        return f"{ENV_ID!r} holds {data[ENV_ID]!r}"
+    if env_id in data:
+        return f"{env_id!r} holds {data[env_id]!r}"
     return f"its keys are {sorted(map(str, data))}"
 
 

@@ -2,8 +2,10 @@
 agent, intervals in brackets), leaderboard.csv, pb_bars.png (P(B) with Wilson intervals) and
 gain_vs_frequency.png.
 
-Verdicts (`tpacc_gym.metrics.verdict`) are against three references when they are on the
-board: TPACC K_dv = 0.6 (`vs_tpacc`), ACC K2 = 0.6 (`vs_acc`) and human only (`vs_human`).
+Verdicts (`tpacc_gym.metrics.verdict`) are against five references when they are on the
+board: TPACC K_dv = 0.6 (`vs_tpacc`), the tuned TPACC (`vs_tpacc_tuned`, results/
+classical_tuning), ACC K2 = 0.6 (`vs_acc`), ACC K2 = 0.3 (`vs_acc_k2_03`) and human only
+(`vs_human`).
 """
 
 from __future__ import annotations
@@ -16,8 +18,12 @@ from pathlib import Path
 from tpacc_gym.files import write_atomic
 from tpacc_gym.metrics.verdict import Scores, reasons, verdict
 
-# Verdict column -> spec of the reference agent.
-REFERENCES = {"vs_tpacc": "tpacc-kdv-0.6", "vs_acc": "acc-k2-0.6", "vs_human": "human"}
+# Verdict column -> spec of the reference agent, and the column's heading.
+REFERENCES = {"vs_tpacc": "tpacc-kdv-0.6", "vs_tpacc_tuned": "tpacc-tuned",
+              "vs_acc": "acc-k2-0.6", "vs_acc_k2_03": "acc-k2-0.3", "vs_human": "human"}
+REFERENCE_HEADINGS = {"vs_tpacc": "vs TPACC K_dv=0.6", "vs_tpacc_tuned": "vs TPACC tuned",
+                      "vs_acc": "vs ACC K2=0.6", "vs_acc_k2_03": "vs ACC K2=0.3",
+                      "vs_human": "vs human only"}
 
 
 def cap_share_traffic(res: dict) -> float:
@@ -133,17 +139,17 @@ def _share(x, digits: int = 1) -> str:
 def verdict_table(results: list[dict], vrows: list[dict]) -> list[str]:
     """The board's first table: each agent's verdicts, cap share and grounds vs TPACC."""
     lines = ["### Verdicts", "",
-             "| agent | vs TPACC K_dv=0.6 | vs ACC K2=0.6 | vs human only | AV-steps capped by "
-             "the safe speed (traffic) | throttled points | grounds vs TPACC |",
-             "|---" * 7 + "|"]
+             "| agent | " + " | ".join(REFERENCE_HEADINGS[c] for c in REFERENCES)
+             + " | AV-steps capped by the safe speed (traffic) | throttled points | grounds vs "
+             "TPACC |", "|---" * (4 + len(REFERENCES)) + "|"]
     for res, v in zip(results, vrows, strict=True):
         throttled = [f"{r['share']:.0%} @{r['q_sum']:g}" for r in res["breakdown"]
                      if r["throttled"]]
         if res["spec"] == "human":
             throttled = sorted(set(t.split(" ")[1] for t in throttled))
         lines.append("| " + " | ".join([
-            res["agent"], _v(v["vs_tpacc"]), _v(v["vs_acc"]), _v(v["vs_human"]),
-            _share(cap_share_traffic(res)), ", ".join(throttled) or "none",
+            res["agent"], *(_v(v[c]) for c in REFERENCES), _share(cap_share_traffic(res)),
+            ", ".join(throttled) or "none",
             v["why"] or "—"]) + " |")
     return lines
 

@@ -1,18 +1,27 @@
-"""Train a car-following agent on TPACC-OnRamp-v0 with stable-baselines3 (PPO, SAC or TD3).
+"""Train a car-following agent with stable-baselines3 (PPO, SAC or TD3) on TPACC-OnRamp-v0 or
+on the fleet env (one shared policy drives every automated vehicle).
 
-    python training/train.py --algo ppo --out runs/ppo-0 [--steps N] [--seed S]
-        [--hyperparams FILE] [--reward-weights JSON] [--resume]    # also: tpacc-gym train ...
+    python training/train.py --algo ppo --out runs/ppo-0 [--steps N] [--seed S] [--env fleet]
+        [--hyperparams FILE] [--reward-weights JSON] [--env-config JSON] [--residual SCALE]
+        [--resume]                                                 # also: tpacc-gym train ...
 
-The env runs as the native vector env through the SB3 bridge (one kernel call per step for all
-sub-envs). The run folder holds config.json (the resolved config, hyperparameters, commit,
-seed), tb/ (TensorBoard: SB3's train/ and rollout/ tags plus reward_terms/, safety/, traffic/,
-eval/, time/), checkpoints/ (every --checkpoint-every steps, with the replay buffer for SAC/TD3),
-best_model.zip (by the quick evaluation), final_model.zip and train.json (steps, wall time,
-env throughput). --resume continues from the newest checkpoint (step counter, optimizer state,
-replay buffer). Ctrl-C saves interrupted_model.zip and a checkpoint before exiting. Every file
-is written under a temporary name and then moved into place, so a run killed at any moment
-leaves complete files (checkpoints: replay buffer first, model zip last); a damaged newest
-checkpoint or run record is reported by --resume, naming the file.
+TPACC-OnRamp-v0 runs as the native vector env through the SB3 bridge (one kernel call per step
+for all sub-envs); the fleet env as `FleetVecEnv` (one slot per AV, `--env-config
+'{"preset": "2pct"}'` for the 2 % share; the AVs outside the slots are driven by the model
+too). --residual SCALE trains a correction to TPACC's action (`agents.residual`), and the run
+folder's residual.json makes every evaluation score TPACC plus the correction. The run folder
+holds config.json (the resolved config, hyperparameters, commit, seed), tb/ (TensorBoard: SB3's
+train/ and rollout/ tags plus reward_terms/, safety/, traffic/, eval/, time/, fleet/),
+checkpoints/ (every --checkpoint-every steps, with the replay buffer for SAC/TD3),
+eval_history.json and best_model.zip with best.json (the quick board, `training.quick_board`:
+each checkpoint judged by the leaderboard's verdict rule against human only, both ACCs and
+TPACC, on realisations the board does not score), final_model.zip and train.json (env steps,
+real AV-steps, wall time, env throughput and its share of the wall time). --resume continues
+from the newest checkpoint (step counter, optimizer state, replay buffer). Ctrl-C saves
+interrupted_model.zip and a checkpoint before exiting. Every file is written under a temporary
+name and then moved into place, so a run killed at any moment leaves complete files
+(checkpoints: replay buffer first, model zip last); a damaged newest checkpoint or run record
+is reported by --resume, naming the file.
 
 Needs the "train" extra (stable-baselines3, torch, tensorboard, pyyaml, rich); without it the
 command says so in one line before it starts. This module imports without it (`--help`).
@@ -49,43 +58,121 @@ from training.config import (  # noqa: E402
 FEATURE = "tpacc-gym train"                 # what MissingExtra names without the train extra
 
 
-def prepare(cfg: TrainConfig) -> dict:
-    """Everything checked and resolved before training: hyperparameters, env config, resume
-    checkpoint. Raises ValueError / FileNotFoundError naming what is wrong."""
-    from tpacc_gym.envs import default_config
-    from tpacc_gym.envs.config import merge_config
-
-    hp = load_hyperparams(cfg.hyperparams_path, cfg.algo)
-    env_config = {**(hp.pop("env_kwargs").get("config", {}) or {}), **(cfg.env_config or {})}
+def _env_config(cfg: TrainConfig, file_config: dict) -> dict:
+    """The run's env config (file, then --env-config, then --reward-weights), checked against
+    its env's defaults (ValueError naming the key)."""
+    env_config = {**(file_config or {}), **(cfg.env_config or {})}
     if cfg.reward_weights:
         env_config["reward_weights"] = {**env_config.get("reward_weights", {}),
                                         **cfg.reward_weights}
+    if cfg.env == "fleet":
+        from tpacc_gym.envs.fleet.config import default_config, merge_config
+    else:
+        from tpacc_gym.envs import default_config
+        from tpacc_gym.envs.config import merge_config
     merge_config(default_config(), env_config)          # bad env config fails here
+    return env_config
+
+
+def prepare(cfg: TrainConfig) -> dict:
+    """Everything checked and resolved before training: hyperparameters, env config, resume
+    checkpoint. Raises ValueError / FileNotFoundError naming what is wrong."""
+    hp = load_hyperparams(cfg.hyperparams_path, cfg.algo, cfg.env)
+    env_kwargs = hp.pop("env_kwargs")
+    env_config = _env_config(cfg, env_kwargs.pop("config", {}))
     n_envs = hp.pop("n_envs", 8)
     total = cfg.total_timesteps or hp.pop("n_timesteps", 100_000)
     hp.pop("n_timesteps", None)
     policy = hp.pop("policy", "MlpPolicy")
+    action_bias = float(hp.pop("action_bias", 0.0))
     checkpoint = (latest_checkpoint(cfg.out, off_policy=cfg.algo in OFF_POLICY)
                   if cfg.resume else None)
     if not cfg.resume and (cfg.out / "config.json").exists():
         raise FileExistsError(f"{cfg.out} already holds a run; pass --resume to continue it "
                               f"or choose another --out")
     if cfg.resume:
-        from training.callbacks import read_best_score, read_eval_history
+        from training.callbacks import read_best_key, read_eval_history
 
-        read_best_score(cfg.out)                    # damaged run records fail here, not
+        read_best_key(cfg.out)                      # damaged run records fail here, not
         read_eval_history(cfg.out)                  # after the env and model are built
-    return {"algo": cfg.algo, "policy": policy, "hyperparams": hp, "env_config": env_config,
-            "n_envs": int(n_envs), "total_timesteps": int(total), "seed": cfg.seed,
+    return {"algo": cfg.algo, "env": cfg.env, "policy": policy, "hyperparams": hp,
+            "env_config": env_config, "env_kwargs": env_kwargs, "n_envs": int(n_envs),
+            "total_timesteps": int(total), "seed": cfg.seed, "residual": cfg.residual,
+            "action_bias": action_bias, "clone": cfg.clone,
             "checkpoint": None if checkpoint is None else str(checkpoint)}
+
+
+def make_env(plan: dict, seed: int):
+    """(the VecEnv SB3 trains on, the env timer inside it, the base env). TPACC-OnRamp-v0: the
+    native vector env with n_envs sub-envs under VecMonitor; the fleet env: `FleetVecEnv`
+    with the file's n_roads and slots_per_road (its own episode statistics, no VecMonitor).
+    A residual run wraps the base env in `ResidualVecEnv` (inside the timer: the base law's
+    work counts as env time)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from training.callbacks import EnvTimer
+
+    if plan["env"] == "fleet":
+        from tpacc_gym.envs.fleet import FleetVecEnv
+
+        base = FleetVecEnv(config=plan["env_config"], seed=seed, **plan["env_kwargs"])
+    else:
+        from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
+
+        base = TPACCOnRampSB3VecEnv(num_envs=plan["n_envs"], config=plan["env_config"],
+                                    seed=seed)
+    inner = base
+    if plan["residual"]:
+        from agents.residual import ResidualPolicy
+        from training.residual_env import ResidualVecEnv
+
+        inner = ResidualVecEnv(base, ResidualPolicy(None, scale=plan["residual"]))
+    timer = EnvTimer(inner)
+    return (timer if plan["env"] == "fleet" else VecMonitor(timer)), timer, base
+
+
+# Env steps of a cloned run during which only the critic learns (`training.imitation`).
+CLONE_WARMUP = 300_000
+
+
+def clone_teacher(plan: dict, model, seed: int) -> dict:
+    """Fit the new model's actor to the teacher law on a separate env of the run's kind
+    (seed + 10⁶); returns what the run record keeps of it."""
+    from agents import make_policy
+    from training.imitation import CLONE_NOISE, CLONE_SAMPLES, collect, fit_actor
+
+    t0 = time.perf_counter()
+    teacher = make_policy(plan["clone"])
+    env, _, _ = make_env({**plan, "residual": 0.0}, seed + 10**6)
+    obs, actions = collect(env, teacher, seed=seed)
+    env.close()
+    mse = fit_actor(model.policy, obs, actions, seed=seed)
+    return {"teacher": plan["clone"], "samples": CLONE_SAMPLES, "noise": CLONE_NOISE,
+            "mse": mse, "rms_mps2": 3.0 * mse ** 0.5, "critic_warmup_steps": CLONE_WARMUP,
+            "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def scored_policy(plan: dict, model):
+    """The policy a model is: itself, or TPACC plus its correction for a residual run."""
+    if not plan["residual"]:
+        return model
+    from agents.residual import ResidualPolicy
+
+    return ResidualPolicy(model, scale=plan["residual"])
 
 
 def _model(cfg: TrainConfig, plan: dict, env):
     cls = algorithm_class(cfg.algo)
     tb = str(cfg.out / "tb")
     if plan["checkpoint"] is None:
-        return cls(plan["policy"], env, seed=cfg.seed, device="cpu", tensorboard_log=tb,
-                   verbose=0, **plan["hyperparams"])
+        model = cls(plan["policy"], env, seed=cfg.seed, device="cpu", tensorboard_log=tb,
+                    verbose=0, **plan["hyperparams"])
+        if plan["action_bias"]:
+            import torch
+
+            with torch.no_grad():                   # PPO's mean action before training
+                model.policy.action_net.bias.fill_(plan["action_bias"])
+        return model
     model = cls.load(plan["checkpoint"], env=env, device="cpu", tensorboard_log=tb)
     if cfg.algo in OFF_POLICY:                  # latest_checkpoint checked that it exists
         buffer = replay_buffer_path(Path(plan["checkpoint"]))
@@ -104,46 +191,70 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     require_extra("train", FEATURE)                 # SB3 also needs tensorboard and rich here
     torch = require("torch", "train", FEATURE)
     from stable_baselines3.common.callbacks import CallbackList
-    from stable_baselines3.common.vec_env import VecMonitor
 
-    from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
     from tpacc_gym.progress import wanted
     from tpacc_gym.provenance import git_commit, machine_info
     from training.callbacks import (
         BEST_FILE,
         BEST_MODEL_FILE,
         AtomicCheckpoint,
-        EnvTimer,
+        FleetLogger,
         QuickEval,
         TrafficLogger,
+        agent_steps,
         save_checkpoint,
         save_model_atomic,
     )
+    from training.quick_board import QuickBoard
 
     plan = prepare(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)                       # the env and the nets share one core
     record = {**plan, "commit": git_commit(), "machine": machine_info(),
               "out": str(cfg.out), "checkpoint_every": cfg.checkpoint_every,
-              "eval_every": cfg.eval_every, "eval_seeds": cfg.eval_seeds}
+              "eval_every": cfg.eval_every, "eval_runs": cfg.eval_runs}
     name = "config.json" if plan["checkpoint"] is None else "config_resume.json"
     write_json_atomic(cfg.out / name, record, indent=1, default=str)
-    timer = EnvTimer(TPACCOnRampSB3VecEnv(num_envs=plan["n_envs"], config=plan["env_config"],
-                                          seed=cfg.seed))
-    env = VecMonitor(timer)
+    if plan["residual"]:
+        from agents.residual import write_residual_file
+
+        write_residual_file(cfg.out, "tpacc-kdv-0.6", plan["residual"])
+    env, timer, base = make_env(plan, cfg.seed)
     model = _model(cfg, plan, env)
+    policy = scored_policy(plan, model)
+    if plan["residual"]:
+        timer.venv.policy = policy                 # the wrapper combines with this model
+    if plan["env"] == "fleet":
+        base.driver = policy                       # the AVs outside the slots: the same policy
     off_policy = cfg.algo in OFF_POLICY
-    checkpoints = AtomicCheckpoint(max(1, cfg.checkpoint_every // plan["n_envs"]),
+    per_call = env.num_envs
+    checkpoints = AtomicCheckpoint(max(1, cfg.checkpoint_every // per_call),
                                    str(cfg.out / "checkpoints"), name_prefix="model",
                                    save_replay_buffer=off_policy)
-    quick = QuickEval(cfg.out, cfg.eval_every, cfg.eval_seeds, plan["env_config"])
-    callbacks = CallbackList([checkpoints, TrafficLogger(), quick])
+    if plan["clone"] is not None and plan["checkpoint"] is None:
+        record["clone"] = clone_teacher(plan, model, cfg.seed)
+        write_json_atomic(cfg.out / name, record, indent=1, default=str)
+    quick = QuickEval(cfg.out, cfg.eval_every,
+                      QuickBoard(runs=cfg.eval_runs, duration=cfg.eval_duration),
+                      wrap=lambda m: scored_policy(plan, m))
+    logger = FleetLogger() if plan["env"] == "fleet" else TrafficLogger()
+    callbacks = CallbackList([checkpoints, logger, quick])
     remaining = max(0, plan["total_timesteps"] - model.num_timesteps)
     t0, start_steps = time.perf_counter(), model.num_timesteps
     interrupted = False
     try:
+        fresh = plan["checkpoint"] is None
+        warm = CLONE_WARMUP - model.num_timesteps if plan["clone"] is not None else 0
+        if warm > 0 and remaining > 0:             # the critic learns the clone's values first
+            from training.imitation import frozen_actor
+
+            with frozen_actor(model.policy):
+                model.learn(min(warm, remaining), callback=callbacks,
+                            progress_bar=wanted(progress), reset_num_timesteps=fresh,
+                            tb_log_name=cfg.algo)
+            remaining, fresh = max(0, plan["total_timesteps"] - model.num_timesteps), False
         model.learn(remaining, callback=callbacks, progress_bar=wanted(progress),
-                    reset_num_timesteps=plan["checkpoint"] is None, tb_log_name=cfg.algo)
+                    reset_num_timesteps=fresh, tb_log_name=cfg.algo)
     except KeyboardInterrupt:
         interrupted = True
         save_model_atomic(model, cfg.out / "interrupted_model.zip")
@@ -155,9 +266,14 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
         save_model_atomic(model, cfg.out / "final_model.zip")
         if not (cfg.out / BEST_MODEL_FILE).exists():
             quick.evaluate()
-    result = {"algo": cfg.algo, "timesteps": int(model.num_timesteps), "interrupted": interrupted,
-              "wall_s": round(wall, 1),
+    steps = agent_steps(env)
+    learned = steps["slotted"] if steps["slotted"] is not None else (
+        model.num_timesteps - start_steps)
+    result = {"algo": cfg.algo, "env": cfg.env, "timesteps": int(model.num_timesteps),
+              "agent_steps": int(learned), "driven_steps": int(steps["driven"]),
+              "interrupted": interrupted, "wall_s": round(wall, 1),
               "steps_per_s": round((model.num_timesteps - start_steps) / max(wall, 1e-9), 1),
+              "agent_steps_per_s": round(learned / max(wall, 1e-9), 1),
               "env_s": round(timer.seconds, 1),
               "env_share": round(timer.seconds / max(wall, 1e-9), 3),
               "quick_eval_s": round(quick.seconds, 1),
@@ -181,7 +297,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='JSON overrides of the env config, e.g. \'{"headway_band": [1.0, 2.0]}\'')
     p.add_argument("--checkpoint-every", type=int, default=50_000)
     p.add_argument("--eval-every", type=int, default=50_000)
-    p.add_argument("--eval-seeds", type=int, default=8)
+    p.add_argument("--eval-runs", type=int, default=24,
+                   help="realisations per P(B) point of the quick board that picks best_model")
+    p.add_argument("--env", default="onramp", choices=("onramp", "fleet"),
+                   help="TPACC-OnRamp-v0 (one ego) or the fleet env (one policy drives every "
+                        "AV; hyperparameters from <algo>_fleet.yml)")
+    p.add_argument("--clone", default=None, metavar="PRESET",
+                   help="PPO: start as a clone of this preset law (tpacc-kdv-0.6 or "
+                        "acc-k2-0.6), then train on the reward")
+    p.add_argument("--eval-duration", type=int, default=1800,
+                   help="T_ob of the quick board's P(B) runs, s")
+    p.add_argument("--residual", type=float, default=0.0, metavar="SCALE",
+                   help="learn a correction to TPACC's action of reach SCALE in (0, 1] "
+                        "(action units; 0: the policy's action is its own)")
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
 
 
@@ -192,9 +320,10 @@ def config_from(args) -> TrainConfig:
     return TrainConfig(algo=args.algo, out=args.out, seed=args.seed,
                        total_timesteps=args.steps, hyperparams_file=args.hyperparams,
                        checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
-                       eval_seeds=args.eval_seeds, reward_weights=weights,
+                       eval_runs=args.eval_runs, reward_weights=weights,
                        env_config=json_object("--env-config", args.env_config),
-                       resume=args.resume)
+                       resume=args.resume, env=args.env, residual=args.residual,
+                       clone=args.clone, eval_duration=args.eval_duration)
 
 
 def run(args) -> int:

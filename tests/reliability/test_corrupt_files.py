@@ -191,8 +191,8 @@ def test_highway_table_refuses_damaged_kk_results_beside_it(tmp_path, monkeypatc
 
 # --- training run records: best.json, eval_history.json ---------------------------------------
 
-BEST_ROW = {"timesteps": 256, "gain": 0.98, "score": 150.5, "return": 150.5,
-            "min_merge_speed": 12.0, "interventions": 0.0}
+BEST_ROW = {"timesteps": 256, "agent_steps": 240, "gain": 0.98, "key": [8.0, -0.25, -0.98],
+            "verdicts": {"human": "ties"}, "pb_0.2": 0.25}
 
 
 @pytest.mark.parametrize("how", DAMAGE)
@@ -204,15 +204,16 @@ def test_damaged_run_record_stops_the_quick_evaluation(tmp_path, name, good, how
 
     path = tmp_path / name
     bad = damage(path, how, json.dumps(good, indent=1).encode())
-    msg = raises_naming(ValueError, path, lambda: QuickEval(tmp_path, 100, 1, {}))
+    msg = raises_naming(ValueError, path, lambda: QuickEval(tmp_path, 100))
     assert "restore it, or delete it" in msg
     assert path.read_bytes() == bad
 
 
 @pytest.mark.parametrize(("name", "content", "words"), [
-    ("best.json", {"timesteps": 256}, "no finite 'score'"),
-    ("best.json", [BEST_ROW], "no finite 'score'"),
-    ("best.json", {**BEST_ROW, "score": float("nan")}, "no finite 'score'"),
+    ("best.json", {"timesteps": 256}, "no selection 'key'"),
+    ("best.json", [BEST_ROW], "no selection 'key'"),
+    ("best.json", {**BEST_ROW, "key": [8.0, float("nan")]}, "no selection 'key'"),
+    ("best.json", {**BEST_ROW, "key": []}, "no selection 'key'"),
     ("eval_history.json", BEST_ROW, "not a list of rows"),
 ])
 def test_run_record_of_the_wrong_shape_is_an_error(tmp_path, name, content, words):
@@ -220,7 +221,7 @@ def test_run_record_of_the_wrong_shape_is_an_error(tmp_path, name, content, word
     from training.callbacks import QuickEval
 
     (tmp_path / name).write_text(json.dumps(content))
-    msg = raises_naming(ValueError, tmp_path / name, lambda: QuickEval(tmp_path, 100, 1, {}))
+    msg = raises_naming(ValueError, tmp_path / name, lambda: QuickEval(tmp_path, 100))
     assert words in msg
 
 
@@ -230,8 +231,8 @@ def test_intact_run_records_are_read_back(tmp_path):
 
     write_json_atomic(tmp_path / "best.json", BEST_ROW)
     write_json_atomic(tmp_path / "eval_history.json", [BEST_ROW])
-    quick = QuickEval(tmp_path, 100, 1, {})
-    assert quick.best == 150.5 and quick.history == [BEST_ROW]
+    quick = QuickEval(tmp_path, 100)
+    assert quick.best == [8.0, -0.25, -0.98] and quick.history == [BEST_ROW]
 
 
 def test_a_resumed_run_drops_the_history_of_the_training_it_lost(tmp_path):
@@ -240,7 +241,7 @@ def test_a_resumed_run_drops_the_history_of_the_training_it_lost(tmp_path):
 
     rows = [{**BEST_ROW, "timesteps": n} for n in (128, 256, 384)]
     write_json_atomic(tmp_path / "eval_history.json", rows)
-    quick = QuickEval(tmp_path, 128, 1, {})
+    quick = QuickEval(tmp_path, 128)
     quick.num_timesteps = 256                        # resumed from the 256-step checkpoint
     quick._on_training_start()
     assert [r["timesteps"] for r in quick.history] == [128, 256] and quick._next == 384

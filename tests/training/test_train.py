@@ -17,6 +17,8 @@ from training.train import prepare, train  # noqa: E402
 
 ROOT = Path(__file__).parents[2]
 SMALL = {"n_envs": 2, "policy_kwargs": "dict(net_arch=[16])"}
+# The quick board of runs that evaluate only at their end: one short realisation per point.
+QUICK = {"eval_every": 10**8, "eval_runs": 1, "eval_duration": 120}
 
 
 def small_file(tmp_path, algo, **extra):
@@ -38,7 +40,7 @@ def small_file(tmp_path, algo, **extra):
 def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     cfg = TrainConfig(algo=algo, out=tmp_path / "run", total_timesteps=256,
                       hyperparams_file=small_file(tmp_path, algo), checkpoint_every=128,
-                      eval_every=128, eval_seeds=2)
+                      eval_every=128, eval_runs=1, eval_duration=120)
     result = train(cfg, progress=False)
     assert result["timesteps"] >= 256 and result["steps_per_s"] > 0
     for name in ("config.json", "final_model.zip", "best_model.zip", "train.json"):
@@ -54,15 +56,66 @@ def test_each_algorithm_trains_saves_loads_and_evaluates(tmp_path, algo):
     assert policy.predict(policy.observation_space.sample()[None])[0].shape == (1, 1)
 
 
+def fleet_file(tmp_path, **extra):
+    import yaml
+
+    hp = {"policy": "MlpPolicy", "n_steps": 16, "batch_size": 32, "n_epochs": 1,
+          "policy_kwargs": "dict(net_arch=[16], log_std_init=-2.0)",
+          "env_kwargs": {"n_roads": 1, "slots_per_road": 4,
+                         "config": {"preset": "2pct", "max_steps": 100}}, **extra}
+    path = tmp_path / "ppo_fleet.yml"
+    path.write_text(yaml.safe_dump({"TPACC-Fleet-v0": hp}))
+    return path
+
+
+@pytest.mark.parametrize("variant", ["plain", "residual", "clone"])
+def test_fleet_runs_record_real_steps_and_pick_the_best_by_the_verdict(tmp_path, variant,
+                                                                         monkeypatch):
+    """The fleet env trains (as itself, as a residual correction, from a clone of TPACC); the
+    quick board judges the final model against the four references; train.json counts the
+    real AV-steps beside the slot-steps; a residual run's models load as residual policies."""
+    import training.imitation as imitation
+    import training.train as train_module
+
+    monkeypatch.setattr(imitation, "CLONE_SAMPLES", 500)
+    monkeypatch.setattr(imitation, "CLONE_EPOCHS", 1)
+    monkeypatch.setattr(train_module, "CLONE_WARMUP", 64)
+    out = tmp_path / "run"
+    cfg = TrainConfig(algo="ppo", out=out, total_timesteps=128, env="fleet",
+                      hyperparams_file=fleet_file(tmp_path), checkpoint_every=64,
+                      eval_every=10**6, eval_runs=1, eval_duration=120,
+                      residual=0.25 if variant == "residual" else 0.0,
+                      clone="tpacc-kdv-0.6" if variant == "clone" else None)
+    result = train(cfg, progress=False)
+    assert result["timesteps"] >= 128 and result["env"] == "fleet"
+    assert 0 < result["agent_steps"] <= result["timesteps"] and 0 <= result["env_share"] < 1
+    best = json.loads((out / "best.json").read_text())
+    assert set(best["verdicts"]) == {"human", "acc-k2-0.3", "acc-k2-0.6", "tpacc-kdv-0.6"}
+    assert best["agent_steps"] == result["agent_steps"] and len(best["key"]) == 3
+    refs = json.loads((out / "quick_references.json").read_text())
+    assert refs["board"]["runs"] == 1 and set(refs["references"]) == set(best["verdicts"])
+    policy = load_policy(out / "best_model.zip")
+    config = json.loads((out / "config.json").read_text())
+    if variant == "residual":
+        assert type(policy).__name__ == "ResidualPolicy" and policy.scale == 0.25
+        assert (out / "residual.json").exists()
+    else:
+        assert type(policy).__name__ == "SB3Policy" and not (out / "residual.json").exists()
+    if variant == "clone":
+        assert config["clone"]["teacher"] == "tpacc-kdv-0.6" and config["clone"]["mse"] >= 0
+    else:
+        assert config["clone"] is None
+
+
 def test_resume_continues_the_step_counter(tmp_path):
     hp = small_file(tmp_path, "sac")
     out = tmp_path / "run"
     train(TrainConfig(algo="sac", out=out, total_timesteps=200, hyperparams_file=hp,
-                      checkpoint_every=100, eval_every=10**6), progress=False)
+                      checkpoint_every=100, **QUICK), progress=False)
     ckpts = sorted(p.name for p in (out / "checkpoints").iterdir())
     assert "model_200_steps.zip" in ckpts and "model_replay_buffer_200_steps.pkl" in ckpts
     result = train(TrainConfig(algo="sac", out=out, total_timesteps=400, hyperparams_file=hp,
-                               checkpoint_every=100, eval_every=10**6, resume=True),
+                               checkpoint_every=100, resume=True, **QUICK),
                    progress=False)
     assert result["timesteps"] == 400
     with pytest.raises(FileExistsError, match="--resume"):
@@ -73,7 +126,7 @@ def test_resume_continues_the_step_counter(tmp_path):
 
     with pytest.raises(DamagedFileError, match=f"{buffer} .*could not be loaded.*previous one"):
         train(TrainConfig(algo="sac", out=out, total_timesteps=600, hyperparams_file=hp,
-                          checkpoint_every=100, eval_every=10**6, resume=True), progress=False)
+                          checkpoint_every=100, resume=True, **QUICK), progress=False)
 
 
 def test_bad_input_fails_before_training(tmp_path):
@@ -156,7 +209,7 @@ def test_a_killed_run_resumes_its_step_counter_and_optimizer_state(tmp_path):
     out, total, rollout = tmp_path / "run", 1536, 128
     cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
            str(out), "--steps", str(total), "--hyperparams", str(hp), "--checkpoint-every",
-           str(rollout), "--eval-every", "100000000", "--eval-seeds", "1"]
+           str(rollout), "--eval-every", "100000000", "--eval-runs", "1", "--eval-duration", "120"]
     log = tmp_path / "stderr.txt"
     with open(log, "w") as err:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
@@ -179,7 +232,7 @@ def test_a_killed_run_resumes_its_step_counter_and_optimizer_state(tmp_path):
 
     result = train(TrainConfig(algo="ppo", out=out, total_timesteps=total,
                                hyperparams_file=hp, checkpoint_every=rollout,
-                               eval_every=10**8, eval_seeds=1, resume=True), progress=False)
+                               resume=True, **QUICK), progress=False)
     resumed = json.loads((out / "config_resume.json").read_text())
     assert resumed["checkpoint"] == str(checkpoint)
     assert result["timesteps"] == total == json.loads((out / "train.json").read_text())[
@@ -202,7 +255,7 @@ def test_quick_eval_of_a_resumed_run_waits_for_the_next_multiple_of_every(tmp_pa
 
     from training.callbacks import QuickEval
 
-    quick = QuickEval(tmp_path, every=100, seeds=1, env_config={})
+    quick = QuickEval(tmp_path, every=100)
     at = []
     quick.evaluate = lambda: at.append(quick.num_timesteps)
     model = SimpleNamespace(num_timesteps=1000, get_env=lambda: None, logger=None)

@@ -45,6 +45,7 @@ import numpy as np
 
 from tpacc_gym.control.fleet import FleetRoads
 from tpacc_gym.control.policy import check_policy
+from tpacc_gym.control.reward import BREAKDOWN_SPEED_MPS, M_SPEED, REWARD_TERMS
 from tpacc_gym.envs.fleet.config import default_config, fleet_params, merge_config, scenario
 from tpacc_gym.envs.fleet.spaces import accelerations, action_space, observation_space
 from tpacc_gym.envs.fleet.spaces import observations as row_observations
@@ -79,6 +80,7 @@ class FleetVecEnv(OneObjectVecEnv):
         self.vacant_steps = 0                         # slot-steps vacant / driven by `driver`
         self.driven_steps = 0
         self.slot_steps = 0
+        self._clear_stats()
 
     # ------------------------------------------------------------------ driver ----------------
 
@@ -95,6 +97,39 @@ class FleetVecEnv(OneObjectVecEnv):
     def mean_avs(self) -> float:
         """Mean AVs per road now."""
         return float(self.roads.n_rows) / self.n_roads
+
+    def _clear_stats(self) -> None:
+        self._term_sums = np.zeros(len(REWARD_TERMS))
+        self._av_steps = 0
+        self._capped = 0
+        self._road_steps = 0
+        self._broken = 0
+
+    def stats(self) -> dict:
+        """What every AV of every road did since the last call (then cleared): the mean of
+        each reward term per AV-step ("terms"), the share of AV-steps capped by the safe speed
+        ("cap_share"), the share of road-steps whose bottleneck stretch ran below the breakdown
+        speed ("breakdown_share"), and the AV-steps counted ("av_steps"); NaN where nothing
+        was counted."""
+        n, roads = max(self._av_steps, 1), max(self._road_steps, 1)
+        nan = float("nan")
+        out = {"terms": {t: float(v) / n if self._av_steps else nan
+                         for t, v in zip(REWARD_TERMS, self._term_sums, strict=True)},
+               "cap_share": self._capped / n if self._av_steps else nan,
+               "breakdown_share": self._broken / roads if self._road_steps else nan,
+               "av_steps": self._av_steps}
+        self._clear_stats()
+        return out
+
+    def _count(self, out) -> None:
+        """Adds one step of the roads to `stats`."""
+        if out.terms.size:
+            self._term_sums += out.terms.sum(axis=0)
+            self._av_steps += out.terms.shape[0]
+            self._capped += int(np.count_nonzero(out.override > 0.0))
+        speed = self.roads.measures[:, M_SPEED]
+        self._road_steps += speed.size
+        self._broken += int(np.count_nonzero(speed < BREAKDOWN_SPEED_MPS))
 
     # ------------------------------------------------------------------ reset -----------------
 
@@ -173,6 +208,7 @@ class FleetVecEnv(OneObjectVecEnv):
 
     def step_wait(self):
         out = self.roads.step(self._requests())
+        self._count(out)
         held = self.slot_row >= 0
         if out.reward.size:
             rows = self.slot_row.clip(0)
