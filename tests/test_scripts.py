@@ -117,3 +117,37 @@ def test_highway_frames_and_video_script(tmp_path):
     for f in ("acc-k2-0.6_frames.png", "tpacc-kdv-0.6_frames.png", "acc-k2-0.6.mp4",
               "tpacc-kdv-0.6.mp4", "meta.json"):
         assert (tmp_path / f).stat().st_size > 1000 or f == "meta.json", f
+
+
+def test_fleet_training_and_analysis_scripts(tmp_path):
+    """One fleet run trained for a few steps, scored on a tiny board beside the references,
+    its tables and curves; then the analysis of its model."""
+    script = ROOT / "results" / "fleet_training" / "make_fleet_training.py"
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    cmd = [sys.executable, str(script), "--runs-dir", str(runs), "--only", "ppo-clone-20pct-s0",
+           "--steps", "256", "--eval-runs", "1", "--eval-duration", "120", "--board-runs", "2",
+           "--board-duration", "120", "--out", str(out)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
+    assert run.returncode == 0, run.stderr[-3000:]
+    for f in ("runs.md", "groups.md", "eval_curves.png", "runs.json", "meta.json"):
+        assert (out / f).stat().st_size > 0, f
+    data = json.loads((out / "runs.json").read_text())
+    rec = data["runs"][0]
+    assert rec["name"] == "ppo-clone-20pct-s0" and rec["clone"]["teacher"] == "tpacc-kdv-0.6"
+    assert rec["board"]["vs_tpacc"] in ("beats", "ties", "loses", "throttles",
+                                        "leans_on_safety")
+    assert set(data["references"]) >= {"human", "tpacc-kdv-0.6", "tpacc-tuned"}
+    assert "ppo-clone-20pct-s0" in (out / "runs.md").read_text()
+    bad = subprocess.run([*cmd[:4], "--only", "nope", "--out", str(out)], capture_output=True,
+                         text=True, timeout=600)
+    assert bad.returncode != 0 and "unknown run(s) ['nope']" in bad.stderr
+    analysis = ROOT / "results" / "fleet_training" / "make_analysis.py"
+    run = subprocess.run([sys.executable, str(analysis), "--model",
+                          str(runs / "ppo-clone-20pct-s0" / "best_model.zip"), "--duration", "120",
+                          "--out", str(tmp_path / "analysis")],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    for f in ("time_space.png", "accel_maps.png", "merge.png", "analysis.json"):
+        assert (tmp_path / "analysis" / f).stat().st_size > 0, f
+    summary = json.loads((tmp_path / "analysis" / "analysis.json").read_text())
+    assert summary["observations"] > 0 and summary["rms_difference_mps2"] >= 0

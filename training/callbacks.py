@@ -119,7 +119,8 @@ class QuickEval(BaseCallback):
     measured once per run folder and kept in out/quick_references.json). Keeps the best model
     under `quick_board.selection_key` in out/best_model.zip with out/best.json, and every row
     in out/eval_history.json with its env steps ("timesteps") and real AV-steps
-    ("agent_steps": slotted, "driven_steps": driven outside the slots; `agent_steps`). Tags:
+    ("agent_steps": slotted, "driven_steps": driven outside the slots; `agent_steps`); a fresh
+    run's first row is the policy before training (step 0: a clone, or the random start). Tags:
     eval/rank (Σ verdict points), eval/pb_<share>, eval/cap_share, eval/throughput, eval/gain."""
 
     def __init__(self, out: Path, every: int, board=None, wrap=None):
@@ -143,6 +144,9 @@ class QuickEval(BaseCallback):
         # rows after the checkpoint belong to training that was lost with the kill; the
         # resumed run evaluates those step counts again
         self.history = [r for r in self.history if r.get("timesteps", 0) <= self.num_timesteps]
+        if self.num_timesteps == 0 and not self.history:
+            self.evaluate()                             # the policy before training: a cloned
+            return                                      # one, or the random start
         if self.history:                                # the real steps before the resume
             last = self.history[-1]
             self._steps_before = {"slotted": last.get("agent_steps") or 0,

@@ -39,14 +39,15 @@ FAMILIES = {
     "tpacc": (TPACCParams, TPACCPolicy, {"k_dv": 0.6, "tau_g": 1.4, "tau_p": 1.3},
               {"k_dv": (0.6, 0.9, 1.2), "tau_g": (1.4, 1.8), "tau_p": (1.0, 1.3)}),
     "acc": (ACCParams, ACCPolicy, {"k2": 0.6, "tau_d": 1.3},
-            {"k2": (0.6, 0.9, 1.2), "tau_d": (1.0, 1.3, 1.6)}),
+            {"k2": (0.6, 0.9, 1.2), "tau_d": (1.0, 1.3)}),
 }
 THROUGHPUT_TOLERANCE = 0.01               # the verdict rule's default
 
 
-def board(runs: int) -> QuickBoard:
+def board(runs: int, duration: int = 1800) -> QuickBoard:
     """The search's board: the leaderboard's points and string-stability probe, seed 1."""
-    return QuickBoard(runs=runs, q_ons=(300.0, 320.0, 340.0), platoon=8, omegas=None)
+    return QuickBoard(runs=runs, duration=duration, q_ons=(300.0, 320.0, 340.0), platoon=8,
+                      omegas=None)
 
 
 def candidates(family: str) -> list[dict]:
@@ -87,9 +88,9 @@ def admissible(m: dict, paper: dict) -> tuple[bool, str]:
     return True, ""
 
 
-def search(out: Path, runs: int, progress=None) -> dict:
+def search(out: Path, runs: int, progress=None, duration: int = 1800) -> dict:
     """Measure every candidate (reusing search.json's rows of the same board) and choose."""
-    qb = board(runs)
+    qb = board(runs, duration)
     path = out / "search.json"
     done = read_json(path, "classical search") if path.exists() else {}
     if done.get("board") != qb.key():

@@ -62,6 +62,7 @@ class TrainConfig:
     residual: float = 0.0                     # > 0: learn a correction to TPACC of this reach
     clone: str | None = None                  # PPO only: start as a clone of this preset law
     eval_duration: int = 1800                 # T_ob of the quick board's P(B) runs, s
+    clone_samples: int = 200_000              # labelled observations of a clone
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -79,6 +80,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.env = {self.env!r} is not one of {sorted(ENV_IDS)}")
         check_number("TrainConfig", "residual", self.residual, 0.0, 1.0)
         check_number("TrainConfig", "eval_duration", self.eval_duration, 60, 7200, integer=True)
+        check_number("TrainConfig", "clone_samples", self.clone_samples, 1000, 10**7,
+                     integer=True)
         if self.clone is not None:
             if self.clone not in CLONE_TEACHERS:
                 raise ValueError(f"TrainConfig.clone = {self.clone!r} is not one of "

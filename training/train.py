@@ -98,7 +98,7 @@ def prepare(cfg: TrainConfig) -> dict:
     return {"algo": cfg.algo, "env": cfg.env, "policy": policy, "hyperparams": hp,
             "env_config": env_config, "env_kwargs": env_kwargs, "n_envs": int(n_envs),
             "total_timesteps": int(total), "seed": cfg.seed, "residual": cfg.residual,
-            "action_bias": action_bias, "clone": cfg.clone,
+            "action_bias": action_bias, "clone": cfg.clone, "clone_samples": cfg.clone_samples,
             "checkpoint": None if checkpoint is None else str(checkpoint)}
 
 
@@ -139,15 +139,15 @@ def clone_teacher(plan: dict, model, seed: int) -> dict:
     """Fit the new model's actor to the teacher law on a separate env of the run's kind
     (seed + 10⁶); returns what the run record keeps of it."""
     from agents import make_policy
-    from training.imitation import CLONE_NOISE, CLONE_SAMPLES, collect, fit_actor
+    from training.imitation import CLONE_NOISE, collect, fit_actor
 
     t0 = time.perf_counter()
     teacher = make_policy(plan["clone"])
     env, _, _ = make_env({**plan, "residual": 0.0}, seed + 10**6)
-    obs, actions = collect(env, teacher, seed=seed)
+    obs, actions = collect(env, teacher, samples=plan["clone_samples"], seed=seed)
     env.close()
     mse = fit_actor(model.policy, obs, actions, seed=seed)
-    return {"teacher": plan["clone"], "samples": CLONE_SAMPLES, "noise": CLONE_NOISE,
+    return {"teacher": plan["clone"], "samples": plan["clone_samples"], "noise": CLONE_NOISE,
             "mse": mse, "rms_mps2": 3.0 * mse ** 0.5, "critic_warmup_steps": CLONE_WARMUP,
             "seconds": round(time.perf_counter() - t0, 1)}
 
@@ -305,6 +305,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clone", default=None, metavar="PRESET",
                    help="PPO: start as a clone of this preset law (tpacc-kdv-0.6 or "
                         "acc-k2-0.6), then train on the reward")
+    p.add_argument("--clone-samples", type=int, default=200_000,
+                   help="labelled observations the clone is fitted to")
     p.add_argument("--eval-duration", type=int, default=1800,
                    help="T_ob of the quick board's P(B) runs, s")
     p.add_argument("--residual", type=float, default=0.0, metavar="SCALE",
@@ -323,7 +325,8 @@ def config_from(args) -> TrainConfig:
                        eval_runs=args.eval_runs, reward_weights=weights,
                        env_config=json_object("--env-config", args.env_config),
                        resume=args.resume, env=args.env, residual=args.residual,
-                       clone=args.clone, eval_duration=args.eval_duration)
+                       clone=args.clone, eval_duration=args.eval_duration,
+                       clone_samples=args.clone_samples)
 
 
 def run(args) -> int:

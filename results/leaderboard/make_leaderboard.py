@@ -4,8 +4,9 @@ ACC/TPACC rows compare with the figures under results/.
     python results/leaderboard/make_leaderboard.py              # evaluate (resumable), report
     python results/leaderboard/make_leaderboard.py --plot-only  # report from the data
 
-Agents: human only, ACC K2 = 0.3 and 0.6, TPACC K_dv = 0.3 and 0.6, IDM, the adversarial
-floor-it and hang-back, and the trained models in results/models/*/model.zip, with the
+Agents: human only, ACC K2 = 0.3 and 0.6, TPACC K_dv = 0.3 and 0.6, the tuned ACC and TPACC
+(results/classical_tuning), IDM, the adversarial floor-it and hang-back, and the trained
+models in results/models/*/model.zip, with the
 harness's default settings (`training.eval_runs.Settings`). Writes leaderboard.md / .csv,
 pb_bars.png, gain_vs_frequency.png, agents/*.json, sweeps/, consistency.md and meta.json into
 --out.
@@ -27,8 +28,9 @@ from training.eval_runs import Settings  # noqa: E402
 from training.evaluate import evaluate  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-AGENTS = ("human", "acc-k2-0.3", "acc-k2-0.6", "tpacc-kdv-0.3", "tpacc-kdv-0.6", "idm",
-          "floor-it", "hang-back")          # the last two: adversarial (agents/README.md)
+AGENTS = ("human", "acc-k2-0.3", "acc-k2-0.6", "acc-tuned", "tpacc-kdv-0.3", "tpacc-kdv-0.6",
+          "tpacc-tuned", "idm", "floor-it", "hang-back")   # the last two: adversarial
+                                                            # (agents/README.md)
 RESULTS = ROOT / "results"
 # The trained agents committed under results/models (issue "Training"), evaluated the same way.
 MODELS = tuple(sorted(str(p) for p in (RESULTS / "models").glob("*/model.zip")))

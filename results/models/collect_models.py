@@ -3,6 +3,7 @@ best_model.zip), config.json (resolved config, hyperparameters, commit, seed), t
 best.json, eval_history.json and the TensorBoard event files (tb/).
 
     python results/models/collect_models.py --runs-dir runs ppo-h15-safe sac-h15-w1-safe5
+    python results/models/collect_models.py --runs-dir runs/fleet ppo-clone-20pct-s0 ...
 
 Each run is reproduced by `tpacc-gym train` with the algorithm, env-config and reward-weight
 overrides in its config.json (results/reward_study/make_reward_study.py lists them all).
@@ -17,6 +18,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 FILES = ("config.json", "train.json", "best.json", "eval_history.json")
+# Copied when the run has them: a residual run's record (without it the model would load as
+# the bare correction) and the quick board's references that chose the best model.
+OPTIONAL = ("residual.json", "quick_references.json")
 
 
 def collect(runs_dir: Path, names: list[str], out: Path = HERE) -> list[Path]:
@@ -32,6 +36,9 @@ def collect(runs_dir: Path, names: list[str], out: Path = HERE) -> list[Path]:
         shutil.copy2(run / "best_model.zip", dest / "model.zip")
         for f in FILES:
             shutil.copy2(run / f, dest / f)
+        for f in OPTIONAL:
+            if (run / f).exists():
+                shutil.copy2(run / f, dest / f)
         if (run / "tb").is_dir():                       # TensorBoard event files (< 1 MB)
             shutil.copytree(run / "tb", dest / "tb", dirs_exist_ok=True)
         done.append(dest / "model.zip")

@@ -280,3 +280,35 @@ def test_actions_of_the_wrong_size_are_refused():
             env.step_async(bad)
     env.step_async(np.zeros(4))                      # (n,) and (n, 1) are both fine
     env.step_wait()
+
+
+def test_stats_count_every_av_step_of_every_road_and_clear():
+    """stats(): the reward terms' mean per AV-step equals the mean of the step's own terms over
+    every AV (slotted or driven), the cap share counts the overrides, and a call clears them."""
+    from tpacc_gym.control.reward import REWARD_TERMS
+
+    env = FleetVecEnv(n_roads=2, slots_per_road=4, config=SHORT, seed=1, driver=ZeroDriver())
+    env.reset()
+    sums, n, capped = np.zeros(len(REWARD_TERMS)), 0, 0
+    step = env.roads.step
+
+    def counting(requests):
+        nonlocal sums, n, capped
+        out = step(requests)
+        sums += out.terms.sum(axis=0)
+        n += out.terms.shape[0]
+        capped += int((out.override > 0).sum())
+        return out
+
+    env.roads.step = counting
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        env.step(rng.uniform(-1, 1, (env.num_envs, 1)).astype(np.float32))
+    st = env.stats()
+    assert st["av_steps"] == n > 4 * 60                    # more AVs than the 8 slots
+    for k, t in enumerate(REWARD_TERMS):
+        assert st["terms"][t] == pytest.approx(sums[k] / n)
+    assert st["cap_share"] == pytest.approx(capped / n) and 0 < st["cap_share"] < 1
+    assert 0.0 <= st["breakdown_share"] <= 1.0
+    again = env.stats()
+    assert again["av_steps"] == 0 and np.isnan(again["cap_share"])

@@ -74,18 +74,16 @@ def test_fleet_runs_record_real_steps_and_pick_the_best_by_the_verdict(tmp_path,
     """The fleet env trains (as itself, as a residual correction, from a clone of TPACC); the
     quick board judges the final model against the four references; train.json counts the
     real AV-steps beside the slot-steps; a residual run's models load as residual policies."""
-    import training.imitation as imitation
     import training.train as train_module
 
-    monkeypatch.setattr(imitation, "CLONE_SAMPLES", 500)
-    monkeypatch.setattr(imitation, "CLONE_EPOCHS", 1)
     monkeypatch.setattr(train_module, "CLONE_WARMUP", 64)
     out = tmp_path / "run"
     cfg = TrainConfig(algo="ppo", out=out, total_timesteps=128, env="fleet",
                       hyperparams_file=fleet_file(tmp_path), checkpoint_every=64,
                       eval_every=10**6, eval_runs=1, eval_duration=120,
                       residual=0.25 if variant == "residual" else 0.0,
-                      clone="tpacc-kdv-0.6" if variant == "clone" else None)
+                      clone="tpacc-kdv-0.6" if variant == "clone" else None,
+                      clone_samples=1000)
     result = train(cfg, progress=False)
     assert result["timesteps"] >= 128 and result["env"] == "fleet"
     assert 0 < result["agent_steps"] <= result["timesteps"] and 0 <= result["env_share"] < 1

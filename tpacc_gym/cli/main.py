@@ -192,6 +192,29 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def cmd_bench_train(args) -> int:
+    from tpacc_gym.extras import require_extra
+
+    require_extra("train", "tpacc-gym bench train")
+    for name in ("steps", "repeats"):
+        if getattr(args, name) < 1:
+            raise SystemExit(f"tpacc-gym: --{name} = {getattr(args, name)} must be >= 1")
+    from training.throughput import bench_training
+
+    result = bench_training(steps=args.steps, preset=args.preset, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"training benchmark: PPO on the fleet env ({result['preset']}, "
+              f"training/hyperparams/ppo_fleet*.yml), {result['steps']:,} env steps x "
+              f"{result['repeats']}; commit {result['commit']}; {result['machine']}")
+        print(f"  {result['agent_steps_per_s']:10.1f} AV-steps learned per s (median of "
+              f"{result['agent_steps_per_s_all']})")
+        print(f"  env share of the wall time {result['env_share']:.1%} (median of "
+              f"{result['env_share_all']})")
+    return 0
+
+
 def cmd_soak(args) -> int:
     from tpacc_gym.provenance import git_commit, machine_info
     from tpacc_gym.soak import plot_soak, soak
@@ -334,6 +357,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "train extra)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench_env)
+    b = bsub.add_parser("train", help="PPO on the fleet env: AV-steps learned per second and "
+                                      "the env's share of the wall time (train extra)")
+    b.add_argument("--steps", type=int, default=262_144, help="env steps (slot-steps) per run")
+    b.add_argument("--preset", choices=["20pct", "2pct"], default="20pct")
+    b.add_argument("--repeats", type=int, default=3, help="runs; medians are reported")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(func=cmd_bench_train)
     b = bsub.add_parser("sweep", help="wall time of one full P(B) curve, local backend")
     b.add_argument("--flows", type=int, default=10)
     b.add_argument("--runs", type=int, default=100)
