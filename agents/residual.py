@@ -24,12 +24,14 @@ RESIDUAL_BASES = ("tpacc-kdv-0.6",)
 
 
 def base_policy(name: str):
-    """The base law of a residual policy by preset name."""
-    from agents.presets import PRESETS
+    """The base law of a residual policy by preset name ("tpacc-kdv-0.6": TPACC with the
+    paper's parameters, `TPACCParams()`, as the preset of that name)."""
+    from agents.baselines import TPACCPolicy
+    from tpacc_gym.core.params import TPACCParams
 
     if name not in RESIDUAL_BASES:
         raise ValueError(f"residual base = {name!r} must be one of {list(RESIDUAL_BASES)}")
-    return PRESETS[name]()
+    return TPACCPolicy(TPACCParams(), name="TPACC K_dv=0.6")
 
 
 class ResidualPolicy:

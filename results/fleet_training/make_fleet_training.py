@@ -6,8 +6,9 @@ vehicle driven by one shared policy, each run's best model chosen by the verdict
     python results/fleet_training/make_fleet_training.py --plot-only             # is missing
 
 Runs (`RUNS`): PPO started as a clone of TPACC at 20 % and 2 % share (3 seeds each, 5.3 M and
-6.3 M slot-steps: ≥ 5 M real AV-steps), PPO from scratch at 20 % (seed 0), a residual PPO (TPACC
-plus a correction of reach ±0.25 action units, seed 0) and SAC from scratch at 20 % (seed 0).
+6.3 M slot-steps: ≥ 5 M real AV-steps), the same with a shaped reward (seed 0, 2 M), PPO from
+scratch at 20 % (seed 0, 1 M), a residual PPO (TPACC plus a correction of reach ±0.25 action
+units, seed 0, 5.3 M) and SAC from scratch at 20 % (seed 0, 0.5 M).
 Each is a `training.train` run folder under --runs-dir, trained with --parallel processes at a
 time (one torch thread each); a run whose train.json exists is not trained again. Then every
 run's best_model.zip is evaluated by the leaderboard's harness (`training.evaluate`, cached in
@@ -35,20 +36,31 @@ HERE = Path(__file__).resolve().parent
 HP = "training/hyperparams"
 CLONE = ["--algo", "ppo", "--env", "fleet", "--clone", "tpacc-kdv-0.6"]
 P2 = ["--hyperparams", f"{HP}/ppo_fleet_2pct.yml"]
-# run name -> the arguments of `python -m training.train` (besides --out and the cadence)
+EVERY_500K = ["--eval-every", "500000", "--checkpoint-every", "500000"]
+# The shaped reward of ppo-clone-shaped: a narrower headway band, caps cheaper, the road's
+# system terms five times heavier (docs/training.md 5).
+SHAPED = ["--env-config", '{"headway_band": [1.0, 1.6]}', "--reward-weights",
+          '{"safety": 2, "headway": 2, "throughput": 5, "queue": 5, "bottleneck": 5, '
+          '"breakdown": 5}']
+# run name -> the arguments of `python -m training.train` (besides --out; the cadence is
+# CADENCE unless given)
 RUNS = {
-    **{f"ppo-clone-20pct-s{s}": [*CLONE, "--seed", str(s), "--steps", "5300000"]
-       for s in range(3)},
-    **{f"ppo-clone-2pct-s{s}": [*CLONE, *P2, "--seed", str(s), "--steps", "6300000"]
-       for s in range(3)},
+    **{f"ppo-clone-20pct-s{s}": [*CLONE, "--seed", str(s), "--steps", "5300000",
+                                 *(EVERY_500K if s == 0 else [])] for s in range(3)},
+    **{f"ppo-clone-2pct-s{s}": [*CLONE, *P2, "--seed", str(s), "--steps", "6300000",
+                                *(EVERY_500K if s == 0 else [])] for s in range(3)},
+    "ppo-clone-shaped-20pct-s0": [*CLONE, "--seed", "0", "--steps", "2000000", *SHAPED,
+                                  *EVERY_500K],
     "ppo-residual-20pct-s0": ["--algo", "ppo", "--env", "fleet", "--residual", "0.25",
                               "--seed", "0", "--steps", "5300000"],
     "ppo-scratch-20pct-s0": ["--algo", "ppo", "--env", "fleet", "--seed", "0", "--steps",
-                             "5300000"],
-    "sac-20pct-s0": ["--algo", "sac", "--env", "fleet", "--seed", "0", "--steps", "1000000"],
+                             "1000000"],
+    "sac-20pct-s0": ["--algo", "sac", "--env", "fleet", "--hyperparams",
+                     f"{HP}/sac_fleet.yml", "--seed", "0", "--steps", "500000"],
 }
-CADENCE = ["--eval-every", "500000", "--checkpoint-every", "500000"]
+CADENCE = ["--eval-every", "1000000", "--checkpoint-every", "1000000"]
 GROUPS = {"ppo-clone-20pct": "PPO from a TPACC clone, trained at 20 %",
+          "ppo-clone-shaped-20pct": "PPO from a TPACC clone, shaped reward, at 20 %",
           "ppo-clone-2pct": "PPO from a TPACC clone, trained at 2 %",
           "ppo-residual-20pct": "PPO residual (TPACC ± 0.75 m/s²), trained at 20 %",
           "ppo-scratch-20pct": "PPO from scratch, trained at 20 %",
@@ -75,10 +87,14 @@ def selected(only: str | None) -> list[str]:
 def train_args(name: str, args) -> list[str]:
     """The training command's arguments of one run (--steps > 0 replaces its steps: smoke)."""
     a = list(RUNS[name])
+    cadence = [] if "--eval-every" in a else CADENCE
     if args.steps:
         a[a.index("--steps") + 1] = str(args.steps)
-    cadence = CADENCE if not args.steps else ["--eval-every", str(10**8), "--checkpoint-every",
-                                              str(args.steps)]
+        if "--eval-every" in a:
+            a[a.index("--eval-every") + 1] = str(10**8)
+            a[a.index("--checkpoint-every") + 1] = str(args.steps)
+        cadence = [] if "--eval-every" in a else ["--eval-every", str(10**8),
+                                                  "--checkpoint-every", str(args.steps)]
     smoke = ["--clone-samples", "2000"] if args.steps and "--clone" in a else []
     return [*a, *cadence, "--eval-runs", str(args.eval_runs), "--eval-duration",
             str(args.eval_duration), *smoke]

@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 
 from agents import make_policy
-from agents.residual import ResidualPolicy, read_residual_file, write_residual_file
+from agents.residual import (
+    ResidualPolicy,
+    base_policy,
+    read_residual_file,
+    write_residual_file,
+)
 from tpacc_gym.control.policy import expected_shape
 
 
@@ -32,6 +37,7 @@ def observations(n=64, seed=0):
 
 def test_a_zero_correction_is_tpacc_and_a_constant_one_moves_it_by_scale():
     obs = observations()
+    assert base_policy("tpacc-kdv-0.6").params == make_policy("tpacc-kdv-0.6").params
     tpacc, _ = make_policy("tpacc-kdv-0.6").predict(obs)
     zero, _ = ResidualPolicy(Constant(0.0), scale=0.25).predict(obs)
     np.testing.assert_allclose(zero, np.clip(tpacc, -1, 1), atol=1e-6)

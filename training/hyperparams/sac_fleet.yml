@@ -1,7 +1,7 @@
 # SAC on the fleet env at 20 % share (see ppo_fleet.yml). One vector step adds 256 transitions
 # (4 roads × 64 slots); 16 gradient steps of 512 per vector step.
 TPACC-Fleet-v0:
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 5e5
   policy: 'MlpPolicy'
   learning_rate: !!float 3e-4
   buffer_size: 1000000
