@@ -15,6 +15,11 @@ from tpacc_gym.core.params import ACCParams, TPACCParams
 # vehicles due at the entrance in every seed from τ_d = 2 s on (agents/README.md).
 HANG_BACK_TAU_D_S = 4.0
 
+# The parameters chosen by `training.classical_search` (results/classical_tuning): TPACC's
+# K_dv, tau_G, tau_p (K1 0.3, K2 0.6 as the paper's) and ACC's K2, tau_d (K1 0.3).
+TPACC_TUNED = {"k_dv": 0.9, "tau_g": 1.4, "tau_p": 1.3}
+ACC_TUNED = {"k2": 0.6, "tau_d": 1.0}
+
 # name -> factory. ACC: K1 = 0.3 s⁻², τ_d = 1.3 s unless said (Figs. 1-4); TPACC: K1 = 0.3,
 # K2 = K_Δv as in Figs. 1-2 (the paper's default K2 = 0.6 with K_Δv = 0.6).
 PRESETS = {
@@ -23,6 +28,17 @@ PRESETS = {
     "acc-tau-1.6": lambda: ACCPolicy(ACCParams(k2=0.6, tau_d=1.6), name="ACC K2=0.6 tau_d=1.6"),
     "tpacc-kdv-0.3": lambda: TPACCPolicy(TPACCParams(k_dv=0.3, k2=0.3), name="TPACC K_dv=0.3"),
     "tpacc-kdv-0.6": lambda: TPACCPolicy(TPACCParams(k_dv=0.6, k2=0.6), name="TPACC K_dv=0.6"),
+    # the classical search's choices (results/classical_tuning/choice.json; a test keeps them
+    # equal): the strongest classical bar a learned agent is compared with
+    "tpacc-tuned": lambda: TPACCPolicy(TPACCParams(k_dv=TPACC_TUNED["k_dv"], k2=0.6,
+                                                   tau_g=TPACC_TUNED["tau_g"],
+                                                   tau_p=TPACC_TUNED["tau_p"]),
+                                       name=f"TPACC tuned (K_dv={TPACC_TUNED['k_dv']:g}, "
+                                            f"tau_G={TPACC_TUNED['tau_g']:g}, "
+                                            f"tau_p={TPACC_TUNED['tau_p']:g})"),
+    "acc-tuned": lambda: ACCPolicy(ACCParams(k2=ACC_TUNED["k2"], tau_d=ACC_TUNED["tau_d"]),
+                                   name=f"ACC tuned (K2={ACC_TUNED['k2']:g}, "
+                                        f"tau_d={ACC_TUNED['tau_d']:g})"),
     "idm": lambda: IDMPolicy(name="IDM"),
     # adversarial (agents/README.md): the safety layer alone; a headway that starves the road
     "floor-it": lambda: ConstantPolicy(ACTION_LIMITS.a_max, name="floor-it"),

@@ -39,7 +39,7 @@ FAMILIES = {
     "tpacc": (TPACCParams, TPACCPolicy, {"k_dv": 0.6, "tau_g": 1.4, "tau_p": 1.3},
               {"k_dv": (0.6, 0.9, 1.2), "tau_g": (1.4, 1.8), "tau_p": (1.0, 1.3)}),
     "acc": (ACCParams, ACCPolicy, {"k2": 0.6, "tau_d": 1.3},
-            {"k2": (0.6, 0.9, 1.2), "tau_d": (1.0, 1.3)}),
+            {"k2": (0.6, 0.9), "tau_d": (1.0, 1.3)}),
 }
 THROUGHPUT_TOLERANCE = 0.01               # the verdict rule's default
 

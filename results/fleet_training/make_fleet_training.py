@@ -5,14 +5,16 @@ vehicle driven by one shared policy, each run's best model chosen by the verdict
     python results/fleet_training/make_fleet_training.py --runs-dir runs/fleet   # trains what
     python results/fleet_training/make_fleet_training.py --plot-only             # is missing
 
-Runs (`RUNS`): PPO started as a clone of TPACC at 20 % and 2 % share (3 seeds each, 5.3 M and
-6.3 M slot-steps: ≥ 5 M real AV-steps), the same with a shaped reward (seed 0, 2 M), PPO from
+Runs (`RUNS`): PPO started as a clone of TPACC at 20 % and 2 % share (2 seeds each, 5.3 M
+slot-steps at 20 %, 6.3-7.6 M at 2 %; the AV-steps each run learned from are in runs.md), the same with a shaped reward (seed 0, 2 M), PPO from
 scratch at 20 % (seed 0, 1 M), a residual PPO (TPACC plus a correction of reach ±0.25 action
 units, seed 0, 5.3 M) and SAC from scratch at 20 % (seed 0, 0.5 M).
 Each is a `training.train` run folder under --runs-dir, trained with --parallel processes at a
-time (one torch thread each); a run whose train.json exists is not trained again. Then every
-run's best_model.zip is evaluated by the leaderboard's harness (`training.evaluate`, cached in
---out/board) with the references. Writes runs.md (one row per run), groups.md (mean ± sd over
+time (one torch thread each); a run whose train.json exists is not trained again. Every run's
+best model is then shipped to --models-dir/<run>/ (`results/models/collect_models.py`: model,
+configs, records, TensorBoard logs) and evaluated there by the leaderboard's harness with the
+references, cached in --board-dir (default results/leaderboard: the leaderboard script then
+finds them measured). Writes runs.md (one row per run), groups.md (mean ± sd over
 seeds of every criterion), eval_curves.png (the quick board during training), runs.json and
 meta.json into --out; `make_analysis.py` draws why it works or not.
 """
@@ -46,9 +48,12 @@ SHAPED = ["--env-config", '{"headway_band": [1.0, 1.6]}', "--reward-weights",
 # CADENCE unless given)
 RUNS = {
     **{f"ppo-clone-20pct-s{s}": [*CLONE, "--seed", str(s), "--steps", "5300000",
-                                 *(EVERY_500K if s == 0 else [])] for s in range(3)},
-    **{f"ppo-clone-2pct-s{s}": [*CLONE, *P2, "--seed", str(s), "--steps", "6300000",
-                                *(EVERY_500K if s == 0 else [])] for s in range(3)},
+                                 *(EVERY_500K if s == 0 else [])] for s in range(2)},
+    # 2 %: a third of the slot-steps are vacant; seed 0's 6.3 M gave 4.4 M AV-steps, so seed 1
+    # ran 7.6 M. (Seeds 2 were planned and did not fit the session: docs/training.md 5.)
+    **{f"ppo-clone-2pct-s{s}": [*CLONE, *P2, "--seed", str(s), "--steps",
+                                "6300000" if s == 0 else "7600000",
+                                *(EVERY_500K if s == 0 else [])] for s in range(2)},
     "ppo-clone-shaped-20pct-s0": [*CLONE, "--seed", "0", "--steps", "2000000", *SHAPED,
                                   *EVERY_500K],
     "ppo-residual-20pct-s0": ["--algo", "ppo", "--env", "fleet", "--residual", "0.25",
@@ -136,24 +141,30 @@ def run_record(runs_dir: Path, name: str) -> dict:
 
 
 def make(args) -> dict:
+    from results.models.collect_models import collect
     from training.eval_runs import Settings
-    from training.evaluate import evaluate
+    from training.evaluate import evaluate_agent
 
     names = selected(args.only)
     trained = train_missing(names, args.runs_dir, args.parallel, args)
     records = [run_record(args.runs_dir, n) for n in names]
+    shipped = collect(args.runs_dir, names, args.models_dir)
+    for rec, model in zip(records, shipped, strict=True):   # evaluated as the leaderboard
+        rec["model"] = str(model.resolve())                 # names them: absolute paths
     settings = Settings(runs=args.board_runs, duration=args.board_duration,
                         bottleneck_duration=args.board_duration,
                         env_seeds=20 if args.board_runs >= 100 else 2)
-    results = evaluate([*REFERENCES, *(r["model"] for r in records)], settings,
-                       args.out / "board")
-    by_spec = {r["spec"]: r for r in results}
+    results = [evaluate_agent(spec, settings, args.board_dir)
+               for spec in [*REFERENCES, *(r["model"] for r in records)]]
     from training.leaderboard import verdicts
 
-    vrows = dict(zip((r["spec"] for r in results), verdicts(results), strict=True))
+    specs = [*REFERENCES, *(r["model"] for r in records)]
+    by_spec = dict(zip(specs, results, strict=True))
+    vrows = dict(zip(specs, verdicts(results), strict=True))
     for rec in records:
-        res = by_spec[rec["model"]]
-        rec["board"] = board_row(res, vrows[rec["model"]])
+        rec["board"] = board_row(by_spec[rec["model"]], vrows[rec["model"]])
+        rec["model"] = str(Path(rec["model"]).relative_to(ROOT)) if Path(
+            rec["model"]).is_relative_to(ROOT) else rec["model"]
     refs = {spec: board_row(by_spec[spec], vrows[spec]) for spec in REFERENCES}
     write_json_atomic(args.out / "runs.json", {"runs": records, "references": refs}, indent=1)
     return {"trained": trained,
@@ -277,7 +288,9 @@ def main(argv=None) -> int:
         eval_runs=(int, 24, "quick-board realisations per point during training"),
         eval_duration=(int, 1800, "quick-board T_ob, s"),
         board_runs=(int, 100, "board realisations per P(B) point"),
-        board_duration=(int, 1800, "board T_ob and bottleneck-test duration, s"))
+        board_duration=(int, 1800, "board T_ob and bottleneck-test duration, s"),
+        models_dir=(Path, ROOT / "results" / "models", "where the best models are shipped"),
+        board_dir=(Path, ROOT / "results" / "leaderboard", "the evaluation cache"))
     try:
         selected(parser.parse_known_args(argv)[0].only)
     except ValueError as exc:
