@@ -126,7 +126,8 @@ def test_fleet_training_and_analysis_scripts(tmp_path):
     out, runs = tmp_path / "out", tmp_path / "runs"
     cmd = [sys.executable, str(script), "--runs-dir", str(runs), "--only", "ppo-clone-20pct-s0",
            "--steps", "256", "--eval-runs", "1", "--eval-duration", "120", "--board-runs", "2",
-           "--board-duration", "120", "--out", str(out)]
+           "--board-duration", "120", "--references", "human,tpacc-kdv-0.6", "--models-dir",
+           str(tmp_path / "models"), "--board-dir", str(tmp_path / "board"), "--out", str(out)]
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
     assert run.returncode == 0, run.stderr[-3000:]
     for f in ("runs.md", "groups.md", "eval_curves.png", "runs.json", "meta.json"):
@@ -136,14 +137,16 @@ def test_fleet_training_and_analysis_scripts(tmp_path):
     assert rec["name"] == "ppo-clone-20pct-s0" and rec["clone"]["teacher"] == "tpacc-kdv-0.6"
     assert rec["board"]["vs_tpacc"] in ("beats", "ties", "loses", "throttles",
                                         "leans_on_safety")
-    assert set(data["references"]) >= {"human", "tpacc-kdv-0.6", "tpacc-tuned"}
+    assert set(data["references"]) == {"human", "tpacc-kdv-0.6"}
+    assert (tmp_path / "models" / "ppo-clone-20pct-s0" / "model.zip").exists()
     assert "ppo-clone-20pct-s0" in (out / "runs.md").read_text()
     bad = subprocess.run([*cmd[:4], "--only", "nope", "--out", str(out)], capture_output=True,
                          text=True, timeout=600)
     assert bad.returncode != 0 and "unknown run(s) ['nope']" in bad.stderr
     analysis = ROOT / "results" / "fleet_training" / "make_analysis.py"
     run = subprocess.run([sys.executable, str(analysis), "--model",
-                          str(runs / "ppo-clone-20pct-s0" / "best_model.zip"), "--duration", "120",
+                          str(tmp_path / "models" / "ppo-clone-20pct-s0" / "model.zip"),
+                          "--duration", "120",
                           "--out", str(tmp_path / "analysis")],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]

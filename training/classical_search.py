@@ -8,9 +8,10 @@ P(B) at 2 % and 20 % share at q_sum 2300, 2320 and 2340 veh/h (`--runs` realisat
 1; the board uses seed 0, so the choice is not made on the realisations that then score it), the
 Fig. 2 bottleneck test's throughput at 100 % share, and the board's full string-stability probe
 (8 followers, ten frequencies). A candidate is admissible when it is string-stable by its gain
-interval, no point is throttled, and its throughput is at least 99 % of its family's paper
-parameters' (the verdict's tolerance). The chosen one is the admissible candidate with the
-lowest mean P(B) over the six points; it becomes the preset `tpacc-tuned` / `acc-tuned`
+interval, no point is throttled, its throughput is at least 99 % of its family's paper
+parameters' (the verdict's tolerance) and its cap share within the verdict's limit against them
+(1.5 × theirs + 0.01, at most 0.10: it would lean on the safe speed otherwise). The chosen one
+is the admissible candidate with the lowest mean P(B) over the six points; it becomes the preset `tpacc-tuned` / `acc-tuned`
 (`agents.presets`, which a test keeps equal to choice.json). Writes search.json (every candidate),
 table.md, choice.json and pb_by_candidate.png into --out; a candidate's row is written as soon
 as it is measured, and a rerun measures only what is missing.
@@ -75,8 +76,16 @@ def mean_pb(m: dict) -> float:
     return sum(p["p"] for p in m["points"]) / len(m["points"])
 
 
+def cap_share(m: dict) -> float:
+    """Mean share of AV-steps capped by the safe speed over the candidate's points."""
+    caps = [p["cap_share"] for p in m["points"] if p["cap_share"] is not None]
+    return sum(caps) / len(caps) if caps else float("nan")
+
+
 def admissible(m: dict, paper: dict) -> tuple[bool, str]:
     """(admissible, why not) of a candidate against its family's paper parameters."""
+    from tpacc_gym.metrics.verdict import DEFAULT_RULE
+
     if not m["stable"]:
         return False, f"not string-stable (gain {m['gain']:.4f} [{m['gain_low']:.4f}, ...])"
     throttled = [f"{p['share']:.0%} @{p['q_sum']:g}" for p in m["points"] if p["throttled"]]
@@ -85,6 +94,10 @@ def admissible(m: dict, paper: dict) -> tuple[bool, str]:
     floor = (1 - THROUGHPUT_TOLERANCE) * paper["throughput_veh_h"]
     if m["throughput_veh_h"] < floor:
         return False, f"throughput {m['throughput_veh_h']:.0f} < {floor:.0f} veh/h"
+    limit = DEFAULT_RULE.cap_limit(cap_share(paper))
+    if cap_share(m) > limit:
+        return False, (f"leans on the safe speed (cap share {cap_share(m):.3f} > {limit:.3f}, "
+                       f"the verdict's limit against the paper's parameters)")
     return True, ""
 
 
@@ -136,12 +149,11 @@ def table(done: dict, choice: dict) -> str:
     lines = [head, "|---" * (len(pts) + 6) + "|"]
     for r in rows:
         chosen = any(c is r for c in choice.values())
-        caps = [p["cap_share"] for p in r["points"] if p["cap_share"] is not None]
         name = f"**{r['agent']}** (chosen)" if chosen else r["agent"]
         lines.append("| " + " | ".join([
             name, *(f"{p['p']:.2f}" for p in r["points"]), f"{r['mean_pb']:.3f}",
             f"{r['gain']:.4f} [{r['gain_low']:.4f}, {r['gain_high']:.4f}]",
-            f"{r['throughput_veh_h']:.0f}", f"{sum(caps) / len(caps):.3f}",
+            f"{r['throughput_veh_h']:.0f}", f"{cap_share(r):.3f}",
             "yes" if r["admissible"] else f"no: {r['why_not']}"]) + " |")
     return "\n".join(lines) + "\n"
 
@@ -187,8 +199,10 @@ def main(argv=None) -> int:
     write_json_atomic(args.out / "choice.json", {
         f"{family}-tuned": None if row is None else {
             "params": row["params"], "mean_pb": row["mean_pb"]}
-        for family, row in choice.items()} | {"runtime_s": round(time.perf_counter() - t0, 1),
-                                              "runs": args.runs}, indent=1)
+        for family, row in choice.items()} | {
+            "runtime_s": round(time.perf_counter() - t0, 1),
+            "measured_s": round(sum(r["seconds"] for r in done["rows"].values()), 1),
+            "runs": args.runs}, indent=1)
     plot(done, choice, args.out / "pb_by_candidate.png")
     print(table(done, choice))
     return 0

@@ -5,10 +5,11 @@ vehicle driven by one shared policy, each run's best model chosen by the verdict
     python results/fleet_training/make_fleet_training.py --runs-dir runs/fleet   # trains what
     python results/fleet_training/make_fleet_training.py --plot-only             # is missing
 
-Runs (`RUNS`): PPO started as a clone of TPACC at 20 % and 2 % share (2 seeds each, 5.3 M
-slot-steps at 20 %, 6.3-7.6 M at 2 %; the AV-steps each run learned from are in runs.md), the same with a shaped reward (seed 0, 2 M), PPO from
-scratch at 20 % (seed 0, 1 M), a residual PPO (TPACC plus a correction of reach ±0.25 action
-units, seed 0, 5.3 M) and SAC from scratch at 20 % (seed 0, 0.5 M).
+Runs (`RUNS`): PPO started as a clone of TPACC at 20 % (2 seeds, 5.3 M slot-steps) and 2 % share
+(1 seed, 6.3 M; the AV-steps each run learned from are in runs.md), the
+same with a shaped reward (seed 0, 2 M), PPO from scratch at 20 % (seed 0, 1 M), a residual PPO
+(TPACC plus a correction of reach ±0.25 action units, seed 0, 5.3 M) and SAC from scratch at
+20 % (seed 0, 0.5 M).
 Each is a `training.train` run folder under --runs-dir, trained with --parallel processes at a
 time (one torch thread each); a run whose train.json exists is not trained again. Every run's
 best model is then shipped to --models-dir/<run>/ (`results/models/collect_models.py`: model,
@@ -49,11 +50,9 @@ SHAPED = ["--env-config", '{"headway_band": [1.0, 1.6]}', "--reward-weights",
 RUNS = {
     **{f"ppo-clone-20pct-s{s}": [*CLONE, "--seed", str(s), "--steps", "5300000",
                                  *(EVERY_500K if s == 0 else [])] for s in range(2)},
-    # 2 %: a third of the slot-steps are vacant; seed 0's 6.3 M gave 4.4 M AV-steps, so seed 1
-    # ran 7.6 M. (Seeds 2 were planned and did not fit the session: docs/training.md 5.)
-    **{f"ppo-clone-2pct-s{s}": [*CLONE, *P2, "--seed", str(s), "--steps",
-                                "6300000" if s == 0 else "7600000",
-                                *(EVERY_500K if s == 0 else [])] for s in range(2)},
+    # 2 %: a third of the slot-steps are vacant, so 6.3 M slot-steps gave 4.4 M AV-steps.
+    # (Seeds 1-2 at 2 % and 2 at 20 % were started and stopped: they did not fit the session.)
+    "ppo-clone-2pct-s0": [*CLONE, *P2, "--seed", "0", "--steps", "6300000", *EVERY_500K],
     "ppo-clone-shaped-20pct-s0": [*CLONE, "--seed", "0", "--steps", "2000000", *SHAPED,
                                   *EVERY_500K],
     "ppo-residual-20pct-s0": ["--algo", "ppo", "--env", "fleet", "--residual", "0.25",
@@ -76,6 +75,18 @@ VERDICT_COLUMNS = ("vs_human", "vs_acc_k2_03", "vs_acc", "vs_tpacc", "vs_tpacc_t
 
 def group_of(name: str) -> str:
     return name.rsplit("-s", 1)[0]
+
+
+def references(text: str | None) -> list[str]:
+    """The references of --references (comma-separated presets; None: `REFERENCES`)."""
+    if not text:
+        return list(REFERENCES)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in REFERENCES]
+    if unknown:
+        raise ValueError(f"--references: unknown reference(s) {unknown}; known: "
+                         f"{list(REFERENCES)}")
+    return names
 
 
 def selected(only: str | None) -> list[str]:
@@ -151,22 +162,25 @@ def make(args) -> dict:
     shipped = collect(args.runs_dir, names, args.models_dir)
     for rec, model in zip(records, shipped, strict=True):   # evaluated as the leaderboard
         rec["model"] = str(model.resolve())                 # names them: absolute paths
+    full = args.board_runs >= 100                  # else a smoke board: short probes too
     settings = Settings(runs=args.board_runs, duration=args.board_duration,
-                        bottleneck_duration=args.board_duration,
-                        env_seeds=20 if args.board_runs >= 100 else 2)
+                        bottleneck_duration=args.board_duration, env_seeds=20 if full else 2,
+                        platoon=8 if full else 2)
+    refs = references(args.references)
     results = [evaluate_agent(spec, settings, args.board_dir)
-               for spec in [*REFERENCES, *(r["model"] for r in records)]]
+               for spec in [*refs, *(r["model"] for r in records)]]
     from training.leaderboard import verdicts
 
-    specs = [*REFERENCES, *(r["model"] for r in records)]
+    specs = [*refs, *(r["model"] for r in records)]
     by_spec = dict(zip(specs, results, strict=True))
     vrows = dict(zip(specs, verdicts(results), strict=True))
     for rec in records:
         rec["board"] = board_row(by_spec[rec["model"]], vrows[rec["model"]])
         rec["model"] = str(Path(rec["model"]).relative_to(ROOT)) if Path(
             rec["model"]).is_relative_to(ROOT) else rec["model"]
-    refs = {spec: board_row(by_spec[spec], vrows[spec]) for spec in REFERENCES}
-    write_json_atomic(args.out / "runs.json", {"runs": records, "references": refs}, indent=1)
+    write_json_atomic(args.out / "runs.json", {
+        "runs": records,
+        "references": {spec: board_row(by_spec[spec], vrows[spec]) for spec in refs}}, indent=1)
     return {"trained": trained,
             "train_wall_s": {r["name"]: r["train"]["wall_s"] for r in records}}
 
@@ -284,6 +298,7 @@ def main(argv=None) -> int:
         __doc__, HERE, runs_dir=(Path, Path("runs/fleet"), "run folders"),
         parallel=(int, 2, "training processes at a time"),
         only=(str, None, "comma-separated run names (default: all of RUNS)"),
+        references=(str, None, "comma-separated reference presets (default: all)"),
         steps=(int, 0, "env steps of every run (0: each run's own; smoke tests)"),
         eval_runs=(int, 24, "quick-board realisations per point during training"),
         eval_duration=(int, 1800, "quick-board T_ob, s"),
@@ -292,7 +307,9 @@ def main(argv=None) -> int:
         models_dir=(Path, ROOT / "results" / "models", "where the best models are shipped"),
         board_dir=(Path, ROOT / "results" / "leaderboard", "the evaluation cache"))
     try:
-        selected(parser.parse_known_args(argv)[0].only)
+        known = parser.parse_known_args(argv)[0]
+        selected(known.only)
+        references(known.references)
     except ValueError as exc:
         parser.error(str(exc))
     return run_script(parser, argv, "results/fleet_training/make_fleet_training.py", make,

@@ -5,16 +5,14 @@ equal to the committed choice."""
 import json
 from pathlib import Path
 
-import pytest
-
 import training.classical_search as cs
 
 ROOT = Path(__file__).parents[2]
 
 
-def row(family, params, ps, throughput=2314.0, stable=True, throttled=False):
+def row(family, params, ps, throughput=2314.0, stable=True, throttled=False, cap=0.05):
     points = [{"share": s, "q_sum": q, "p": p, "breakdowns": int(p * 50), "runs": 50,
-               "throttled": throttled, "cap_share": 0.05, "realised_q_sum": 2300.0,
+               "throttled": throttled, "cap_share": cap, "realised_q_sum": 2300.0,
                "queue_max": 0}
               for (s, q), p in zip([(0.02, 2300), (0.2, 2300)], ps, strict=True)]
     return {"family": family, "params": params, "agent": cs.label(family, params),
@@ -29,6 +27,7 @@ def test_the_choice_is_the_admissible_candidate_with_the_lowest_mean_pb():
             row("tpacc", {**paper, "k_dv": 1.2}, [0.1, 0.1], stable=False),
             row("tpacc", {**paper, "tau_g": 1.8}, [0.0, 0.0], throughput=2200.0),
             row("tpacc", {**paper, "tau_p": 1.0}, [0.0, 0.0], throttled=True),
+            row("tpacc", {**paper, "k_dv": 1.5}, [0.0, 0.0], cap=0.2),
             row("acc", {"k2": 0.6, "tau_d": 1.3}, [0.9, 0.9])]
     done = {"rows": {r["agent"]: r for r in rows}}
     choice = cs.choose(done)
@@ -38,6 +37,9 @@ def test_the_choice_is_the_admissible_candidate_with_the_lowest_mean_pb():
     assert "not string-stable" in why[cs.label("tpacc", {**paper, "k_dv": 1.2})]
     assert "throughput 2200 < 2291" in why[cs.label("tpacc", {**paper, "tau_g": 1.8})]
     assert "throttled" in why[cs.label("tpacc", {**paper, "tau_p": 1.0})]
+    # 0.2 > 1.5 × 0.05 + 0.01: the safe speed would do its car-following
+    assert "leans on the safe speed (cap share 0.200 > 0.085" in why[
+        cs.label("tpacc", {**paper, "k_dv": 1.5})]
     text = cs.table(done, choice)
     assert "(chosen)" in text and text.count("\n") == len(rows) + 2
 
@@ -61,8 +63,6 @@ def test_the_tuned_presets_are_the_committed_choice():
     from agents import make_policy
 
     path = ROOT / "results" / "classical_tuning" / "choice.json"
-    if not path.exists():
-        pytest.skip("results/classical_tuning/choice.json not generated yet")
     choice = json.loads(path.read_text())
     for family in ("tpacc", "acc"):
         params = choice[f"{family}-tuned"]["params"]
