@@ -12,9 +12,10 @@ interval, no point is throttled, its throughput is at least 99 % of its family's
 parameters' (the verdict's tolerance) and its cap share within the verdict's limit against them
 (1.5 × theirs + 0.01, at most 0.10: it would lean on the safe speed otherwise). The chosen one
 is the admissible candidate with the lowest mean P(B) over the six points; it becomes the
-preset `tpacc-tuned` / `acc-tuned` (`agents.presets`, which a test keeps equal to choice.json). Writes search.json (every candidate),
-table.md, choice.json and pb_by_candidate.png into --out; a candidate's row is written as soon
-as it is measured, and a rerun measures only what is missing.
+preset `tpacc-tuned` / `acc-tuned` (`agents.presets`, which a test keeps equal to
+choice.json). Writes search.json (every candidate), table.md, choice.json and
+pb_by_candidate.png into --out; a candidate's row is written as soon as it is measured, and a
+rerun measures only what is missing.
 """
 
 from __future__ import annotations
