@@ -196,7 +196,6 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     from tpacc_gym.provenance import git_commit, machine_info
     from training.callbacks import (
         BEST_FILE,
-        BEST_MODEL_FILE,
         AtomicCheckpoint,
         FleetLogger,
         QuickEval,
@@ -264,7 +263,8 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     wall = time.perf_counter() - t0
     if not interrupted:
         save_model_atomic(model, cfg.out / "final_model.zip")
-        if not (cfg.out / BEST_MODEL_FILE).exists():
+        last = quick.history[-1]["timesteps"] if quick.history else None
+        if last != model.num_timesteps:            # the final model is always judged too
             quick.evaluate()
     steps = agent_steps(env)
     learned = steps["slotted"] if steps["slotted"] is not None else (

@@ -89,7 +89,12 @@ def test_fleet_runs_record_real_steps_and_pick_the_best_by_the_verdict(tmp_path,
     assert 0 < result["agent_steps"] <= result["timesteps"] and 0 <= result["env_share"] < 1
     best = json.loads((out / "best.json").read_text())
     assert set(best["verdicts"]) == {"human", "acc-k2-0.3", "acc-k2-0.6", "tpacc-kdv-0.6"}
-    assert best["agent_steps"] == result["agent_steps"] and len(best["key"]) == 3
+    history = json.loads((out / "eval_history.json").read_text())
+    # the policy before training (step 0), then the final model: the best is one of them
+    assert [r["timesteps"] for r in history] == [0, result["timesteps"]]
+    assert history[0]["agent_steps"] == 0 and history[-1]["agent_steps"] == result[
+        "agent_steps"]
+    assert best in history and len(best["key"]) == 3
     refs = json.loads((out / "quick_references.json").read_text())
     assert refs["board"]["runs"] == 1 and set(refs["references"]) == set(best["verdicts"])
     policy = load_policy(out / "best_model.zip")
