@@ -81,3 +81,14 @@ def test_bench_env_json():
     assert result["fleet_to_single_env"] > 0
     assert result["vehicles_on_road"] > 250
     assert result["highway_merge_steps_per_s"] is None or result["highway_merge_steps_per_s"] > 0
+
+
+def test_bench_train_json_and_bad_counts():
+    pytest.importorskip("stable_baselines3")
+    out = run_cli("bench", "train", "--steps", "4096", "--repeats", "1", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["agent_steps_per_s"] > 0 and 0 < result["env_share"] < 1
+    assert result["steps"] == 4096 and len(result["agent_steps_per_s_all"]) == 1
+    bad = run_cli("bench", "train", "--steps", "0")
+    assert bad.returncode != 0 and "--steps = 0 must be >= 1" in bad.stderr
