@@ -97,8 +97,8 @@ def test_bench_sweep_json():
 def test_leaderboard_script(tmp_path):
     script = ROOT / "results" / "leaderboard" / "make_leaderboard.py"
     run = subprocess.run([sys.executable, str(script), "--runs", "2", "--duration", "120",
-                          "--workers", "1", "--out", str(tmp_path)], capture_output=True,
-                         text=True, timeout=900)
+                          "--workers", "1", "--models", "ppo-residual-20pct-s0", "--out",
+                          str(tmp_path)], capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr
     for f in ("leaderboard.md", "leaderboard.csv", "pb_bars.png", "gain_vs_frequency.png",
               "consistency.md", "meta.json", "agents/idm.json"):
@@ -106,6 +106,7 @@ def test_leaderboard_script(tmp_path):
     text = (tmp_path / "consistency.md").read_text()
     assert "| 1 | sine-sweep gain, acc-k2-0.3 | 1.0345 | 1.0345 | yes |" in text
     assert "--runs 2" in json.loads((tmp_path / "meta.json").read_text())["command"]
+    assert "(residual)" in (tmp_path / "leaderboard.md").read_text()     # sidecar read
 
 
 def test_highway_frames_and_video_script(tmp_path):

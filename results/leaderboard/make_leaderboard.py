@@ -36,9 +36,24 @@ RESULTS = ROOT / "results"
 MODELS = tuple(sorted(str(p) for p in (RESULTS / "models").glob("*/model.zip")))
 
 
+def models(choice: str) -> list[str]:
+    """The trained models of --models: "all" (every results/models/*/model.zip), "none", or
+    comma-separated folder names under results/models (ValueError naming unknown ones)."""
+    if choice == "all":
+        return list(MODELS)
+    if choice == "none":
+        return []
+    names = [n.strip() for n in choice.split(",") if n.strip()]
+    paths = [RESULTS / "models" / n / "model.zip" for n in names]
+    missing = [n for n, p in zip(names, paths, strict=True) if not p.is_file()]
+    if missing:
+        raise ValueError(f"--models: no results/models/<name>/model.zip for {missing}")
+    return [str(p) for p in paths]
+
+
 def make(args) -> dict:
     settings = Settings(runs=args.runs, duration=args.duration, workers=args.workers)
-    results = evaluate(list(AGENTS) + list(MODELS), settings, args.out)
+    results = evaluate(list(AGENTS) + models(args.models), settings, args.out)
     return {"runtime_per_agent_s": {r["spec"]: r["runtime_s"]["total"] for r in results}}
 
 
@@ -111,7 +126,13 @@ def main(argv=None) -> int:
     d = Settings()
     parser = result_parser(__doc__, HERE, runs=(int, d.runs, "realisations per P(B) point"),
                            duration=(int, d.duration, "T_ob of the P(B) runs, s"),
-                           workers=(int, 2, "worker processes of the sweeps"))
+                           workers=(int, 2, "worker processes of the sweeps"),
+                           models=(str, "all", 'trained models: "all", "none" or folder names '
+                                               'under results/models, comma-separated'))
+    try:
+        models(parser.parse_known_args(argv)[0].models)
+    except ValueError as exc:
+        parser.error(str(exc))
     return run_script(parser, argv, "results/leaderboard/make_leaderboard.py", make, report)
 
 
