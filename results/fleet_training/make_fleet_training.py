@@ -77,27 +77,26 @@ def group_of(name: str) -> str:
     return name.rsplit("-s", 1)[0]
 
 
+def _names(text: str | None, known, option: str, what: str) -> list[str]:
+    """The comma-separated names of an option (None or empty: all of `known`); ValueError
+    naming the unknown ones."""
+    if not text:
+        return list(known)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"{option}: unknown {what}(s) {unknown}; known: {list(known)}")
+    return names
+
+
 def references(text: str | None) -> list[str]:
     """The references of --references (comma-separated presets; None: `REFERENCES`)."""
-    if not text:
-        return list(REFERENCES)
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    unknown = [n for n in names if n not in REFERENCES]
-    if unknown:
-        raise ValueError(f"--references: unknown reference(s) {unknown}; known: "
-                         f"{list(REFERENCES)}")
-    return names
+    return _names(text, REFERENCES, "--references", "reference")
 
 
 def selected(only: str | None) -> list[str]:
     """The runs of --only (comma-separated names; None: all); ValueError naming unknown ones."""
-    if not only:
-        return list(RUNS)
-    names = [n.strip() for n in only.split(",") if n.strip()]
-    unknown = [n for n in names if n not in RUNS]
-    if unknown:
-        raise ValueError(f"--only: unknown run(s) {unknown}; known: {list(RUNS)}")
-    return names
+    return _names(only, RUNS, "--only", "run")
 
 
 def train_args(name: str, args) -> list[str]:
