@@ -47,10 +47,11 @@ PRESETS = {
 
 
 def make_policy(spec: str):
-    """The policy named by a preset (`PRESETS`) or stored in an SB3 model file (.zip)."""
+    """The policy named by a preset (`PRESETS`), stored in an SB3 model file (.zip) or an
+    exported MLP actor (.npz, `agents.mlp`)."""
     if spec in PRESETS:
         return PRESETS[spec]()
-    if str(spec).endswith(".zip") or Path(str(spec)).exists():
+    if str(spec).endswith((".zip", ".npz")) or Path(str(spec)).exists():
         return load_policy(spec)
     raise ValueError(f"agent {spec!r} is neither a preset ({sorted(PRESETS)}) nor an SB3 "
-                     f"model file (.zip)")
+                     f"model file (.zip) nor an MLP actor (.npz)")

@@ -56,8 +56,16 @@ def algorithm_of(path: Path) -> str:
 def load_policy(path):
     """Load an SB3 model file as a policy on the CPU; checks its spaces against the env's. A
     model whose folder holds `residual.json` is a correction to TPACC: the policy returned is
-    the `agents.residual.ResidualPolicy` of that record, named "<folder>/<stem> (residual)"."""
+    the `agents.residual.ResidualPolicy` of that record, named "<folder>/<stem> (residual)".
+    An .npz file is an MLP actor exported from another library (`agents.mlp`).
+
+    An SB3 zip holds pickles: loading one can run code. Load only models you trust (README,
+    "Security"); an .npz actor is read without unpickling."""
     path = Path(path)
+    if path.suffix == ".npz":
+        from agents.mlp import load_mlp
+
+        return load_mlp(path)
     if not path.is_file():
         raise FileNotFoundError(f"load_policy: model file {path} does not exist")
     name = algorithm_of(path)

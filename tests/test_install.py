@@ -22,11 +22,11 @@ PACKAGES = ("tpacc_gym", "agents", "training")
 
 # The optional libraries (top-level module names) and the pip distributions that bring them.
 BLOCKED = ("yaml", "stable_baselines3", "torch", "tensorboard", "rich", "highway_env", "pygame",
-           "moviepy", "ray", "pettingzoo")
+           "moviepy", "ray", "pettingzoo", "rl_zoo3")
 DISTRIBUTION = {"stable-baselines3": "stable_baselines3", "torch": "torch",
                 "tensorboard": "tensorboard", "pyyaml": "yaml", "rich": "rich",
                 "highway-env": "highway_env", "moviepy": "moviepy", "ray": "ray",
-                "pettingzoo": "pettingzoo"}
+                "pettingzoo": "pettingzoo", "rl_zoo3": "rl_zoo3"}
 
 # Python run before the code under test: every import of an optional library fails as if it were
 # not installed; each attempt is recorded in ATTEMPTS as (module, file that imports it).
@@ -135,9 +135,11 @@ def test_extras_module_knows_every_optional_dependency():
     for extra, modules in extras.EXTRAS.items():
         for requirement in optional[extra]:
             name = requirement.split(">")[0].split("=")[0].split("[")[0].strip().lower()
-            assert DISTRIBUTION[name] in modules, f"{name} of [{extra}] not in EXTRAS"
+            assert DISTRIBUTION[name] in {m.partition(".")[0] for m in modules}, (
+                f"{name} of [{extra}] not in EXTRAS")
     assert set(extras.EXTRAS) == set(optional) - {"dev", "all"}
-    assert set(BLOCKED) == {m for mods in extras.EXTRAS.values() for m in mods}
+    assert set(BLOCKED) == {m.partition(".")[0] for mods in extras.EXTRAS.values()
+                            for m in mods}
 
 
 # ---------------------------------------------------------------- extras.require -----------

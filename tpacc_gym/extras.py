@@ -3,10 +3,13 @@
 A core install (`pip install tpacc-gym`) runs the simulator, the P(B) sweeps on local processes
 and TPACC-OnRamp-v0. The rest needs an extra (pyproject.toml, [project.optional-dependencies]):
 
-    train    stable-baselines3, torch, tensorboard, pyyaml, rich   tpacc-gym train, SB3 agents
+    train    stable-baselines3, torch, tensorboard, pyyaml, rich,  tpacc-gym train, SB3 agents,
+             rl_zoo3                                               python -m rl_zoo3.train
     highway  highway-env (with pygame), moviepy                    TPACC-HighwayMerge-v0, frames
-    ray      ray                                                   sweeps with --backend ray
+    ray      ray[tune]                                             sweeps with --backend ray,
+                                                                   tpacc-gym study (Tune)
     fleet    pettingzoo                                            the fleet env's ParallelEnv
+    rllib    ray[rllib], pettingzoo, torch                         training.rllib_fleet
 
 `require(module, extra, feature)` imports and returns the module, or raises `MissingExtra`, an
 ImportError whose message is the one line to show (the `tpacc-gym` command prints it without a
@@ -19,10 +22,11 @@ import importlib
 from types import ModuleType
 
 EXTRAS = {
-    "train": ("stable_baselines3", "torch", "tensorboard", "yaml", "rich"),
+    "train": ("stable_baselines3", "torch", "tensorboard", "yaml", "rich", "rl_zoo3"),
     "highway": ("highway_env", "pygame", "moviepy"),
     "ray": ("ray",),
     "fleet": ("pettingzoo",),
+    "rllib": ("ray.rllib", "pettingzoo", "torch"),
 }
 
 

@@ -63,6 +63,8 @@ class TrainConfig:
     clone: str | None = None                  # PPO only: start as a clone of this preset law
     eval_duration: int = 1800                 # T_ob of the quick board's P(B) runs, s
     clone_samples: int = 200_000              # labelled observations of a clone
+    hyperparams: dict | None = None           # overrides of the file's hyperparameters
+    torch_threads: int = 1                    # torch's intra-op threads (the env shares them)
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -82,6 +84,12 @@ class TrainConfig:
         check_number("TrainConfig", "eval_duration", self.eval_duration, 60, 7200, integer=True)
         check_number("TrainConfig", "clone_samples", self.clone_samples, 1000, 10**7,
                      integer=True)
+        check_number("TrainConfig", "torch_threads", self.torch_threads, 1, 256, integer=True)
+        for f in ("hyperparams", "reward_weights", "env_config"):
+            value = getattr(self, f)
+            if value is not None and not isinstance(value, dict):
+                raise TypeError(f"TrainConfig.{f} must be a dict (or None), not "
+                                f"{type(value).__name__}")
         if self.clone is not None:
             if self.clone not in CLONE_TEACHERS:
                 raise ValueError(f"TrainConfig.clone = {self.clone!r} is not one of "
@@ -102,9 +110,10 @@ def algorithm_class(algo: str):
     return getattr(require("stable_baselines3", "train", FEATURE), ALGORITHMS[algo])
 
 
-def load_hyperparams(path: Path, algo: str, env: str = "onramp") -> dict:
-    """The hyperparameters of the env's key (`ENV_IDS`) in an rl-zoo3 file, checked against
-    the algorithm."""
+def load_hyperparams(path: Path, algo: str, env: str = "onramp",
+                     overrides: dict | None = None) -> dict:
+    """The hyperparameters of the env's key (`ENV_IDS`) in an rl-zoo3 file, with `overrides`
+    (a dict of the same keys) put over them, checked against the algorithm."""
     path = Path(path)
     env_id = ENV_IDS[env]
     if not path.is_file():
@@ -113,13 +122,17 @@ def load_hyperparams(path: Path, algo: str, env: str = "onramp") -> dict:
     if not isinstance(data, dict) or not isinstance(data.get(env_id), dict):
         raise ValueError(f"hyperparameter file {path} must map {env_id!r} to its "
                          f"hyperparameters (rl-zoo3 format); {_what_it_holds(data, env_id)}")
-    hp = dict(data[env_id])
+    hp = {**data[env_id], **(overrides or {})}
     allowed = set(inspect.signature(algorithm_class(algo).__init__).parameters) - {
         "self", "env", "policy", "seed", "device", "tensorboard_log", "verbose"}
+    allowed = {k for k in allowed if not k.startswith("_")}    # e.g. _init_setup_model
     unknown = sorted(set(hp) - allowed - ZOO_KEYS - OWN_KEYS)
     if unknown:
-        raise ValueError(f"hyperparameter file {path}: unknown key(s) {unknown} for "
-                         f"{ALGORITHMS[algo]}; allowed: {sorted(allowed | ZOO_KEYS | OWN_KEYS)}")
+        where = (f"hyperparameter override(s) {sorted(set(unknown) & set(overrides))}"
+                 if overrides and set(unknown) & set(overrides)
+                 else f"hyperparameter file {path}: unknown key(s) {unknown}")
+        raise ValueError(f"{where} for {ALGORITHMS[algo]}: allowed "
+                         f"{sorted(allowed | ZOO_KEYS | OWN_KEYS)}")
     if "action_bias" in hp:
         if algo != "ppo":
             raise ValueError(f"hyperparameter file {path}: action_bias is for PPO only "

@@ -77,7 +77,7 @@ def _env_config(cfg: TrainConfig, file_config: dict) -> dict:
 def prepare(cfg: TrainConfig) -> dict:
     """Everything checked and resolved before training: hyperparameters, env config, resume
     checkpoint. Raises ValueError / FileNotFoundError naming what is wrong."""
-    hp = load_hyperparams(cfg.hyperparams_path, cfg.algo, cfg.env)
+    hp = load_hyperparams(cfg.hyperparams_path, cfg.algo, cfg.env, cfg.hyperparams)
     env_kwargs = hp.pop("env_kwargs")
     env_config = _env_config(cfg, env_kwargs.pop("config", {}))
     n_envs = hp.pop("n_envs", 8)
@@ -208,7 +208,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
 
     plan = prepare(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)                       # the env and the nets share one core
+    torch.set_num_threads(cfg.torch_threads)       # default 1: the env and the nets share a core
     record = {**plan, "commit": git_commit(), "machine": machine_info(),
               "out": str(cfg.out), "checkpoint_every": cfg.checkpoint_every,
               "eval_every": cfg.eval_every, "eval_runs": cfg.eval_runs}

@@ -260,6 +260,12 @@ def cmd_evaluate(args) -> int:
     return run(args)
 
 
+def cmd_study(args) -> int:
+    from training.study import run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tpacc-gym", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -307,6 +313,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_train_arguments(p)
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("study", help="a grid or search over training runs on Ray Tune, "
+                                     "resumable (training/study.py)")
+    from training.study import add_arguments as add_study_arguments
+
+    add_study_arguments(p)
+    p.set_defaults(func=cmd_study)
 
     p = sub.add_parser("evaluate", help="evaluate agents on the paper's criteria: the "
                                         "leaderboard (training/evaluate.py)")
