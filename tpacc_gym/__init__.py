@@ -38,3 +38,9 @@ __all__ = [
 from tpacc_gym.registration import register as _register_envs  # noqa: E402
 
 _register_envs()
+
+# Under rl-zoo3 (`python -m rl_zoo3.train ... --gym-packages tpacc_gym`): read the project's
+# hyperparameters for TPACC-OnRamp-v0 (tpacc_gym/zoo.py; does nothing without rl_zoo3).
+from tpacc_gym.zoo import install as _install_zoo_hook  # noqa: E402
+
+_install_zoo_hook()

@@ -122,22 +122,29 @@ def train(out: Path, iterations: int, **kwargs) -> list[dict]:
     if started:
         ray.init(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
                  num_cpus=1)
-    rows, t0 = [], time.perf_counter()
     try:
         algo = ppo_config(**kwargs).build_algo()
-        for i in range(iterations):
-            result = algo.train()
-            rows.append(progress_row(i + 1, result, time.perf_counter() - t0))
-            write_json_atomic(out / "progress.json", rows, indent=1)
-            print(f"rllib: iteration {i + 1}/{iterations}: {rows[-1]['agent_steps']} "
-                  f"agent-steps, return {rows[-1]['episode_return_mean']}, "
-                  f"{rows[-1]['wall_s']:.0f} s", file=sys.stderr, flush=True)
-        algo.save_to_path(str((out / "checkpoint").resolve()))
-        export_actor(algo.get_module(SHARED), out / "policy.npz")
+        rows = run_iterations(algo, out, iterations)
         algo.stop()
     finally:
         if started:
             ray.shutdown()
+    return rows
+
+
+def run_iterations(algo, out: Path, iterations: int) -> list[dict]:
+    """Train a built algorithm; progress.json after every iteration, then checkpoint/ and
+    policy.npz."""
+    rows, t0 = [], time.perf_counter()
+    for i in range(iterations):
+        result = algo.train()
+        rows.append(progress_row(i + 1, result, time.perf_counter() - t0))
+        write_json_atomic(Path(out) / "progress.json", rows, indent=1)
+        print(f"rllib: iteration {i + 1}/{iterations}: {rows[-1]['agent_steps']} "
+              f"agent-steps, return {rows[-1]['episode_return_mean']}, "
+              f"{rows[-1]['wall_s']:.0f} s", file=sys.stderr, flush=True)
+    algo.save_to_path(str((Path(out) / "checkpoint").resolve()))
+    export_actor(algo.get_module(SHARED), Path(out) / "policy.npz")
     return rows
 
 

@@ -1,5 +1,5 @@
-# PPO on TPACC-OnRamp-v0, rl-zoo3 format (rl_zoo3.train --algo ppo --env TPACC-OnRamp-v0
-# --gym-packages tpacc_gym --conf-file training/hyperparams/ppo.yml). env_kwargs: the env
+# PPO on TPACC-OnRamp-v0, rl-zoo3 format: `python -m rl_zoo3.train --algo ppo --env
+# TPACC-OnRamp-v0 --gym-packages tpacc_gym` reads this file (tpacc_gym/zoo.py). env_kwargs: the env
 # config used for training: a busy on-ramp (600 veh/h) so that the ego meets merges and, after
 # the breakdown, synchronized flow and its speed waves.
 TPACC-OnRamp-v0:
