@@ -253,13 +253,16 @@ def check_trials(spec: StudySpec, source: str = "spec") -> None:
                                  f"training run: {exc}") from None
 
 
+def _short(value) -> str:
+    """A value as a label part: floats to 3 digits, a dict as "key-value+key-value"."""
+    if isinstance(value, dict):
+        return "+".join(f"{k}-{_short(v)}" for k, v in value.items()) or "defaults"
+    return f"{value:.3g}" if isinstance(value, float) else str(value)
+
+
 def trial_label(config: dict, varied: list[str]) -> str:
     """A file-safe label of a trial's varied values, e.g. "seed=1,safety=5"."""
-    parts = []
-    for key in varied:
-        value = config.get(key)
-        text = f"{value:.3g}" if isinstance(value, float) else str(value)
-        parts.append(f"{key.rpartition('.')[2]}={text}")
+    parts = [f"{key.rpartition('.')[2]}={_short(config.get(key))}" for key in varied]
     label = re.sub(r"[^A-Za-z0-9_.,=+-]", "-", ",".join(parts))[:80]
     return label or "base"
 
@@ -483,12 +486,12 @@ def table(spec: StudySpec, rows: list[dict]) -> str:
              "| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for r in rows:
         if "error" in r:
-            cells = [r["trial"]] + [_cell(r.get(k)) for k in spec.varied] + [
+            cells = [r["trial"]] + [_short(r.get(k)) for k in spec.varied] + [
                 f"error: {r['error']}"] + [""] * (len(head) - len(spec.varied) - 2)
         else:
             gain = (f"{_cell(r.get('best_gain'), '{:.3f}')} "
                     f"({_cell(r.get('best_stable'))})")
-            cells = ([r["trial"]] + [_cell(r.get(k), "{:g}") for k in spec.varied] +
+            cells = ([r["trial"]] + [_short(r.get(k)) for k in spec.varied] +
                      [_cell(r.get(f"best_vs_{ref}")) for ref in refs] +
                      [f"{_cell(r.get('best_points'), '{:g}')} / "
                       f"{_cell(r.get('final_points'), '{:g}')}",
