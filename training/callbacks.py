@@ -152,6 +152,11 @@ class QuickEval(BaseCallback):
             self._steps_before = {"slotted": last.get("agent_steps") or 0,
                                   "driven": last.get("driven_steps") or 0}
 
+    def steps_before(self) -> dict:
+        """{"slotted", "driven"}: the real AV-steps of a resumed run before this session (0
+        for a fresh run)."""
+        return dict(self._steps_before)
+
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
             self._next += self.every

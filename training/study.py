@@ -309,11 +309,12 @@ def run_trial(config: dict, out: str, spec_json: dict) -> None:
         share_references(Path(out), run)
         train(cfg, progress=False)
         share_references(Path(out), run)
-    tune.report({**trial_metrics(run), "trial_s": round(time.perf_counter() - t0, 1)})
+    tune.report({**trial_metrics(run), "trial_s": round(time.perf_counter() - t0, 1),
+                 "ended_at": round(time.time(), 1)})
 
 
 METRIC_KEYS = {"run", "timesteps", "agent_steps", "wall_s", "agent_steps_per_s", "trial_s",
-               "time_total_s"}
+               "ended_at"}
 
 
 def trial_metrics(run: Path) -> dict:
@@ -406,7 +407,10 @@ def run_study(spec: StudySpec, out, *, address: str | None = None, cpus: int | N
         check_reachable(address)                    # before any file is written
     resuming = claim_folder(spec, out)
     tune_dir = out / "tune"
+    t0, since = time.perf_counter(), time.time()
     started = _init_ray(ray, address, cpus)
+    timing = {"since": round(since, 1), "ray_init_s": round(time.perf_counter() - t0, 1),
+              "cluster_cpus": ray.cluster_resources().get("CPU", 0)}
     try:
         if not resuming:
             out.mkdir(parents=True, exist_ok=True)
@@ -428,13 +432,37 @@ def run_study(spec: StudySpec, out, *, address: str | None = None, cpus: int | N
                 run_config=tune.RunConfig(
                     name=spec.name, storage_path=str(tune_dir), verbose=verbose,
                     failure_config=tune.FailureConfig(max_failures=spec.max_failures)))
+        t1 = time.perf_counter()
         grid = tuner.fit()
+        timing["fit_s"] = round(time.perf_counter() - t1, 1)
     finally:
         if started:
             ray.shutdown()
     rows = collect_rows(spec, grid)
-    write_report(spec, rows, Path(report) if report is not None else out)
+    session = record_timing(out, spec, rows, timing, resuming)
+    write_report(spec, rows, Path(report) if report is not None else out, session)
     return rows
+
+
+def record_timing(out: Path, spec: StudySpec, rows: list[dict], timing: dict,
+                  resumed: bool) -> dict:
+    """Append this session's timing to <out>/timing.json: Ray's start, Tune's fit, the trials
+    that ended in it (trial_s: time inside the trainable in this session; a trial finished in
+    an earlier session reports again without running) and the Ray overhead per trial, the
+    slot-seconds of the fit not spent inside a trainable: (fit_s · slots − Σ trial_s) / n,
+    with slots = min(cluster CPUs / CPUs per trial, trials run). Returns the session's row."""
+    path = Path(out) / "timing.json"
+    sessions = read_json(path, "study timing") if path.exists() else []
+    ran = [r for r in rows if r.get("trial_s") is not None and
+           (r.get("ended_at") or 0) >= timing["since"]]
+    slots = max(1, min(int(timing["cluster_cpus"] // spec.cpus), len(ran) or 1))
+    busy = sum(r["trial_s"] for r in ran)
+    row = {**timing, "resumed": resumed, "trials": [r["trial"] for r in ran], "slots": slots,
+           "trial_s_sum": round(busy, 1),
+           "overhead_per_trial_s": round((timing["fit_s"] * slots - busy) / len(ran), 1)
+           if ran else None}
+    write_json_atomic(path, [*sessions, row], indent=1)
+    return row
 
 
 class _namer:
@@ -504,10 +532,18 @@ def table(spec: StudySpec, rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(spec: StudySpec, rows: list[dict], folder: Path) -> None:
-    """study.md, trials.csv and study.png (`plot_study`) in folder."""
+def write_report(spec: StudySpec, rows: list[dict], folder: Path,
+                 session: dict | None = None) -> None:
+    """study.md (with the last session's timing), trials.csv and study.png (`plot_study`)."""
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "study.md").write_text(table(spec, rows))
+    text = table(spec, rows)
+    if session is not None:
+        text += (f"\nLast session{' (resumed)' if session['resumed'] else ''}: Ray started in "
+                 f"{session['ray_init_s']} s; Tune ran {len(session['trials'])} trial(s) in "
+                 f"{session['fit_s']} s on {session['slots']} slot(s), "
+                 f"{session['trial_s_sum']} s inside the trainables; Ray overhead "
+                 f"{session['overhead_per_trial_s']} s per trial (timing.json).\n")
+    (folder / "study.md").write_text(text)
     keys = list(dict.fromkeys(k for r in rows for k in r))
     tmp = folder / "trials.csv.tmp"
     with tmp.open("w", newline="") as f:
@@ -527,21 +563,25 @@ def plot_study(spec: StudySpec, rows: list[dict], path: Path) -> None:
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
     done = [r for r in rows if "error" not in r and r.get("run")]
-    for r in done:
-        left.scatter(r.get("best_throughput"), r.get("best_pb_0.2"), s=30)
-        left.annotate(r["trial"].partition("-")[0], (r.get("best_throughput") or 0,
-                                                     r.get("best_pb_0.2") or 0),
-                      fontsize=7, xytext=(3, 3), textcoords="offset points")
+    for k, r in enumerate(done):
+        color = f"C{k % 10}"
+        best = (r.get("best_throughput"), r.get("best_pb_0.2"))
+        final = (r.get("final_throughput"), r.get("final_pb_0.2"))
+        left.scatter(*best, s=36, color=color)
+        if None not in final and None not in best:
+            left.scatter(*final, s=36, facecolors="none", edgecolors=color)
+            left.annotate("", final, best, arrowprops={"arrowstyle": "->", "color": color,
+                                                       "alpha": 0.5})
         history = read_json(Path(r["run"]) / "eval_history.json", "evaluation history")
         right.plot([h["timesteps"] for h in history], [h["key"][0] for h in history],
-                   marker=".", label=r["trial"][:40])
+                   marker=".", color=color, label=r["trial"])
     refs = _references(done)
     for name, (throughput, pb) in refs.items():
         left.scatter(throughput, pb, marker="s", color="k", s=25)
         left.annotate(name, (throughput, pb), fontsize=7, xytext=(3, -9),
                       textcoords="offset points")
     left.set(xlabel="throughput at 100 % share, veh/h", ylabel="P(B) at 20 % share",
-             title="best model of each trial (numbers: trial index)")
+             title="each trial: best model (filled) → final model (hollow)")
     right.set(xlabel="env steps", ylabel="verdict points (beats 3, ties 2, loses 1)",
               title="quick-board verdict points during training")
     if done:

@@ -268,9 +268,12 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
             quick.evaluate()
     steps = agent_steps(env)
     learned = steps["slotted"] if steps["slotted"] is not None else (
-        model.num_timesteps - start_steps)
+        model.num_timesteps - start_steps)                    # in this session
+    before = quick.steps_before()                             # a resumed run's earlier ones
     result = {"algo": cfg.algo, "env": cfg.env, "timesteps": int(model.num_timesteps),
-              "agent_steps": int(learned), "driven_steps": int(steps["driven"]),
+              "agent_steps": int(learned + (before["slotted"] if steps["slotted"] is not None
+                                            else start_steps)),
+              "driven_steps": int(steps["driven"] + before["driven"]),
               "interrupted": interrupted, "wall_s": round(wall, 1),
               "steps_per_s": round((model.num_timesteps - start_steps) / max(wall, 1e-9), 1),
               "agent_steps_per_s": round(learned / max(wall, 1e-9), 1),

@@ -6,7 +6,7 @@ ACC/TPACC rows compare with the figures under results/.
 
 Agents: human only, ACC K2 = 0.3 and 0.6, TPACC K_dv = 0.3 and 0.6, the tuned ACC and TPACC
 (results/classical_tuning), IDM, the adversarial floor-it and hang-back, and the trained
-models in results/models/*/model.zip, with the
+models in results/models/*/model.zip (SB3) or model.npz (an exported MLP actor), with the
 harness's default settings (`training.eval_runs.Settings`). Writes leaderboard.md / .csv,
 pb_bars.png, gain_vs_frequency.png, agents/*.json, sweeps/, consistency.md and meta.json into
 --out.
@@ -32,23 +32,34 @@ AGENTS = ("human", "acc-k2-0.3", "acc-k2-0.6", "acc-tuned", "tpacc-kdv-0.3", "tp
           "tpacc-tuned", "idm", "floor-it", "hang-back")   # the last two: adversarial
                                                             # (agents/README.md)
 RESULTS = ROOT / "results"
-# The trained agents committed under results/models (issue "Training"), evaluated the same way.
-MODELS = tuple(sorted(str(p) for p in (RESULTS / "models").glob("*/model.zip")))
+# The trained agents committed under results/models (issue "Training"), evaluated the same way:
+# an SB3 model.zip, or model.npz, an MLP actor exported from another library (agents/mlp.py).
+MODEL_FILES = ("model.zip", "model.npz")
+MODELS = tuple(sorted(str(p) for name in MODEL_FILES
+                      for p in (RESULTS / "models").glob(f"*/{name}")))
+
+
+def model_file(name: str) -> Path | None:
+    """results/models/<name>/model.zip or model.npz (None if neither is there)."""
+    return next((p for f in MODEL_FILES if (p := RESULTS / "models" / name / f).is_file()),
+                None)
 
 
 def models(choice: str) -> list[str]:
-    """The trained models of --models: "all" (every results/models/*/model.zip), "none", or
-    comma-separated folder names under results/models (ValueError naming unknown ones)."""
+    """The trained models of --models: "all" (every results/models/*/model.zip or .npz),
+    "none", or comma-separated folder names under results/models (ValueError naming unknown
+    ones)."""
     if choice == "all":
         return list(MODELS)
     if choice == "none":
         return []
     names = [n.strip() for n in choice.split(",") if n.strip()]
-    paths = [RESULTS / "models" / n / "model.zip" for n in names]
-    missing = [n for n, p in zip(names, paths, strict=True) if not p.is_file()]
+    paths = {n: model_file(n) for n in names}
+    missing = [n for n, p in paths.items() if p is None]
     if missing:
-        raise ValueError(f"--models: no results/models/<name>/model.zip for {missing}")
-    return [str(p) for p in paths]
+        raise ValueError(f"--models: no results/models/<name>/model.zip or model.npz for "
+                         f"{missing}")
+    return [str(p) for p in paths.values()]
 
 
 def make(args) -> dict:

@@ -6,7 +6,8 @@ best.json, eval_history.json and the TensorBoard event files (tb/).
     python results/models/collect_models.py --runs-dir runs/fleet ppo-clone-20pct-s0 ...
 
 Each run is reproduced by `tpacc-gym train` with the algorithm, env-config and reward-weight
-overrides in its config.json (results/reward_study/make_reward_study.py lists them all).
+overrides in its config.json (the first reward study, results/reward_study/make_reward_study.py
+at commit f210a2b, lists them all).
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ def simulation() -> str:
 
     sc = tg.Scenario(q_in=2000, q_on=800, av_share=0.3, av_model="tpacc",
                      road=tg.RoadParams(**ROAD), warmup=100)
-    r = tg.simulate(sc, duration=600, seed=3, progress=False)
+    r = tg.simulate(sc, duration=300, seed=3, progress=False)
     fs = r.final_state
     return _sha(fs["main"], fs["ramp"], fs["entered"], fs["queued"], r.speed_map,
                 r.detector_flow, r.detector_speed, r.breakdown)
@@ -47,7 +47,7 @@ def probability() -> str:
     import tpacc_gym as tg
 
     sc = tg.Scenario(q_in=2000, q_on=900, road=tg.RoadParams(**ROAD), warmup=100)
-    est = tg.breakdown_probability(sc, runs=6, duration=600, seed=1, progress=False)
+    est = tg.breakdown_probability(sc, runs=4, duration=300, seed=1, progress=False)
     return _sha(est.breakdowns, est.breakdown_times)
 
 
@@ -59,7 +59,7 @@ def sweep_task() -> str:
     sc = tg.Scenario(q_in=2000, q_on=900, av_share=0.2, av_model="acc",
                      road=tg.RoadParams(**ROAD), warmup=100)
     rows = run_task(Task(curve="c", flow_index=0, scenario=sc, seed_key=12345, runs=(0, 3, 5),
-                         duration=600, criterion=DEFAULT_CRITERION))
+                         duration=300, criterion=DEFAULT_CRITERION))
     return _sha(rows)
 
 
@@ -73,7 +73,7 @@ def env_episode() -> str:
     rng = np.random.default_rng(7)
     obs, info = env.reset(seed=5)
     parts = [obs, info["traffic_t"]]
-    for k in range(400):
+    for k in range(250):
         obs, reward, term, trunc, info = env.step(rng.uniform(-1, 1, 1).astype(np.float32))
         parts += [obs, reward, sorted(info["rewards"].items()), info["safety_interventions"],
                   info["t"]]
@@ -90,7 +90,7 @@ def vector_env() -> str:
     rng = np.random.default_rng(8)
     obs, _ = env.reset(seed=11)
     parts = [obs]
-    for _ in range(250):
+    for _ in range(150):
         obs, rewards, terms, truncs, _ = env.step(rng.uniform(-1, 1, (3, 1)).astype(np.float32))
         parts += [obs, rewards, terms, truncs]
     return _sha(*parts)

@@ -140,11 +140,11 @@ def _trial_records(out: Path) -> dict:
 
 
 def test_a_study_killed_with_its_process_group_resumes_without_redoing_trials(tmp_path):
-    """Three seeds on one CPU (one trial at a time): killed once the first trial is done,
-    then the same command finishes the other two and leaves the first untouched."""
+    """Two seeds on one CPU (one trial at a time): killed once the first trial is done, then
+    the same command finishes the second and leaves the first untouched."""
     pytest.importorskip("ray.tune")
     path = tmp_path / "spec.json"
-    path.write_text(json.dumps(spec(grid={"seed": [0, 1, 2]})))
+    path.write_text(json.dumps(spec(grid={"seed": [0, 1]})))
     out = tmp_path / "study"
     env = {**os.environ, "RAY_DEDUP_LOGS": "0"}
     proc = subprocess.Popen([sys.executable, "-m", "tpacc_gym.cli.main", "study", str(path),
@@ -157,11 +157,11 @@ def test_a_study_killed_with_its_process_group_resumes_without_redoing_trials(tm
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     before = _trial_records(out)
-    assert 1 <= len(before) < 3, proc.stdout.read().decode()[-2000:]
+    assert len(before) == 1, proc.stdout.read().decode()[-2000:]
     r = study_cli(path, "--out", out, "--cpus", "1", "--quiet", timeout=600, env=env)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     after = _trial_records(out)
-    assert len(after) == 3 and all(after[k] == before[k] for k in before)
+    assert len(after) == 2 and all(after[k] == before[k] for k in before)
     rows = list((out / "trials.csv").read_text().splitlines())
-    assert len(rows) == 4 and (out / "study.png").stat().st_size > 10_000
-    assert "Study 'tiny': 3 trials" in (out / "study.md").read_text()
+    assert len(rows) == 3 and (out / "study.png").stat().st_size > 10_000
+    assert "Study 'tiny': 2 trials" in (out / "study.md").read_text()

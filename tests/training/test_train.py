@@ -164,7 +164,7 @@ def test_ctrl_c_saves_the_model_and_a_checkpoint_to_resume_from(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
            str(out), "--steps", "10000000", "--hyperparams", str(hp), "--eval-every",
-           "100000000", "--checkpoint-every", "128"]
+           "100000000", "--checkpoint-every", "128", "--eval-runs", "1", "--eval-duration", "120"]
     # a shell without job control starts background jobs with SIGINT ignored, and the child
     # would inherit that: give it the default disposition so Python installs its handler
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
