@@ -351,6 +351,21 @@ def share_references(out: Path, run: Path) -> None:
         write_json_atomic(study, read_json(own, "quick-board references"), indent=1)
 
 
+def measure_shared_references(spec: StudySpec, out: Path) -> None:
+    """Measure the quick board's references once, in the driver, before any trial starts
+    (unless a trial setting varies the board: then each trial measures its own). Without
+    this, every trial of the first wave would measure them at the same time."""
+    from training.callbacks import QuickEval
+    from training.quick_board import QuickBoard
+
+    board_keys = {"eval_runs", "eval_duration"}
+    if board_keys & {k.partition(".")[0] for k in spec.varied}:
+        return
+    board = QuickBoard(runs=spec.base.get("eval_runs", 24),
+                       duration=spec.base.get("eval_duration", 1800))
+    QuickEval(Path(out), 1, board).reference_measures()     # writes <out>/quick_references.json
+
+
 def _sampler(tune, dist: dict):
     kind, args = next(iter(dist.items()))
     return tune.choice(args) if kind == "choice" else getattr(tune, kind)(*args)
@@ -416,6 +431,7 @@ def run_study(spec: StudySpec, out, *, address: str | None = None, cpus: int | N
             out.mkdir(parents=True, exist_ok=True)
             write_json_atomic(out / STATE, {"spec": spec.to_json(),
                                             "digest": spec_digest(spec)}, indent=1)
+        measure_shared_references(spec, out)
         trainable = tune.with_resources(
             tune.with_parameters(run_trial, out=str(out), spec_json=spec.to_json()),
             {"cpu": spec.cpus})
