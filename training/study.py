@@ -109,8 +109,8 @@ def _setting_key(where: str, key: str) -> str:
     return key
 
 
-def _check_search(key: str, dist) -> None:
-    where = f"spec search[{key!r}]"
+def _check_search(key: str, dist, source: str = "spec") -> None:
+    where = f"{source} search[{key!r}]"
     if not isinstance(dist, dict) or len(dist) != 1 or next(iter(dist)) not in DISTRIBUTIONS:
         raise StudyError(f"{where} must be one of {{'<kind>': [...]}} with kind in "
                          f"{sorted(DISTRIBUTIONS)}, not {dist!r}")
@@ -160,7 +160,7 @@ def parse_spec(data, source: str = "spec") -> StudySpec:
         if not values:
             raise StudyError(f"{source} grid[{key!r}] is empty: the search space has no trials")
     for key, dist in parts["search"].items():
-        _check_search(key, dist)
+        _check_search(key, dist, source)
     both = sorted(set(parts["grid"]) & set(parts["search"]))
     if both:
         raise StudyError(f"{source}: {both} are in both grid and search")
