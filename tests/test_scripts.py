@@ -97,6 +97,7 @@ def test_bench_sweep_json():
 def test_leaderboard_script(tmp_path):
     script = ROOT / "results" / "leaderboard" / "make_leaderboard.py"
     run = subprocess.run([sys.executable, str(script), "--runs", "2", "--duration", "120",
+                          "--env-seeds", "2", "--bottleneck-duration", "300",
                           "--workers", "1", "--models", "ppo-residual-20pct-s0", "--out",
                           str(tmp_path)], capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr

@@ -63,7 +63,8 @@ def models(choice: str) -> list[str]:
 
 
 def make(args) -> dict:
-    settings = Settings(runs=args.runs, duration=args.duration, workers=args.workers)
+    settings = Settings(runs=args.runs, duration=args.duration, workers=args.workers,
+                        env_seeds=args.env_seeds, bottleneck_duration=args.bottleneck_duration)
     results = evaluate(list(AGENTS) + models(args.models), settings, args.out)
     return {"runtime_per_agent_s": {r["spec"]: r["runtime_s"]["total"] for r in results}}
 
@@ -138,6 +139,9 @@ def main(argv=None) -> int:
     parser = result_parser(__doc__, HERE, runs=(int, d.runs, "realisations per P(B) point"),
                            duration=(int, d.duration, "T_ob of the P(B) runs, s"),
                            workers=(int, 2, "worker processes of the sweeps"),
+                           env_seeds=(int, d.env_seeds, "TPACC-OnRamp-v0 episodes per agent"),
+                           bottleneck_duration=(int, d.bottleneck_duration,
+                                                "T of the Fig. 2 bottleneck test, s"),
                            models=(str, "all", 'trained models: "all", "none" or folder names '
                                                'under results/models, comma-separated'))
     try:
