@@ -2,14 +2,18 @@
 
 `tpacc-gym bench core` warms up the paper's road (q_in = 2000, q_on = 320 veh/h), then times
 observation steps for each batch size; the figure is the median of `repeats` timings. numba runs
-the batch on one thread, so this is a single-core figure.
+the batch on one thread, so this is a single-core figure. The timed path is the sweep's: kernel
+calls of CHUNK_STEPS steps with the noise buffers topped up between them (`BatchSimulator.
+advance`), and the peak resident memory of the process after each batch size is reported.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import resource
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -38,11 +42,18 @@ def _timed_updates(sim: BatchSimulator, n_steps: int) -> tuple[float, float]:
     return updates, elapsed
 
 
+def peak_rss_mib() -> float:
+    """The peak resident set size of this process so far, MiB."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss      # KiB; bytes on macOS
+    return round(peak / (2**20 if sys.platform == "darwin" else 1024), 1)
+
+
 def _interleaved_rates(scenarios, batches, steps: int, repeats: int, seed: int):
     """Median vehicle-updates per second per scenario and batch size, and all samples. The
     scenarios' timings alternate within each repeat, so they see the same machine noise."""
     rates = [{} for _ in scenarios]
     samples = [{} for _ in scenarios]
+    peaks = {}
     for batch in batches:
         sims = []
         for sc in scenarios:
@@ -59,7 +70,9 @@ def _interleaved_rates(scenarios, batches, steps: int, repeats: int, seed: int):
         for k in range(len(scenarios)):
             rates[k][str(batch)] = round(statistics.median(runs[k]))
             samples[k][str(batch)] = [round(r) for r in runs[k]]
-    return rates, samples
+        peaks[str(batch)] = peak_rss_mib()
+        del sims
+    return rates, samples, peaks
 
 
 def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 0,
@@ -68,13 +81,15 @@ def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 
     `av_share` automated vehicles of `av_model` (timed alternately in one run), with the ratio."""
     human = Scenario(q_in=2000.0, q_on=320.0)
     mixed = dataclasses.replace(human, av_share=av_share, av_model=av_model)
-    (rates, rates_av), (samples, samples_av) = _interleaved_rates(
+    (rates, rates_av), (samples, samples_av), peaks = _interleaved_rates(
         (human, mixed), batches, steps, repeats, seed)
     return {
         "benchmark": "core",
         "scenario": {"q_in": human.q_in, "q_on": human.q_on},
         "steps_per_timing": steps, "repeats": repeats,
         "veh_updates_per_s": rates, "samples": samples,
+        # the process's peak after each batch size (both scenarios' batches were alive)
+        "peak_rss_mib": peaks,
         "automated": {"av_share": av_share, "av_model": av_model,
                       "veh_updates_per_s": rates_av, "samples": samples_av,
                       # median of the ratios of timings taken back to back (paired noise)

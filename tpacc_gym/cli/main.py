@@ -98,7 +98,7 @@ def cmd_bench(args) -> int:
         print(f"  batch {b:>4}: human only {rate / 1e6:7.2f} M vehicle-updates/s, "
               f"{av['av_share']:.0%} {av['av_model']} {av['veh_updates_per_s'][b] / 1e6:7.2f} M/s "
               f"(ratio {av['ratio_to_human_only'][b]:.2f}; medians of {args.repeats} x "
-              f"{args.steps} steps)")
+              f"{args.steps} steps); peak RSS {result['peak_rss_mib'][b]:.0f} MiB")
     return 0
 
 

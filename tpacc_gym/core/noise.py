@@ -58,7 +58,7 @@ class NoiseStreams:
             c, f = int(buf.cursor[b]), int(buf.filled[b])
             keep = f - c
             buf.values[b, :keep] = buf.values[b, c:f]
-            buf.values[b, keep:] = self.rngs[b].random(width - keep)
+            self.rngs[b].random(out=buf.values[b, keep:])      # in place: the same numbers
             buf.cursor[b] = 0
             buf.filled[b] = width
         return buf

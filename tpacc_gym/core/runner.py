@@ -94,13 +94,20 @@ class BatchSimulator:
             self.recorders = rec._replace(traj=traj)
 
     def advance(self, n_steps: int, active: np.ndarray | None = None) -> None:
-        """Run n_steps steps of every realisation, or only of those with active[b] True."""
+        """Run n_steps steps of every realisation, or only of those with active[b] True, in
+        kernel calls of at most CHUNK_STEPS steps: the noise buffers are sized for one chunk
+        (a few hundred kB per realisation), not for the whole call (an 800-step warm-up would
+        need ~10 MB each). The trajectory is the same at any chunk length."""
         if active is None:
             active = self._all
-        buffers = self.noise.ensure(draws_bound(self.vehicles(), n_steps) * active)
         self._noise_ahead = 0
-        self._grow_trajectories(n_steps)
-        advance(self.state, self.kp, buffers, self.recorders, n_steps, active)
+        left = int(n_steps)
+        while left > 0:
+            n = min(CHUNK_STEPS, left)
+            buffers = self.noise.ensure(draws_bound(self.vehicles(), n) * active)
+            self._grow_trajectories(n)
+            advance(self.state, self.kp, buffers, self.recorders, n, active)
+            left -= n
 
     def reset_realisation(self, b: int, rng: np.random.Generator) -> None:
         """Empty realisation b's road and records and give it the generator `rng`: it then runs
