@@ -361,8 +361,8 @@ def measure_shared_references(spec: StudySpec, out: Path) -> None:
     board_keys = {"eval_runs", "eval_duration"}
     if board_keys & {k.partition(".")[0] for k in spec.varied}:
         return
-    board = QuickBoard(runs=spec.base.get("eval_runs", 24),
-                       duration=spec.base.get("eval_duration", 1800))
+    cfg = train_config(settings_of(spec, spec.grid_points()[0]), Path(out))
+    board = QuickBoard(runs=cfg.eval_runs, duration=cfg.eval_duration)   # as train.py builds it
     QuickEval(Path(out), 1, board).reference_measures()     # writes <out>/quick_references.json
 
 
