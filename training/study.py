@@ -308,7 +308,6 @@ def run_trial(config: dict, out: str, spec_json: dict) -> None:
                            torch_threads=spec.torch_threads)
         share_references(Path(out), run)
         train(cfg, progress=False)
-        share_references(Path(out), run)
     tune.report({**trial_metrics(run), "trial_s": round(time.perf_counter() - t0, 1),
                  "ended_at": round(time.time(), 1)})
 
@@ -337,18 +336,15 @@ def trial_metrics(run: Path) -> dict:
     return out
 
 
-REFERENCES = "quick_references.json"       # training.callbacks.REFERENCES_FILE
-
-
 def share_references(out: Path, run: Path) -> None:
-    """The references of the quick board are measured once per study, not once per trial:
-    a trial starts with the study's copy, and the first trial to measure them leaves one."""
-    study, own = Path(out) / REFERENCES, Path(run) / REFERENCES
+    """Copy the study's quick-board references (`measure_shared_references`) into a trial's
+    run folder, where its QuickEval reads them instead of measuring them again."""
+    from training.callbacks import REFERENCES_FILE
+
+    study, own = Path(out) / REFERENCES_FILE, Path(run) / REFERENCES_FILE
     if study.exists() and not own.exists():
         run.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(study, own)
-    elif own.exists() and not study.exists():
-        write_json_atomic(study, read_json(own, "quick-board references"), indent=1)
 
 
 def measure_shared_references(spec: StudySpec, out: Path) -> None:
@@ -608,8 +604,10 @@ def plot_study(spec: StudySpec, rows: list[dict], path: Path) -> None:
 
 def _references(rows: list[dict]) -> dict:
     """{reference: (throughput, P(B) at 20 %)} from a trial's quick_references.json."""
+    from training.callbacks import REFERENCES_FILE
+
     for r in rows:
-        path = Path(r["run"]) / REFERENCES
+        path = Path(r["run"]) / REFERENCES_FILE
         if path.exists():
             refs = read_json(path, "quick-board references").get("references", {})
             return {name: (m.get("throughput_veh_h"),
