@@ -62,6 +62,24 @@ def test_safe_speed_solves_a9_on_the_grid():   # (A9): the largest grid speed no
             assert (v + 1) + braking_distance(v + 1, KP.b) > rhs
 
 
+@pytest.mark.parametrize("b", [KP.b, 37, 250])
+def test_safe_speed_equals_the_integer_formula(b):
+    """The kernel's float-assisted arithmetic gives the plain integer formula's result
+    (core.reference) on a dense grid of gaps and leader speeds, and on huge gaps (no leader)."""
+    import numpy as np
+
+    from tpacc_gym.core import reference
+
+    cases = [(g, v) for g in range(0, 30000, 61) for v in range(0, 4200, 53)]
+    rng = np.random.default_rng(b)
+    cases += list(zip(rng.integers(0, INF, 2000).tolist(), rng.integers(0, 10**5, 2000).tolist(),
+                      strict=True))
+    cases += [(INF, 0), (INF, 4000), (1, 0), (b - 1, 0), (b, 0), (0, b), (0, b - 1)]
+    for g, v in cases:
+        assert braking_distance(v, b) == reference.braking_distance(v, b), (v, b)
+        assert safe_speed(g, v, b) == reference.safe_speed(g, v, b), (g, v, b)
+
+
 def test_anticipated_leader_speed():     # (A11)
     assert anticipated_leader_speed(INF, 2000, INF, KP.a) == 1950
     assert anticipated_leader_speed(1200, 2000, 5000, KP.a) == 1150

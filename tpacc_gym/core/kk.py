@@ -24,23 +24,35 @@ def sync_gap(u, w, k, a):
 @kernel
 def braking_distance(u, b):
     """(A10) X_d(u) = bτ²(αβ + α(α − 1)/2) = α·u − b·α(α + 1)/2 with α = ⌊u/b⌋, cm."""
-    alpha = u // b
-    return alpha * u - b * ((alpha * (alpha + 1)) // 2)
+    alpha = int(u / b)          # = u // b for u ≥ 0 (exact below 2**52; see safe_speed)
+    return alpha * u - b * ((alpha * (alpha + 1)) >> 1)
 
 
 @kernel
 def safe_speed(g, v_l, b):
-    """(A8, A9) ⌊v^(safe)⌋ for gap g (cm) behind a leader at v_l (cm/s), cm/s."""
+    """(A8, A9) ⌊v^(safe)⌋ for gap g (cm) behind a leader at v_l ≥ 0 (cm/s), cm/s.
+
+    Exact integer results with cheap arithmetic: the quotients of non-negative integers below
+    2**52 are taken in float64 (a correctly rounded n/d cannot reach the next integer, so its
+    truncation is ⌊n/d⌋), the triangular sums are updated by addition in the correction loops,
+    and halving is a shift. tests/core/test_kk_rules.py compares it with the integer formula.
+    """
     y = g + braking_distance(v_l, b)
     if y <= 0:
         return 0
-    # α_s = the largest integer with b·α_s(α_s + 1)/2 ≤ Y: float estimate, then exact correction.
+    # α_s = the largest integer with b·α_s(α_s + 1)/2 ≤ Y: float estimate, then exact correction
+    # with t = b·α(α + 1)/2 kept in step with α.
     alpha = int(math.sqrt(2.0 * y / b + 0.25) - 0.5)
-    while alpha > 0 and b * ((alpha * (alpha + 1)) // 2) > y:
-        alpha -= 1
-    while b * (((alpha + 1) * (alpha + 2)) // 2) <= y:
-        alpha += 1
-    return (b * ((alpha * (alpha + 1)) // 2) + y) // (alpha + 1)
+    t = b * ((alpha * (alpha + 1)) >> 1)
+    if t > y:
+        while alpha > 0 and t > y:
+            t -= b * alpha
+            alpha -= 1
+    else:
+        while t + b * (alpha + 1) <= y:
+            alpha += 1
+            t += b * alpha
+    return int((t + y) / (alpha + 1))
 
 
 @kernel
