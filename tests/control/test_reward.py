@@ -8,8 +8,6 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 import tpacc_gym  # noqa: F401  (registers the env)
 from tpacc_gym.control.external import NO_LEADER_GAP_M, OBS_INDEX
@@ -42,7 +40,6 @@ from tpacc_gym.control.reward import (
     speed_dip,
     stretch_cm,
     time_headway,
-    time_headways,
     weight_vector,
     weighted_sum,
     write_local_terms,
@@ -206,26 +203,6 @@ def test_time_headway_values():
 ])
 def test_time_headway_undefined_is_nan(gap, v):
     assert math.isnan(time_headway(gap, v))
-    assert math.isnan(time_headways(np.array([gap]), np.array([v]))[0])
-
-
-_EDGE_GAPS = [0.0, -1.0, 50.0, NO_LEADER, np.nextafter(NO_LEADER, 0.0), NO_LEADER_GAP_M]
-_EDGE_SPEEDS = [0.0, 0.5, HEADWAY_MIN_SPEED_MPS, np.nextafter(HEADWAY_MIN_SPEED_MPS, 2.0), 30.0]
-_gaps = st.one_of(st.sampled_from(_EDGE_GAPS),
-                  st.floats(-200.0, 2 * NO_LEADER_GAP_M, allow_nan=False))
-_speeds = st.one_of(st.sampled_from(_EDGE_SPEEDS), st.floats(0.0, 60.0, allow_nan=False))
-
-
-@settings(max_examples=60, deadline=None, derandomize=True, database=None)
-@given(st.lists(st.tuples(_gaps, _speeds), min_size=1, max_size=20))
-def test_time_headways_equals_the_scalar_kernel_elementwise(pairs):
-    gap = np.array([g for g, _ in pairs])
-    v = np.array([s for _, s in pairs])
-    expected = np.array([time_headway(g, s) for g, s in pairs])
-    np.testing.assert_array_equal(time_headways(gap, v), expected)   # NaN where NaN
-    # broadcasting (the vector env's infos) and the 2-D case
-    np.testing.assert_array_equal(time_headways(gap[:, None], v[None, :]),
-                                  np.array([[time_headway(g, s) for s in v] for g in gap]))
 
 
 # ------------------------------------------------------------------ all terms, the sum -------

@@ -174,3 +174,22 @@ def test_a_realisation_reset_mid_batch_runs_like_a_fresh_one():
     for b in (0, 2):                                   # not advanced: unchanged
         for key, value in snapshot(other, b).items():
             assert np.array_equal(value, snapshot(batch, b)[key]), (b, key)
+
+
+def test_a_saved_realisation_restored_elsewhere_runs_as_the_original():
+    """save_realisation/restore_realisation (the env's warm snapshots): a copy put into another
+    slot of another simulator runs exactly as the original does with the same new generator."""
+    sc = Scenario(q_in=2000, q_on=600, av_share=0.3, av_model="tpacc", warmup=100)
+    original = ControlledSimulator(sc, [realisation_rng(3, i) for i in range(2)], duration=600)
+    original.advance(250)
+    saved = original.save_realisation(0)
+    copy = ControlledSimulator(sc, [realisation_rng(4, i) for i in range(3)], duration=600)
+    copy.advance(100)
+    copy.restore_realisation(2, saved, realisation_rng(7, 0))
+    original.noise.replace(0, realisation_rng(7, 0))
+    original.advance(120)
+    copy.advance(120, np.array([False, False, True]))
+    for key, value in snapshot(original, 0).items():
+        assert np.array_equal(value, snapshot(copy, 2)[key]), key
+    assert np.array_equal(original.recorders.traffic[0], copy.recorders.traffic[2])
+    assert snapshot(copy, 2)["t"] == 370 and snapshot(copy, 0)["t"] == 100

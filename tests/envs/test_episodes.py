@@ -178,3 +178,38 @@ def test_an_ego_on_the_on_ramp_is_found_on_a_fresh_road():
         if term or trunc:
             break
     assert info["ego"]["lane"] == 0                      # merged within the episode
+
+
+def test_warm_snapshots_replace_the_warm_up_and_keep_seeded_resets_reproducible():
+    """warm_snapshots = 1: every fresh road starts as the same warmed-up road (no warm-up run)
+    and then differs by its own stream; a seeded reset gives the same episode whatever the env
+    ran before. Without snapshots two seeds start from different roads."""
+    cfg = dict(CFG, warm_snapshots=1)
+
+    def start(env, seed):
+        env.reset(seed=seed)
+        sim = env.unwrapped.sim
+        return [sim.state.x[0, 0, sim.state.head[0, 0]: sim.state.head[0, 0] + 5].copy(),
+                int(sim.state.t[0])]
+
+    env = gym.make(ENV_ID, config=cfg)
+    (x1, t1), (x2, t2) = start(env, 1), start(env, 2)
+    warm = env.unwrapped.scenario.warmup_steps
+    assert np.array_equal(x1, x2) and t1 == t2 == warm
+    plain = gym.make(ENV_ID, config=CFG)
+    assert not np.array_equal(start(plain, 1)[0], start(plain, 2)[0])
+
+    def episode(env, seed):
+        obs = [env.reset(seed=seed)[0]]
+        for _ in range(60):
+            o, _, te, tr, _ = env.step(np.zeros(1, np.float32))
+            obs.append(o if not (te or tr) else env.reset()[0])
+        return np.array(obs)
+
+    other = gym.make(ENV_ID, config=cfg)
+    episode(other, 9)                                   # history: must not matter
+    a, b = episode(env, 5), episode(other, 5)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, episode(env, 6))       # another stream: another episode
+    with pytest.raises(ValueError, match="warm_snapshots"):
+        gym.make(ENV_ID, config={"warm_snapshots": -1})

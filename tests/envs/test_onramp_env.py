@@ -118,6 +118,38 @@ def test_step_before_reset_and_non_finite_actions_fail_clearly():
     env.step(np.array([7.0], np.float32))            # outside the box: clipped to a_max
 
 
+@pytest.mark.parametrize("bad, error, match", [
+    (None, TypeError, "action = None"),
+    ("0.5", TypeError, "dtype <U3"),
+    (np.array(["0.5"]), TypeError, "is not a real number"),
+    (np.array([0.5 + 1j]), TypeError, "complex128"),
+    ([True], TypeError, "dtype bool"),
+    (np.zeros((1, 1), np.float32), ValueError, r"shape \(1,\), got \(1, 1\)"),
+    (np.zeros(2, np.float32), ValueError, r"got \(2,\)"),
+])
+def test_actions_of_the_wrong_type_or_shape_are_refused_and_change_nothing(bad, error, match):
+    env = gym.make(ENV_ID, config=FAST).unwrapped
+    env.reset(seed=0)
+    before = env.sim.state.x.copy()
+    with pytest.raises(error, match=match):
+        env.step(bad)
+    assert np.array_equal(env.sim.state.x, before)
+    env.step(0.5)                                     # a plain number is fine
+    env.step(np.array([1], np.int64))                 # so is an integer array
+
+
+def test_discrete_actions_must_be_integers_in_range():
+    env = gym.make(ENV_ID, config=dict(FAST, action="discrete")).unwrapped
+    env.reset(seed=0)
+    for bad in (1.0, True, "3", None):
+        with pytest.raises(TypeError, match="integer in Discrete"):
+            env.step(bad)
+    for bad in (-1, 7, np.array([[3]])):
+        with pytest.raises(ValueError, match="not in Discrete"):
+            env.step(bad)
+    env.step(np.int64(3))
+
+
 def test_reset_options_change_the_config():
     env = gym.make(ENV_ID, config=FAST)
     env.reset(seed=0, options={"config": {"action": "discrete"}})

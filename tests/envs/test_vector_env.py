@@ -19,9 +19,11 @@ def test_make_vec_uses_the_native_vector_env_and_declares_its_autoreset_mode():
     assert obs.shape == (2, 17) and obs.dtype == np.float32
 
 
-def test_vector_env_with_n_seeds_equals_n_single_envs_across_resets():
-    venv = TPACCOnRampVectorEnv(num_envs=3, config=CFG)
-    singles = [gym.make(ENV_ID, config=CFG) for _ in range(3)]
+@pytest.mark.parametrize("extra", [{}, {"warm_snapshots": 2, "fresh_road_probability": 0.8}])
+def test_vector_env_with_n_seeds_equals_n_single_envs_across_resets(extra):
+    cfg = dict(CFG, **extra)
+    venv = TPACCOnRampVectorEnv(num_envs=3, config=cfg)
+    singles = [gym.make(ENV_ID, config=cfg) for _ in range(3)]
     obs, _ = venv.reset(seed=5)
     assert np.array_equal(obs, np.stack([e.reset(seed=5 + i)[0] for i, e in
                                          enumerate(singles)]))
@@ -52,6 +54,15 @@ def test_vector_env_bad_input():
         venv.step(np.array([[0.0], [np.nan]], np.float32))
     with pytest.raises(ValueError, match="for 2 sub-envs"):
         venv.step(np.zeros((3, 1), np.float32))
+    with pytest.raises(TypeError, match="actions = None"):
+        venv.step(None)
+    with pytest.raises(TypeError, match="dtype bool"):
+        venv.step(np.array([[True], [False]]))
+    with pytest.raises(TypeError, match="complex"):
+        venv.step(np.zeros((2, 1), complex))
+    with pytest.raises(ValueError, match=r"shape \(2, 1\), got \(2, 1, 1\)"):
+        venv.step(np.zeros((2, 1, 1), np.float32))
+    venv.step(np.zeros(2, np.float32))                 # (n,) is fine
 
 
 def test_sb3_bridge_gives_terminal_observations_and_ppo_learns_a_little():

@@ -15,13 +15,16 @@ import numpy as np
 
 from tpacc_gym.control.external import C_LANE, N_OBS, OBS_INDEX, write_observation
 from tpacc_gym.control.reward import (
+    M_PASSED,
     M_QUEUED,
+    M_SPEED,
     N_MEASURES,
     R_SAFETY,
     REWARD_TERMS,
     road_measures,
     row_override_mps,
     safety,
+    time_headway,
     weighted_sum,
     write_local_terms,
     write_system_terms,
@@ -41,6 +44,13 @@ MAX_FOLLOWERS = 50
 MERGE_ZONE_M = 500.0
 # Columns of the control row used here.
 _V, _GAP, _V_LEADER, _X_REL = (OBS_INDEX[k] for k in ("v", "gap", "v_leader", "x_rel_merge"))
+_LANE = OBS_INDEX["lane"]
+# Rows of `info_columns`' tables: the per-ego scalars of the env's info (NaN: undefined) ...
+INFO_FLOATS = ("safety_override_mps", "bottleneck_speed_mps", "v", "x_rel_merge",
+               "time_headway", "min_speed_merge")
+# ... and its integers (minutes: whole minutes of observation recorded, for the traffic info).
+INFO_INTS = ("safety_interventions", "passed", "queued", "safety_interventions_total", "vid",
+             "lane", "t", "traffic_t", "minutes")
 
 
 class EgoState(NamedTuple):
@@ -287,3 +297,27 @@ def ego_step(st, kp, noise, rec, active, accel, eg, ep):
             eg.truncated[b] = False
             eg.terms[b, R_SAFETY] = safety(eg.override[b], ep.a_max)
         eg.reward[b] = weighted_sum(ep.weights, eg.terms[b])
+
+
+@kernel
+def info_columns(eg, t, warmup_steps, n_warm, max_minutes, floats, ints):
+    """Fill floats (len(INFO_FLOATS), N) and ints (len(INFO_INTS), N) with the info scalars of
+    every ego, in one call: t is the realisations' step counter (s), warmup_steps the traffic's
+    start (s), n_warm and max_minutes bound the recorded minutes. time_headway is
+    `reward.time_headway`, NaN when undefined; min_speed_merge NaN before the merge zone."""
+    for i in range(eg.vid.shape[0]):
+        floats[0, i] = eg.override[i]
+        floats[1, i] = eg.measures[i, M_SPEED]
+        floats[2, i] = eg.row[i, _V]
+        floats[3, i] = eg.row[i, _X_REL]
+        floats[4, i] = time_headway(eg.row[i, _GAP], eg.row[i, _V])
+        floats[5, i] = np.nan if eg.min_merge[i] == np.inf else eg.min_merge[i]
+        ints[0, i] = eg.capped[i]
+        ints[1, i] = int(eg.measures[i, M_PASSED])
+        ints[2, i] = int(eg.measures[i, M_QUEUED])
+        ints[3, i] = eg.interventions[i]
+        ints[4, i] = eg.vid[i]
+        ints[5, i] = int(eg.row[i, _LANE])
+        ints[6, i] = eg.steps[i]
+        ints[7, i] = t[i] - warmup_steps
+        ints[8, i] = min(max(t[i] - n_warm, 0) // 60, max_minutes)

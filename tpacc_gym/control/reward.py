@@ -266,11 +266,3 @@ def stretch_cm(kp) -> tuple[int, int, int]:
     x_count = min(int(kp.merge_end + round(THROUGHPUT_AFTER_M * 100)),
                   int(kp.length) - int(kp.v_free) - 1)
     return int(kp.x_on - round(BOTTLENECK_BEFORE_M * 100)), int(kp.merge_end), x_count
-
-
-def time_headways(gap_m: np.ndarray, v_mps: np.ndarray) -> np.ndarray:
-    """`time_headway` of arrays (s, NaN where undefined)."""
-    gap, v = np.asarray(gap_m, float), np.asarray(v_mps, float)
-    out = np.full(np.broadcast(gap, v).shape, np.nan)
-    np.divide(gap, v, out=out, where=(v > HEADWAY_MIN_SPEED_MPS) & (gap < NO_LEADER_GAP_M / 2))
-    return out

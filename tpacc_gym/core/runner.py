@@ -125,6 +125,20 @@ class BatchSimulator:
         self.noise.replace(b, rng)
         self._noise_ahead = 0
 
+    def save_realisation(self, b: int) -> tuple:
+        """A copy of realisation b's traffic (every `TrafficState` field) and served-traffic
+        counters, for `restore_realisation`; not its noise stream, detector or map records."""
+        return (tuple(arr[b].copy() for arr in self.state), self.recorders.traffic[b].copy())
+
+    def restore_realisation(self, b: int, saved: tuple, rng: np.random.Generator) -> None:
+        """Put a `save_realisation` copy into realisation b with empty detector and map records
+        and the generator `rng`: it runs on as the saved realisation would with rng's numbers."""
+        self.reset_realisation(b, rng)
+        fields, traffic = saved
+        for arr, value in zip(self.state, fields, strict=True):
+            arr[b] = value
+        self.recorders.traffic[b] = traffic
+
     def noise_for_one_step(self):
         """Noise buffers with enough numbers for one more step of every realisation; tops them
         up for NOISE_AHEAD_STEPS steps at a time (the stream is the same either way)."""

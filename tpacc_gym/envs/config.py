@@ -51,6 +51,9 @@ def default_config() -> dict:
         "fresh_road_probability": 0.25,  # chance that a reset warms a new road up anyway, so
                                          # episodes start in free flow as well as in the
                                          # congested traffic that a long-run road ends up in
+        "warm_snapshots": 0,             # > 0: a fresh road starts from one of this many
+                                         # warmed-up roads (each warmed once, then kept) with a
+                                         # new noise stream, instead of a warm-up of its own
         # records
         "record_episode": False,         # keep a speed map for `plot_episode` (10 s x 50 m)
         # observation
@@ -139,6 +142,7 @@ def validate(config: dict) -> None:
         check_number("config", key, config[key], GRID, 10.0)
     check_number("config", "max_steps", config["max_steps"], 1, 10**7, integer=True)
     check_number("config", "traffic_horizon", config["traffic_horizon"], 0.0, 86400.0)
+    check_number("config", "warm_snapshots", config["warm_snapshots"], 0, 1024, integer=True)
     if not isinstance(config["record_episode"], bool):
         raise TypeError(f"config['record_episode'] = {config['record_episode']!r} must be True "
                         f"or False")

@@ -4,8 +4,10 @@ single env (N = 1) and the native vector env have in common.
 Starting: a realisation is warmed up afresh (a new traffic stream) when asked to, when it has
 never run, or when its traffic has run `traffic_horizon` s past the warm-up; otherwise the next
 episode continues its traffic with a new ego (unless `fresh_road_probability` draws a fresh
-road). The ego is the vehicle nearest to `ego_start` m (a number, or drawn from [lo, hi])
-upstream of the merge on its lane (`ego_lane`; with "both" the on-ramp with probability
+road). With `warm_snapshots` = K > 0 a fresh road skips its warm-up: it is one of K warmed-up
+roads (drawn uniformly, each warmed once and kept) continued with the new stream.
+The ego is the vehicle nearest to `ego_start` m (a number, or drawn from [lo, hi]) upstream of
+the merge on its lane (`ego_lane`; with "both" the on-ramp with probability
 `ramp_probability`, measured from the on-ramp's end); the previous ego, if still on the road,
 gets its own type back.
 
@@ -20,21 +22,19 @@ import numpy as np
 
 from tpacc_gym.control import observation as obs_layout
 from tpacc_gym.control.episode import (
+    INFO_FLOATS,
+    INFO_INTS,
     MERGE_ZONE_M,
     EgoParams,
     allocate_egos,
     begin_episodes,
     ego_step,
+    info_columns,
 )
 from tpacc_gym.control.external import OBS_INDEX
 from tpacc_gym.control.reward import (
-    M_PASSED,
-    M_QUEUED,
-    M_SPEED,
     REWARD_TERMS,
     stretch_cm,
-    time_headway,
-    time_headways,
     weight_vector,
 )
 from tpacc_gym.core._jit import compiled_entry
@@ -45,7 +45,9 @@ from tpacc_gym.envs.config import ego_start_range, scenario
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_layout, detector_series
 
-_V, _GAP, _X_REL, _LANE = (OBS_INDEX[k] for k in ("v", "gap", "x_rel_merge", "lane"))
+# Spawn index of the warm-up streams of the kept warmed-up roads (config warm_snapshots);
+# traffic streams use index 0.
+SNAPSHOT_INDEX = 1
 # Map of the speeds kept for `plot_episode` (config record_episode): s x m per bin.
 MAP_DT_S, MAP_DX_M = 10, 50.0
 
@@ -94,13 +96,16 @@ class EgoBatch:
         self._active = np.ones(n, np.bool_)
         self._mask = np.ones(n, np.bool_)             # every sub-env has every info key
         self._entry = None
+        self._info_entry = None
         self._traffic = TrafficInfo(self.sim)
+        self._snapshots: dict[int, tuple] = {}          # warmed-up roads (warm_snapshots)
+        self._warmup_steps = self.scenario.warmup_steps
 
     # ------------------------------------------------------------------ start ----------------
 
     def traffic_time(self, i: int) -> int:
         """s of traffic of realisation i since its warm-up ended."""
-        return int(self.sim.state.t[i]) - self.scenario.warmup_steps
+        return int(self.sim.state.t[i]) - self._warmup_steps
 
     def needs_warmup(self, i: int) -> bool:
         """Realisation i has never run or has run past the traffic horizon."""
@@ -118,9 +123,13 @@ class EgoBatch:
                 fresh_road = rngs[i].random() < p_fresh      # flow too
             if fresh_road:
                 self.streams[i] = int(rngs[i].integers(0, 2**63 - 1))
-                sim.reset_realisation(i, realisation_rng(self.streams[i], 0))
                 self._traffic.forget(i)
-                fresh[i] = True
+                n_snapshots = self.config["warm_snapshots"]
+                if n_snapshots:
+                    self._start_from_snapshot(i, int(rngs[i].integers(n_snapshots)))
+                else:
+                    sim.reset_realisation(i, realisation_rng(self.streams[i], 0))
+                    fresh[i] = True
             elif eg.present[i]:                       # the last ego is a road user again
                 sim.set_vehicle_type(i, int(eg.vid[i]), int(eg.vtype_orig[i]))
         if fresh.any():
@@ -143,6 +152,20 @@ class EgoBatch:
             raise RuntimeError(f"the ego of sub-env {missing} is not on the road")
         for i in indices:
             self._track(i)
+
+    def _start_from_snapshot(self, i: int, k: int) -> None:
+        """Realisation i becomes warmed-up road k (config warm_snapshots), continued with the
+        noise stream `streams[i]`. Road k is the warm-up of stream realisation_rng(k,
+        SNAPSHOT_INDEX), run once (in realisation i) the first time it is needed and kept, so
+        it depends on k alone and a seeded reset is reproducible whatever ran before."""
+        sim = self.sim
+        if k not in self._snapshots:
+            sim.reset_realisation(i, realisation_rng(k, SNAPSHOT_INDEX))
+            only = np.zeros(self.n, np.bool_)
+            only[i] = True
+            sim.advance(self.scenario.warmup_steps, only)
+            self._snapshots[k] = sim.save_realisation(i)
+        sim.restore_realisation(i, self._snapshots[k], realisation_rng(self.streams[i], 0))
 
     def _wait_for_vehicles(self, indices) -> None:
         """Advance the realisations in `indices` whose ego lane is empty until a vehicle is on
@@ -194,59 +217,65 @@ class EgoBatch:
 
     # ------------------------------------------------------------------ info -----------------
 
+    def _columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """The info scalars of every sub-env, (len(INFO_FLOATS), n) float64 and
+        (len(INFO_INTS), n) int64, from one kernel call (`control.episode.info_columns`)."""
+        floats = np.empty((len(INFO_FLOATS), self.n))
+        ints = np.empty((len(INFO_INTS), self.n), np.int64)
+        args = (self.egos, self.sim.state.t, self._warmup_steps, self._traffic.n_warm,
+                self._traffic.max_minutes, floats, ints)
+        if self._info_entry is None:
+            self._info_entry = compiled_entry(info_columns, args)
+        self._info_entry(*args)
+        return floats, ints
+
     def info(self, i: int) -> dict:
         """The info dict of sub-env i after its last reset or step (None where a value does not
         exist: no leader, not yet in the merge zone, no whole minute of traffic yet)."""
-        eg = self.egos
-        row = eg.row[i]
-        v, gap = float(row[_V]), float(row[_GAP])
-        min_merge = float(eg.min_merge[i])
-        breakdown, t_b, speeds = self._traffic.of(i)
+        floats, ints = self._columns()
+        f = dict(zip(INFO_FLOATS, (_or_none(x) for x in floats[:, i].tolist()), strict=True))
+        n = dict(zip(INFO_INTS, ints[:, i].tolist(), strict=True))
+        breakdown, t_b, speeds = self._traffic.of(i, n["minutes"])
         return {
-            "rewards": dict(zip(REWARD_TERMS, eg.terms[i].tolist(), strict=True)),
-            "safety_interventions": int(eg.capped[i]),
-            "safety_override_mps": float(eg.override[i]),
-            "road": {"passed": int(eg.measures[i, M_PASSED]),
-                     "queued": int(eg.measures[i, M_QUEUED]),
-                     "bottleneck_speed_mps": _or_none(float(eg.measures[i, M_SPEED]))},
-            "safety_interventions_total": int(eg.interventions[i]),
-            "ego": {"vid": int(eg.vid[i]), "v": v, "x_rel_merge": float(row[_X_REL]),
-                    "lane": int(row[_LANE]),
-                    "time_headway": _or_none(time_headway(gap, v)),
-                    "min_speed_merge": None if min_merge == np.inf else min_merge},
-            "ego_observation": row.copy(),
+            "rewards": dict(zip(REWARD_TERMS, self.egos.terms[i].tolist(), strict=True)),
+            "safety_interventions": n["safety_interventions"],
+            "safety_override_mps": f["safety_override_mps"],
+            "road": {"passed": n["passed"], "queued": n["queued"],
+                     "bottleneck_speed_mps": f["bottleneck_speed_mps"]},
+            "safety_interventions_total": n["safety_interventions_total"],
+            "ego": {"vid": n["vid"], "v": f["v"], "x_rel_merge": f["x_rel_merge"],
+                    "lane": n["lane"], "time_headway": f["time_headway"],
+                    "min_speed_merge": f["min_speed_merge"]},
+            "ego_observation": self.egos.row[i].copy(),
             "detectors": {"positions_m": self._traffic.positions_m,
                           "speed_mps": [None if s != s else s for s in speeds]},
             "breakdown": breakdown, "breakdown_time": None if t_b != t_b else t_b,
-            "t": int(eg.steps[i]), "traffic_t": self.traffic_time(i),
+            "t": n["t"], "traffic_t": n["traffic_t"],
         }
 
     def batched_info(self) -> dict:
         """The infos of all sub-envs as Gymnasium's vector envs group them: arrays over sub-envs,
         each key with its mask "_key"; NaN where `info` has None."""
-        eg = self.egos
-        row, terms = eg.row.copy(), eg.terms.copy()
-        v, gap = row[:, _V], row[:, _GAP]
-        headway = time_headways(gap, v)
-        min_merge = eg.min_merge.copy()
-        min_merge[min_merge == np.inf] = np.nan
-        breakdown, t_b, speeds = self._traffic.all()
+        floats, ints = self._columns()
+        f = dict(zip(INFO_FLOATS, floats, strict=True))      # rows: fresh arrays each call
+        n = dict(zip(INFO_INTS, ints, strict=True))
+        terms = self.egos.terms.T.copy()
+        breakdown, t_b, speeds = self._traffic.all(n["minutes"])
         return _masked({
-            "rewards": {t: terms[:, k] for k, t in enumerate(REWARD_TERMS)},
-            "safety_interventions": eg.capped.copy(),
-            "safety_override_mps": eg.override.copy(),
-            "road": {"passed": eg.measures[:, M_PASSED].astype(np.int64),
-                     "queued": eg.measures[:, M_QUEUED].astype(np.int64),
-                     "bottleneck_speed_mps": eg.measures[:, M_SPEED].copy()},
-            "safety_interventions_total": eg.interventions.copy(),
-            "ego": {"vid": eg.vid.copy(), "v": v, "x_rel_merge": row[:, _X_REL],
-                    "lane": row[:, _LANE].astype(np.int64), "time_headway": headway,
-                    "min_speed_merge": min_merge},
-            "ego_observation": row,
-            "detectors": {"positions_m": self._traffic.positions_array(self.n),
+            "rewards": dict(zip(REWARD_TERMS, terms, strict=True)),
+            "safety_interventions": n["safety_interventions"],
+            "safety_override_mps": f["safety_override_mps"],
+            "road": {"passed": n["passed"], "queued": n["queued"],
+                     "bottleneck_speed_mps": f["bottleneck_speed_mps"]},
+            "safety_interventions_total": n["safety_interventions_total"],
+            "ego": {"vid": n["vid"], "v": f["v"], "x_rel_merge": f["x_rel_merge"],
+                    "lane": n["lane"], "time_headway": f["time_headway"],
+                    "min_speed_merge": f["min_speed_merge"]},
+            "ego_observation": self.egos.row.copy(),
+            "detectors": {"positions_m": self._traffic.positions_array(),
                           "speed_mps": speeds},
-            "breakdown": breakdown, "breakdown_time": t_b, "t": eg.steps.copy(),
-            "traffic_t": self.sim.state.t - self.scenario.warmup_steps,
+            "breakdown": breakdown, "breakdown_time": t_b, "t": n["t"],
+            "traffic_t": n["traffic_t"],
         }, self._mask)
 
 
@@ -259,7 +288,7 @@ def _masked(info: dict, mask: np.ndarray) -> dict:
     """`info` with a mask "_key" beside every key, recursively (Gymnasium's vector info)."""
     out = {}
     for key, value in info.items():
-        out[key] = _masked(value, mask) if isinstance(value, dict) else value
+        out[key] = _masked(value, mask) if type(value) is dict else value
         out["_" + key] = mask
     return out
 
@@ -274,14 +303,16 @@ class TrafficInfo:
                                           on_road=False).breakdown
         n, d = sim.state.t.shape[0], sim.recorders.det_pos.size
         self.positions_m = (sim.recorders.det_pos / 100.0).tolist()
+        self._positions = np.tile(np.array(self.positions_m), (n, 1))
+        self.n_warm, self.max_minutes = int(sim.kp.n_warm), sim.recorders.det_count.shape[1]
         self.minutes = np.full(n, -1, np.int64)
         self.breakdown = np.zeros(n, np.bool_)
         self.t_b = np.full(n, np.nan)
         self.speeds = np.full((n, d), np.nan)
 
-    def positions_array(self, n: int) -> np.ndarray:
-        """Detector positions (n, D), m."""
-        return np.tile(np.array(self.positions_m), (n, 1))
+    def positions_array(self) -> np.ndarray:
+        """Detector positions (n, D) of every realisation, m (a copy)."""
+        return self._positions.copy()
 
     def forget(self, i: int) -> None:
         """Realisation i restarts: recompute its values next time."""
@@ -298,20 +329,16 @@ class TrafficInfo:
         flags, times = detect_breakdowns(speed[:, :, self.k_breakdown], DEFAULT_CRITERION)
         self.breakdown[i], self.t_b[i], self.speeds[i] = bool(flags[0]), times[0], speed[0, -1]
 
-    def _now(self) -> np.ndarray:
-        st, warm = self.sim.state, self.sim.kp.n_warm
-        return np.minimum(np.maximum(st.t - warm, 0) // 60, self.sim.recorders.det_count.shape[1])
-
-    def all(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(breakdown (n,), T_B (n,) NaN if none, speeds (n, D) m/s NaN if no vehicle)."""
-        now = self._now()
-        for i in np.flatnonzero(now != self.minutes):
-            self._update(int(i), int(now[i]))
+    def all(self, minutes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(breakdown (n,), T_B (n,) NaN if none, speeds (n, D) m/s NaN if no vehicle), given
+        the whole minutes recorded per realisation (`control.episode.info_columns`)."""
+        for i in np.flatnonzero(minutes != self.minutes).tolist():
+            self._update(i, int(minutes[i]))
         return self.breakdown.copy(), self.t_b.copy(), self.speeds.copy()
 
-    def of(self, i: int) -> tuple[bool, float, list[float]]:
-        """The values of realisation i (T_B and speeds NaN where there are none)."""
-        minutes = int(self._now()[i])
+    def of(self, i: int, minutes: int) -> tuple[bool, float, list[float]]:
+        """The values of realisation i with `minutes` whole minutes recorded (T_B and speeds
+        NaN where there are none)."""
         if minutes != self.minutes[i]:
             self._update(i, minutes)
         return bool(self.breakdown[i]), float(self.t_b[i]), self.speeds[i].tolist()
