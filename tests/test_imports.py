@@ -24,7 +24,7 @@ LAYERS = (
     (6, "package", ("tpacc_gym",)),           # tpacc_gym/__init__.py: the public facade
     (7, "experiments", ("tpacc_gym.experiments",)),
     (7, "envs", ("tpacc_gym.envs",)),
-    (8, "tools", ("tpacc_gym.bench", "tpacc_gym.soak")),
+    (8, "tools", ("tpacc_gym.bench", "tpacc_gym.soak", "tpacc_gym.anchors")),
     (9, "agents", ("agents",)),
     (10, "training", ("training",)),
     (11, "cli", ("tpacc_gym.cli",)),

@@ -22,11 +22,11 @@ PACKAGES = ("tpacc_gym", "agents", "training")
 
 # The optional libraries (top-level module names) and the pip distributions that bring them.
 BLOCKED = ("yaml", "stable_baselines3", "torch", "tensorboard", "rich", "highway_env", "pygame",
-           "moviepy", "ray", "pettingzoo", "rl_zoo3")
+           "moviepy", "ray", "pettingzoo", "rl_zoo3", "sumo")
 DISTRIBUTION = {"stable-baselines3": "stable_baselines3", "torch": "torch",
                 "tensorboard": "tensorboard", "pyyaml": "yaml", "rich": "rich",
                 "highway-env": "highway_env", "moviepy": "moviepy", "ray": "ray",
-                "pettingzoo": "pettingzoo", "rl_zoo3": "rl_zoo3"}
+                "pettingzoo": "pettingzoo", "rl_zoo3": "rl_zoo3", "eclipse-sumo": "sumo"}
 
 # Python run before the code under test: every import of an optional library fails as if it were
 # not installed; each attempt is recorded in ATTEMPTS as (module, file that imports it).

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from tpacc_gym.anchors import SUMO_MODELS, highway_merge_stepper, sumo_updates_per_s
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.runner import CHUNK_STEPS, BatchSimulator
 from tpacc_gym.core.scenario import Scenario
@@ -120,6 +121,42 @@ def bench_sweep(flows: int = 10, runs: int = 100, duration: int = 1800,
             "commit": git_commit()}
 
 
+def _single_env_stepper(config: dict):
+    """(step function, vehicle counts) of gym.make("TPACC-OnRamp-v0") with its wrappers: each
+    call steps with action 0, resets what has ended and returns the vehicles on the road."""
+    import gymnasium as gym
+
+    env = gym.make("TPACC-OnRamp-v0", config=config)
+    env.reset(seed=0)
+    action = np.zeros(1, np.float32)
+    count = env.unwrapped.sim.state.count
+
+    def single_step() -> int:
+        _, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            env.reset()
+        return int(count.sum())
+
+    return single_step, count
+
+
+def _vector_env_stepper(n: int, config: dict):
+    """A step function of the native vector env of n sub-envs (action 0; sub-envs reset
+    themselves, SAME_STEP); each call returns the mean vehicles on a sub-env's road."""
+    from tpacc_gym.envs import TPACCOnRampVectorEnv
+
+    venv = TPACCOnRampVectorEnv(num_envs=n, config=config)
+    venv.reset(seed=0)
+    actions = np.zeros((n, 1), np.float32)
+    count = venv.sim.state.count
+
+    def vector_step() -> int:
+        venv.step(actions)
+        return int(count.sum()) // n
+
+    return vector_step
+
+
 def _env_rate(step, n_steps: int, repeats: int, per_step: int = 1) -> tuple[float, float]:
     """(median env-steps per second, mean vehicles on the road) of `repeats` runs of `n_steps`
     calls of step(); step() resets what has ended and returns the vehicles on the road."""
@@ -193,51 +230,15 @@ def bench_env(steps: int = 20000, vector_envs: int = 32, vector_steps: int = 400
     the fleet env (`bench_fleet`, 20 % AVs, `fleet_steps` steps of 8 roads; 0: skipped) and
     highway-env's merge-v0, in one run; medians of `repeats`. `config`: the env config
     (default: the env's defaults)."""
-    import gymnasium as gym
-
-    from tpacc_gym.envs import TPACCOnRampVectorEnv
-
     config = dict(config or {})
-    env = gym.make("TPACC-OnRamp-v0", config=config)
-    env.reset(seed=0)
-    action = np.zeros(1, np.float32)
-    count = env.unwrapped.sim.state.count
-
-    def single_step() -> int:
-        _, _, term, trunc, _ = env.step(action)
-        if term or trunc:
-            env.reset()
-        return int(count.sum())
-
+    single_step, _ = _single_env_stepper(config)
     single, single_veh = _env_rate(single_step, steps, repeats)
-    venv = TPACCOnRampVectorEnv(num_envs=vector_envs, config=config)
-    venv.reset(seed=0)
-    actions = np.zeros((vector_envs, 1), np.float32)
-    vcount = venv.sim.state.count
-
-    def vector_step() -> int:
-        venv.step(actions)                      # sub-envs reset themselves (SAME_STEP)
-        return int(vcount.sum()) // vector_envs
-
+    vector_step = _vector_env_stepper(vector_envs, config)
     vector, vector_veh = _env_rate(vector_step, vector_steps, repeats, per_step=vector_envs)
     fleet = bench_fleet(steps=fleet_steps, repeats=repeats) if fleet_steps > 0 else None
-    highway = None
-    try:
-        import highway_env
-
-        gym.register_envs(highway_env)
-        henv = gym.make("merge-v0")
-        henv.reset(seed=0)
-
-        def highway_step() -> int:
-            _, _, term, trunc, _ = henv.step(henv.action_space.sample())
-            if term or trunc:
-                henv.reset()
-            return 0
-
-        highway, _ = _env_rate(highway_step, highway_steps, repeats)
-    except ImportError:
-        pass
+    highway_step = highway_merge_stepper()
+    highway = None if highway_step is None else _env_rate(highway_step, highway_steps,
+                                                          repeats)[0]
     return {
         "benchmark": "env", "config": config,
         "env_steps_per_s": round(single, 1), "vector_env_steps_per_s": round(vector, 1),
@@ -250,4 +251,91 @@ def bench_env(steps: int = 20000, vector_envs: int = 32, vector_steps: int = 400
         "ratio_to_highway_merge": None if highway is None else {
             "env": round(single / highway, 1), "vector_env": round(vector / highway, 1)},
         "machine": machine_info(), "commit": git_commit(),
+    }
+
+
+# Child processes whose own peak RSS is the memory figure (MiB): a 128-sub-env vector env for
+# 300 steps, and one batch-64 run of the paper's road (warm-up + 1800 s, detectors on).
+RSS_PROBES = {
+    "vector_env_128": (
+        "import numpy as np, tpacc_gym\n"
+        "from tpacc_gym.envs import TPACCOnRampVectorEnv\n"
+        "v = TPACCOnRampVectorEnv(num_envs=128); v.reset(seed=0)\n"
+        "a = np.zeros((128, 1), np.float32)\n"
+        "for _ in range(300): v.step(a)\n"),
+    "batch_64_run": (
+        "from tpacc_gym.core.noise import realisation_rng\n"
+        "from tpacc_gym.core.runner import BatchSimulator\n"
+        "from tpacc_gym.core.scenario import Scenario\n"
+        "from tpacc_gym.metrics.detectors import default_detectors\n"
+        "sc = Scenario(q_in=2000.0, q_on=320.0)\n"
+        "BatchSimulator(sc, [realisation_rng(0, i) for i in range(64)], duration=1800,\n"
+        "               detectors_m=default_detectors(sc)).run()\n"),
+}
+
+
+def peak_rss_of_probe(name: str) -> float:
+    """Peak RSS (MiB) of a fresh Python process running RSS_PROBES[name]: the second of two
+    runs, since the first may compile kernels into numba's cache (compiling takes ~150 MiB)."""
+    import subprocess
+
+    code = RSS_PROBES[name] + "from tpacc_gym.bench import peak_rss_mib; print(peak_rss_mib())\n"
+    for _ in range(2):
+        out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                             text=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def bench_anchors(repeats: int = 3, batch: int = 64, core_steps: int = 600,
+                  sumo_duration: int = 1800, models=SUMO_MODELS, env_steps: int = 5000,
+                  vector_envs: int = 32, vector_steps: int = 500, highway_steps: int = 100,
+                  rss: bool = True, progress=None) -> dict:
+    """Our figures beside their anchors, in alternating pairs within each repeat: the core (batch
+    `batch`, the sweep's chunked path) beside SUMO on the same road (each of `models` for
+    warm-up + `sumo_duration` s; the fastest is the anchor), the single and the vector env
+    beside highway-env's merge-v0. Medians of the repeats and of the per-repeat ratios; with
+    rss, the peak RSS of the RSS_PROBES. progress(text) is called before each timing."""
+    say = progress or (lambda text: None)
+    sc = Scenario(q_in=2000.0, q_on=320.0)
+    sim = BatchSimulator(sc, [realisation_rng(0, i) for i in range(batch)],
+                         duration=core_steps * repeats, detectors_m=default_detectors(sc))
+    say(f"warm-up of the core's batch of {batch}")
+    sim.advance(sc.warmup_steps)
+    single_step, _ = _single_env_stepper({})
+    vector_step = _vector_env_stepper(vector_envs, {})
+    highway_step = highway_merge_stepper()
+    rows = []
+    for r in range(repeats):
+        row = {}
+        say(f"repeat {r + 1}/{repeats}: core")
+        updates, seconds = _timed_updates(sim, core_steps)
+        row["core"] = updates / seconds
+        for model in models:
+            say(f"repeat {r + 1}/{repeats}: SUMO {model}")
+            row[f"sumo_{model}"] = sumo_updates_per_s(sc, sumo_duration, model)
+        say(f"repeat {r + 1}/{repeats}: envs")
+        row["env"] = _env_rate(single_step, env_steps, 1)[0]
+        row["vector_env"] = _env_rate(vector_step, vector_steps, 1, per_step=vector_envs)[0]
+        if highway_step is not None:
+            say(f"repeat {r + 1}/{repeats}: highway-env merge-v0")
+            row["merge_v0"] = _env_rate(highway_step, highway_steps, 1)[0]
+        rows.append(row)
+    sumo_best = [max(row[f"sumo_{m}"] for m in models) for row in rows]
+    ratios = {"core_to_sumo": [row["core"] / b for row, b in zip(rows, sumo_best, strict=True)]}
+    if highway_step is not None:
+        ratios["env_to_merge_v0"] = [row["env"] / row["merge_v0"] for row in rows]
+        ratios["vector_env_to_merge_v0"] = [row["vector_env"] / row["merge_v0"] for row in rows]
+    median = {key: round(statistics.median(row[key] for row in rows), 1) for key in rows[0]}
+    memory = {}
+    if rss:
+        for name in RSS_PROBES:
+            say(f"peak RSS: {name}")
+            memory[name] = peak_rss_of_probe(name)
+    return {
+        "benchmark": "anchors", "repeats": repeats, "batch": batch, "vector_envs": vector_envs,
+        "sumo_models": list(models), "sumo_duration_s": sumo_duration,
+        "median": median, "samples": [{k: round(v, 1) for k, v in row.items()} for row in rows],
+        "ratios_median": {k: round(statistics.median(v), 2) for k, v in ratios.items()},
+        "ratios": {k: [round(x, 2) for x in v] for k, v in ratios.items()},
+        "peak_rss_mib": memory, "machine": machine_info(), "commit": git_commit(),
     }

@@ -10,6 +10,7 @@ and TPACC-OnRamp-v0. The rest needs an extra (pyproject.toml, [project.optional-
                                                                    tpacc-gym study (Tune)
     fleet    pettingzoo                                            the fleet env's ParallelEnv
     rllib    ray[rllib], pettingzoo, torch                         training.rllib_fleet
+    bench    eclipse-sumo, highway-env                             tpacc-gym bench anchors
 
 `require(module, extra, feature)` imports and returns the module, or raises `MissingExtra`, an
 ImportError whose message is the one line to show (the `tpacc-gym` command prints it without a
@@ -27,6 +28,7 @@ EXTRAS = {
     "ray": ("ray",),
     "fleet": ("pettingzoo",),
     "rllib": ("ray.rllib", "pettingzoo", "torch"),
+    "bench": ("sumo", "highway_env"),
 }
 
 

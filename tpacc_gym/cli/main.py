@@ -14,7 +14,7 @@ from pathlib import Path
 from tpacc_gym import __version__
 from tpacc_gym.core.params import KKParams, RoadParams
 from tpacc_gym.core.scenario import Scenario
-from tpacc_gym.extras import MissingExtra, require
+from tpacc_gym.extras import MissingExtra, require, require_extra
 from tpacc_gym.files import json_object
 
 
@@ -192,8 +192,35 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def cmd_bench_anchors(args) -> int:
+    require_extra("bench", "tpacc-gym bench anchors")
+    from tpacc_gym.bench import bench_anchors
+
+    result = bench_anchors(repeats=args.repeats, sumo_duration=args.sumo_duration,
+                           rss=not args.no_rss,
+                           progress=lambda text: print(f"bench anchors: {text}",
+                                                       file=sys.stderr, flush=True))
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    m, r = result["median"], result["ratios_median"]
+    print(f"anchors, medians of {result['repeats']} alternating pairs; commit "
+          f"{result['commit']}; {result['machine']}")
+    print(f"  core, batch {result['batch']}:       {m['core'] / 1e6:10.2f} M vehicle-updates/s")
+    for model in result["sumo_models"]:
+        print(f"  SUMO {model:8s}:          {m['sumo_' + model] / 1e6:10.2f} M vehicle-updates/s")
+    print(f"  core / fastest SUMO:     {r['core_to_sumo']:10.1f} x")
+    print(f"  TPACC-OnRamp-v0:         {m['env']:10.0f} steps/s")
+    print(f"  vector env ({result['vector_envs']}):      {m['vector_env']:10.0f} env-steps/s")
+    if "merge_v0" in m:
+        print(f"  highway-env merge-v0:    {m['merge_v0']:10.1f} steps/s (env "
+              f"{r['env_to_merge_v0']} x, vector env {r['vector_env_to_merge_v0']} x)")
+    for name, mib in result["peak_rss_mib"].items():
+        print(f"  peak RSS, {name}: {mib:.0f} MiB")
+    return 0
+
+
 def cmd_bench_train(args) -> int:
-    from tpacc_gym.extras import require_extra
 
     require_extra("train", "tpacc-gym bench train")
     for name in ("steps", "repeats"):
@@ -377,6 +404,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, default=3, help="runs; medians are reported")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench_train)
+    b = bsub.add_parser("anchors", help="core, env and vector env beside SUMO on the same road "
+                                        "and highway-env merge-v0, in alternating pairs "
+                                        "(bench extra)")
+    b.add_argument("--repeats", type=positive_int("--repeats"), default=3,
+                   help="alternating pairs; medians are reported (default 3)")
+    b.add_argument("--sumo-duration", type=positive_int("--sumo-duration"), default=1800,
+                   help="s of SUMO traffic after its 800-s warm-up (default 1800)")
+    b.add_argument("--no-rss", action="store_true",
+                   help="skip the peak-RSS probes (a 128-sub-env vector env, a batch-64 run)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(func=cmd_bench_anchors)
     b = bsub.add_parser("sweep", help="wall time of one full P(B) curve, local backend")
     b.add_argument("--flows", type=int, default=10)
     b.add_argument("--runs", type=int, default=100)
@@ -385,6 +423,28 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench_sweep)
     return parser
+
+
+def int_in(option: str, low: int, high: int):
+    """An argparse type: an integer in [low, high], else the option's error naming the range."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text) if len(text) <= 30 else None
+        except ValueError:
+            value = None
+        if value is None or not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"{text[:40]!r}{'...' if len(text) > 40 else ''} is not an integer in "
+                f"[{low}, {high}]")
+        return value
+
+    parse.__name__ = option              # argparse names the option in its message
+    return parse
+
+
+def positive_int(option: str, high: int = 10**9):
+    """An argparse type: an integer in [1, high]."""
+    return int_in(option, 1, high)
 
 
 def main(argv: list[str] | None = None) -> int:
