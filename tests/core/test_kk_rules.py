@@ -146,3 +146,14 @@ def test_noise_free_steady_states_fill_the_2d_band():   # docs/model.md 2.5: vτ
             # r1 = 0: a_n = b_n = a; r = 0.99: no random fluctuation
             v_next, _ = kk_new_speed(v, g, v, v_s, 0, 3000, 0.0, 0.99, KP)
             assert (v_next == v) == (v <= g <= 3 * v), (v, g, v_next)
+
+
+@pytest.mark.parametrize("a", [KP.a, 1, 37])
+def test_sync_gap_equals_the_integer_formula(a):
+    """The kernel's float floor gives the integer formula's ⌊u(u − w)/a⌋ (core.reference), for
+    slower and faster leaders alike (negative numerators)."""
+    from tpacc_gym.core import reference
+
+    for u in range(0, 4500, 23):
+        for w in range(0, 4500, 31):
+            assert sync_gap(u, w, KP.k, a) == reference.sync_gap(u, w, KP.k, a), (u, w, a)

@@ -38,7 +38,7 @@ class Policy(Protocol):
 def action_to_accel(action, a_max: float, b_max: float):
     """Linear map of actions in [-1, 1] to accelerations in [-b_max, a_max] m/s² (scalar or
     array; the ends map exactly to -b_max and a_max)."""
-    if np.ndim(action) == 0:
+    if type(action) is float or np.ndim(action) == 0:
         return -b_max + (float(action) + 1.0) * 0.5 * (a_max + b_max)
     return -b_max + (np.asarray(action, np.float64) + 1.0) * 0.5 * (a_max + b_max)
 

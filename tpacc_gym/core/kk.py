@@ -16,8 +16,11 @@ INF = 10**12
 
 @kernel
 def sync_gap(u, w, k, a):
-    """(A6) Synchronization gap G(u, w) = max(0, k·u + ⌊u(u − w)/a⌋), cm; u, w in cm/s."""
-    g = k * u + (u * (u - w)) // a
+    """(A6) Synchronization gap G(u, w) = max(0, k·u + ⌊u(u − w)/a⌋), cm; u, w in cm/s.
+
+    The floor of the quotient is taken in float64, exact for |u(u − w)| < 2**52 (see
+    safe_speed) and far cheaper than numba's checked integer floor division."""
+    g = k * u + math.floor(u * (u - w) / a)
     return g if g > 0 else 0
 
 

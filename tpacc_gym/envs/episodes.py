@@ -233,7 +233,8 @@ class EgoBatch:
         """The info dict of sub-env i after its last reset or step (None where a value does not
         exist: no leader, not yet in the merge zone, no whole minute of traffic yet)."""
         floats, ints = self._columns()
-        f = dict(zip(INFO_FLOATS, (_or_none(x) for x in floats[:, i].tolist()), strict=True))
+        f = dict(zip(INFO_FLOATS, [None if x != x else x for x in floats[:, i].tolist()],
+                     strict=True))                          # NaN (undefined) as None
         n = dict(zip(INFO_INTS, ints[:, i].tolist(), strict=True))
         breakdown, t_b, speeds = self._traffic.of(i, n["minutes"])
         return {
@@ -277,11 +278,6 @@ class EgoBatch:
             "breakdown": breakdown, "breakdown_time": t_b, "t": n["t"],
             "traffic_t": n["traffic_t"],
         }, self._mask)
-
-
-def _or_none(x: float) -> float | None:
-    """NaN (undefined) as None, for the single-env info."""
-    return None if x != x else float(x)
 
 
 def _masked(info: dict, mask: np.ndarray) -> dict:
