@@ -189,17 +189,56 @@ def _what_it_holds(data, env_id: str = ENV_ID) -> str:
     return f"its keys are {sorted(map(str, data))}"
 
 
+# What a hyperparameter file's policy_kwargs may hold (rl-zoo3's "dict(...)" string, read by a
+# whitelist, never evaluated): these keys, with literal values (numbers, strings, booleans,
+# None, lists, tuples, dicts and dict(...) of literals), and activation_fn one of these torch.nn
+# classes, written nn.<Name>.
+POLICY_KWARGS_KEYS = ("net_arch", "activation_fn", "log_std_init", "ortho_init", "use_sde",
+                      "full_std", "use_expln", "squash_output", "share_features_extractor",
+                      "n_critics", "normalize_images", "optimizer_kwargs")
+ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "SiLU", "GELU", "Sigmoid", "Softplus",
+               "Mish", "SELU", "CELU", "Hardtanh", "Identity")
+
+
 def _policy_kwargs(text: str, path: Path) -> dict:
-    """rl-zoo3's "dict(...)" string, evaluated with only dict and torch.nn in scope."""
-    nn = require("torch.nn", "train", FEATURE)
+    """rl-zoo3's "dict(key=value, ...)" string of policy_kwargs, parsed by a whitelist
+    (POLICY_KWARGS_KEYS, ACTIVATIONS): nothing in it is evaluated, so a file cannot run code."""
+    import ast
+
+    def refuse(why: str) -> ValueError:
+        return ValueError(f"hyperparameter file {path}: policy_kwargs {text!r}: {why}; it may "
+                          f"hold dict(key=literal, ...) with keys {list(POLICY_KWARGS_KEYS)} "
+                          f"and activation_fn=nn.<one of {list(ACTIVATIONS)}>")
+
+    def literal(node):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and (
+                node.func.id == "dict") and not node.args:
+            return {k.arg: literal(k.value) for k in node.keywords if k.arg is not None}
+        try:
+            return ast.literal_eval(node)
+        except ValueError:
+            raise refuse(f"{ast.unparse(node)!r} is not a literal") from None
+
     try:
-        value = eval(text, {"__builtins__": {}}, {"dict": dict, "nn": nn})   # noqa: S307
-    except Exception as exc:                                             # noqa: BLE001
-        raise ValueError(f"hyperparameter file {path}: policy_kwargs {text!r} does not "
-                         f"evaluate: {exc}") from exc
-    if not isinstance(value, dict):
-        raise ValueError(f"hyperparameter file {path}: policy_kwargs must be a dict")
-    return value
+        tree = ast.parse(text.strip(), mode="eval").body
+    except SyntaxError as exc:
+        raise refuse(f"not Python syntax ({exc.msg})") from None
+    if not (isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name)
+            and tree.func.id == "dict" and not tree.args):
+        raise refuse("not a dict(...) of keyword arguments")
+    out = {}
+    for kw in tree.keywords:
+        if kw.arg not in POLICY_KWARGS_KEYS:
+            raise refuse(f"key {kw.arg!r} is not allowed")
+        if kw.arg == "activation_fn":
+            v = kw.value
+            if not (isinstance(v, ast.Attribute) and isinstance(v.value, ast.Name)
+                    and v.value.id == "nn" and v.attr in ACTIVATIONS):
+                raise refuse(f"activation_fn = {ast.unparse(v)!r} is not nn.<activation>")
+            out[kw.arg] = getattr(require("torch.nn", "train", FEATURE), v.attr)
+        else:
+            out[kw.arg] = literal(kw.value)
+    return out
 
 
 def checkpoint_path(folder: Path, steps: int) -> Path:

@@ -331,6 +331,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    p.add_argument("--trust-code", action="append", default=[], metavar="MODULE:FUNCTION",
+                   help="let a --spec curve's policy 'MODULE:FUNCTION:ARGUMENT' call this "
+                        "factory: it imports and runs that Python code (a spec alone may name "
+                        "only agents presets and model files); repeatable")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_sweep)
 

@@ -57,6 +57,8 @@ drives on as its own type), and after the horizon the road is warmed up afresh w
 noise stream. `reset(seed=...)` always starts a fresh road; `traffic_horizon=0` warms up at
 every reset (independent episodes, 10–15 ms each on the paper's road). `info["traffic_t"]`
 is the traffic's time since its warm-up; the breakdown flag and time refer to that traffic.
+`warm_snapshots=K` (default 0) skips the warm-up of fresh roads: each starts as one of K
+warmed-up roads kept by the env (docs/model.md 4.6), continued with its own noise stream.
 
 ## Rendering
 `render_mode="rgb_array"`: the ego's neighbourhood with highway-env's road and vehicle graphics,

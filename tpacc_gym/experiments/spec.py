@@ -34,8 +34,11 @@ GROUPS = {"kk": KKParams, "road": RoadParams, "acc": ACCParams, "tpacc": TPACCPa
 class Curve:
     """One P(B)(q_sum) curve: `base` with `axis` ("q_on" or "q_in") set to each of `flows`.
 
-    policy: for av_model = "external", the policy that drives the automated vehicles, as a spec
-    "module:function:argument" (`control.policy.resolve_policy`, e.g. "agents:make_policy:idm").
+    policy: for av_model = "external", the policy that drives the automated vehicles: an agents
+    preset name ("idm") or a model file (.zip, .npz); "agents:make_policy:X" is the same as "X".
+    Python code ("module:function:argument") runs only if the sweep is started with that
+    "module:function" trusted (`run_sweep(trusted_code=...)`, `--trust-code`): a spec file is
+    data and never names code by itself (`control.policy.resolve_policy`).
     """
 
     label: str
@@ -60,14 +63,15 @@ class Curve:
         external = self.base.av_model == "external"
         if external and max(self.base.share_in, self.base.share_on) and self.policy is None:
             raise ValueError(f"Curve {self.label!r}: av_model = 'external' needs a policy to "
-                             f"drive the vehicles (policy='module:function:argument')")
+                             f"drive the vehicles (an agents preset such as 'idm' or a model "
+                             f"file)")
         if self.policy is not None:
             if not external:
                 raise ValueError(f"Curve {self.label!r}: a policy drives only av_model = "
                                  f"'external' vehicles, not {self.base.av_model!r}")
-            if not isinstance(self.policy, str) or self.policy.count(":") < 2:
-                raise ValueError(f"Curve {self.label!r}: policy = {self.policy!r} must be "
-                                 f"'module:function:argument'")
+            if not isinstance(self.policy, str) or not self.policy.strip():
+                raise ValueError(f"Curve {self.label!r}: policy = {self.policy!r} must name an "
+                                 f"agents preset (e.g. 'idm') or a model file (.zip, .npz)")
 
     def scenarios(self) -> list[Scenario]:
         """The curve's scenarios, in the order of `flows`."""

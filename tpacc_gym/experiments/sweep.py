@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tpacc_gym.control.policy import check_policy_spec, policy_problem
 from tpacc_gym.experiments import storage
 from tpacc_gym.experiments.spec import SweepSpec, scenario_seed
 from tpacc_gym.experiments.tasks import ROW_FIELDS, Task, run_task
@@ -45,8 +46,23 @@ class SweepResult:
     ran: int            # realisations run by this call (0 if everything was already done)
 
 
-def plan(spec: SweepSpec, done: set[tuple[str, int, int]]) -> list[Task]:
-    """Tasks for every realisation not in `done` ((curve, flow_index, run) keys), in chunks."""
+def check_policies(spec: SweepSpec, trusted: tuple[str, ...] = ()) -> None:
+    """Refuse, before any work, a curve whose policy names code not in `trusted` or names a
+    preset or model file that does not exist (`control.policy.check_policy_spec`)."""
+    for curve in spec.curves:
+        if curve.policy is None:
+            continue
+        where = f"curve {curve.label!r}: policy"
+        check_policy_spec(curve.policy, trusted, where)
+        problem = policy_problem(curve.policy)
+        if problem is not None:
+            raise ValueError(f"{where} = {curve.policy!r}: {problem}")
+
+
+def plan(spec: SweepSpec, done: set[tuple[str, int, int]],
+         trusted: tuple[str, ...] = ()) -> list[Task]:
+    """Tasks for every realisation not in `done` ((curve, flow_index, run) keys), in chunks;
+    `trusted`: the code a policy may name (`check_policies`)."""
     tasks = []
     for curve in spec.curves:
         for k, sc in enumerate(curve.scenarios()):
@@ -56,7 +72,7 @@ def plan(spec: SweepSpec, done: set[tuple[str, int, int]]) -> list[Task]:
                 tasks.append(Task(curve=curve.label, flow_index=k, scenario=sc, seed_key=key,
                                   runs=tuple(missing[lo: lo + spec.chunk]),
                                   duration=spec.duration, criterion=spec.criterion,
-                                  policy=curve.policy))
+                                  policy=curve.policy, trusted=trusted))
     return tasks
 
 
@@ -172,8 +188,12 @@ def _ray(tasks: list[Task], workers: int, address: str | None) -> Iterator[list[
 
 
 def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | None = None,
-              address: str | None = None, progress: bool | None = None) -> SweepResult:
+              address: str | None = None, progress: bool | None = None,
+              trusted_code=()) -> SweepResult:
     """Run (or resume) `spec` into folder `out`; returns the sorted tables.
+
+    trusted_code: "module:function" factories a curve's policy may name as Python code (the
+    command line's --trust-code); a spec alone names only presets and model files.
 
     Finished realisations in out/journal.csv are not run again; the tables equal those of an
     uninterrupted run on any backend with any number of workers. workers: processes or Ray CPUs
@@ -189,11 +209,13 @@ def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | No
         raise ValueError(f"run_sweep: workers = {workers!r} must be an integer >= 1")
     if address is not None and backend != "ray":
         raise ValueError("run_sweep: address is only used with backend = 'ray'")
+    trusted = tuple(trusted_code)
+    check_policies(spec, trusted)
     out = Path(out)
     storage.prepare(out, spec)
     done_rows = storage.read_journal(out)
     done = {(r["curve"], r["flow_index"], r["run"]) for r in done_rows}
-    tasks = plan(spec, done)
+    tasks = plan(spec, done, trusted)
     todo = sum(len(t.runs) for t in tasks)
     bar = progress_bar(todo, progress, "sweep", "run", smoothing=0.1)
     journal = storage.Journal(out)

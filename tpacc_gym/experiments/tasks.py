@@ -44,12 +44,13 @@ class Task:
     duration: int
     criterion: BreakdownCriterion
     policy: str | None = None
+    trusted: tuple[str, ...] = ()        # code the policy may name (the command line's)
 
 
 @functools.lru_cache(maxsize=8)
-def _policy(spec: str):
+def _policy(spec: str, trusted: tuple[str, ...]):
     """A policy spec resolved once per process (an SB3 model is loaded once per worker)."""
-    return resolve_policy(spec)
+    return resolve_policy(spec, trusted)
 
 
 def _value(x):
@@ -68,7 +69,8 @@ def run_task(task: Task) -> list[dict]:
                               duration=task.duration, detectors_m=layout.positions_m)
     controller = None
     if task.policy is not None:
-        controller = as_controller(_policy(task.policy), sc.external.a_max, sc.external.b_max)
+        controller = as_controller(_policy(task.policy, task.trusted), sc.external.a_max,
+                                   sc.external.b_max)
     sim.run(controller=controller)
     rec = sim.recorders
     _, speed = detector_series(rec.det_count, rec.det_vsum)
