@@ -40,8 +40,14 @@ def test_ups_is_read_from_sumos_statistics():
 
 
 def test_memory_probe_reads_the_childs_own_peak(monkeypatch):
-    monkeypatch.setitem(bench.RSS_PROBES, "tiny", "x = bytearray(80 * 2**20)\n")
-    assert bench.peak_rss_of_probe("tiny") > 80
+    """The child's own memory: its 300 MiB (plus imports), not the 800 MiB its parent held
+    when it forked (getrusage's ru_maxrss after exec would report the parent's)."""
+    import numpy as np
+
+    parent = np.ones(800 * 2**17)                        # 800 MiB, touched
+    monkeypatch.setitem(bench.RSS_PROBES, "tiny", "import numpy\nx = numpy.ones(300 * 2**17)\n")
+    child = bench.peak_rss_of_probe("tiny")
+    assert 300 < child < bench.peak_rss_mib() - 300 and parent[-1] == 1.0
 
 
 @pytest.mark.skipif(not HAS_SUMO, reason="SUMO not installed (the bench extra)")

@@ -15,7 +15,8 @@ ROOT = Path(__file__).parents[1]
 # (rank, group, module prefixes), lowest first. Groups of equal rank may not import each other.
 LAYERS = (
     (0, "base", ("tpacc_gym.extras", "tpacc_gym.files", "tpacc_gym.provenance",
-                 "tpacc_gym.progress", "tpacc_gym.registration", "tpacc_gym.zoo")),
+                 "tpacc_gym.progress", "tpacc_gym.registration", "tpacc_gym.zoo",
+                 "tpacc_gym.processes")),
     (1, "core", ("tpacc_gym.core",)),
     (2, "control", ("tpacc_gym.control",)),
     (3, "metrics", ("tpacc_gym.metrics",)),

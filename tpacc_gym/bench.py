@@ -15,6 +15,7 @@ import resource
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -44,7 +45,15 @@ def _timed_updates(sim: BatchSimulator, n_steps: int) -> tuple[float, float]:
 
 
 def peak_rss_mib() -> float:
-    """The peak resident set size of this process so far, MiB."""
+    """The peak resident set size of this process so far, MiB: Linux's VmHWM of this process's
+    own memory (getrusage's ru_maxrss would also count the parent's memory that a fork copied
+    before exec), else ru_maxrss."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return round(int(line.split()[1]) / 1024, 1)               # kB
+    except OSError:
+        pass
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss      # KiB; bytes on macOS
     return round(peak / (2**20 if sys.platform == "darwin" else 1024), 1)
 

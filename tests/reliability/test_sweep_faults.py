@@ -154,5 +154,70 @@ def test_a_task_that_keeps_killing_its_worker_stops_the_sweep_with_a_clear_error
                                    "q_on", (300.0,), policy="os:system:kill -9 $PPID"),),
                      runs=2, duration=120, chunk=1)
     with pytest.raises(RuntimeError, match="died 3 times in a row"):
-        run_sweep(spec, tmp_path, workers=2, progress=False)
+        run_sweep(spec, tmp_path, workers=2, progress=False, trusted_code=["os:system"])
     assert journal_rows(tmp_path) == 0
+
+
+def start_sweep(spec_file: Path, out: Path, log: Path) -> subprocess.Popen:
+    """`tpacc-gym sweep --spec` with 2 workers in a session of its own; returns once it has
+    journaled a row (its workers are busy, its folder locked)."""
+    proc = subprocess.Popen([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--spec",
+                             str(spec_file), "--out", str(out), "--workers", "2", "--json"],
+                            stdout=subprocess.DEVNULL, stderr=log.open("w"),
+                            start_new_session=True)
+    deadline = time.time() + 300
+    while journal_rows(out) < 1:
+        if proc.poll() is not None or time.time() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            pytest.fail(f"the sweep ended before the test could act: {log.read_text()}")
+        time.sleep(0.02)
+    return proc
+
+
+def alive(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_workers_end_within_seconds_when_the_sweep_process_is_killed_alone(tmp_path):
+    spec_file = tmp_path / "spec.json"
+    spec_file.write_text(SPEC.to_json())
+    proc = start_sweep(spec_file, tmp_path / "sweep", tmp_path / "stderr.txt")
+    try:
+        children = descendants(proc.pid)
+        assert len([p for p in children if b"spawn_main" in cmdline(p)]) == 2
+        os.kill(proc.pid, signal.SIGKILL)              # the main process only, not the group
+        proc.wait()
+        deadline = time.time() + 5.0
+        while any(alive(p) for p in children) and time.time() < deadline:
+            time.sleep(0.05)
+        assert not [p for p in children if alive(p)], "orphaned workers outlived the sweep"
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def test_a_second_sweep_on_a_folder_in_use_fails_at_once_naming_the_holder(tmp_path):
+    spec_file, out = tmp_path / "spec.json", tmp_path / "sweep"
+    spec_file.write_text(SPEC.to_json())
+    proc = start_sweep(spec_file, out, tmp_path / "stderr.txt")
+    try:
+        t0 = time.time()
+        second = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--spec",
+                                 str(spec_file), "--out", str(out), "--workers", "1"],
+                                capture_output=True, text=True, timeout=120)
+        assert second.returncode == 2 and "Traceback" not in second.stderr
+        assert f"is in use by another process (pid {proc.pid} on " in second.stderr
+        assert time.time() - t0 < 30                  # at once: no realisation was run
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    rows = journal_rows(out)
+    assert rows < 24
+    resumed = run_sweep(SPEC, out, workers=2, progress=False)   # the lock died with its holder
+    assert resumed.ran == 24 - rows

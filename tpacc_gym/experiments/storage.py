@@ -61,10 +61,53 @@ def _parse(row: dict) -> dict:
     return out
 
 
-def read_journal(out: Path) -> list[dict]:
+def read_journal(out: Path, spec: SweepSpec | None = None) -> list[dict]:
     """Rows of the journal; a trailing line cut short by a kill is dropped (and the file
-    truncated to the last whole line). A corrupt line elsewhere is an error."""
-    path = out / JOURNAL_FILE
+    truncated to the last whole line). A corrupt line elsewhere is an error; so is, with `spec`,
+    a row that does not belong to it (`check_rows`)."""
+    rows = _read_rows(out / JOURNAL_FILE)
+    if spec is not None:
+        rows = check_rows(out / JOURNAL_FILE, rows, spec)
+    return rows
+
+
+def check_rows(path: Path, rows: list[dict], spec: SweepSpec) -> list[dict]:
+    """The journal's rows checked against the spec, each with its line number in "_line": a
+    known curve, a flow index and a run index in range, the flow the spec gives that point, and
+    one result per realisation (a row repeated exactly is kept once; two rows of one
+    realisation that differ are an error naming both lines). ValueError naming file and line."""
+    curves = {c.label: c for c in spec.curves}
+    seen: dict[tuple, dict] = {}
+    for row in rows:
+        where = f"{path}:{row['_line']}"
+        curve = curves.get(row["curve"])
+        if curve is None:
+            raise ValueError(f"{where}: curve {row['curve']!r} is not in the sweep's spec "
+                             f"({sorted(curves)}); the journal belongs to another sweep")
+        k, run = row["flow_index"], row["run"]
+        if not 0 <= k < len(curve.flows):
+            raise ValueError(f"{where}: flow_index = {k} is outside [0, {len(curve.flows) - 1}] "
+                             f"of curve {curve.label!r}")
+        if not 0 <= run < spec.runs:
+            raise ValueError(f"{where}: run = {run} is outside [0, {spec.runs - 1}] (the spec "
+                             f"has runs = {spec.runs})")
+        if row[curve.axis] != curve.flows[k]:
+            raise ValueError(f"{where}: {curve.axis} = {row[curve.axis]:g} but flow {k} of curve "
+                             f"{curve.label!r} is {curve.flows[k]:g} veh/h")
+        key = (row["curve"], k, run)
+        first = seen.get(key)
+        if first is None:
+            seen[key] = row
+        elif {f: v for f, v in first.items() if f != "_line"} != {
+                f: v for f, v in row.items() if f != "_line"}:
+            raise ValueError(f"{path}: lines {first['_line']} and {row['_line']} give different "
+                             f"results for run {run} of flow {k} of curve {row['curve']!r}; "
+                             f"delete the wrong one (or the journal, to run the sweep again)")
+    return list(seen.values())
+
+
+def _read_rows(path: Path) -> list[dict]:
+    """The parsed rows of a journal file, each with its line number in "_line"."""
     if not path.exists():
         return []
     raw = path.read_bytes()
@@ -90,7 +133,7 @@ def read_journal(out: Path) -> list[dict]:
         if None in rec or any(v is None for v in rec.values()):
             raise ValueError(f"{path}:{n}: wrong number of fields")
         try:
-            rows.append(_parse(rec))
+            rows.append({**_parse(rec), "_line": n})
         except ValueError as exc:
             raise ValueError(f"{path}:{n}: corrupt row ({exc})") from exc
     return rows

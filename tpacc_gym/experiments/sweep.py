@@ -26,6 +26,7 @@ from tpacc_gym.extras import require
 from tpacc_gym.files import without_nan
 from tpacc_gym.metrics.probability import fit_logistic, wilson_interval
 from tpacc_gym.metrics.served import POINT_FIELDS, SERVED_FIELDS, summarise_point
+from tpacc_gym.processes import die_with_parent, folder_lock
 from tpacc_gym.progress import progress_bar
 
 BACKENDS = ("local", "ray")
@@ -79,9 +80,11 @@ def plan(spec: SweepSpec, done: set[tuple[str, int, int]],
 def one_thread_per_worker() -> None:
     """Initializer of worker processes: each runs one task on one core, so the math libraries
     a policy uses (torch, OpenMP, BLAS) get one thread; several threads per worker on a shared
-    core made a learned policy's sweep 20 times slower."""
+    core made a learned policy's sweep 20 times slower. A worker ends soon after the sweep's
+    process does, however that ends (`processes.die_with_parent`)."""
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ[var] = "1"
+    die_with_parent()
 
 
 # Process pools in a row that may break (a worker killed, out of memory) without finishing a
@@ -212,8 +215,16 @@ def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | No
     trusted = tuple(trusted_code)
     check_policies(spec, trusted)
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, f"tpacc-gym sweep of {len(spec.curves)} curve(s)"):
+        return _run(spec, out, backend, workers, address, progress, trusted)
+
+
+def _run(spec: SweepSpec, out: Path, backend: str, workers: int, address: str | None,
+         progress: bool | None, trusted: tuple[str, ...]) -> SweepResult:
+    """`run_sweep`'s work, in a folder it holds the lock of."""
     storage.prepare(out, spec)
-    done_rows = storage.read_journal(out)
+    done_rows = storage.read_journal(out, spec)
     done = {(r["curve"], r["flow_index"], r["run"]) for r in done_rows}
     tasks = plan(spec, done, trusted)
     todo = sum(len(t.runs) for t in tasks)
@@ -235,10 +246,10 @@ def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | No
 
 def finish(spec: SweepSpec, out: Path, ran: int = 0) -> SweepResult:
     """Sorted runs, summary and fits from the journal, written as runs/summary/fits.csv."""
-    rows = storage.read_journal(out)
+    rows = [{k: v for k, v in r.items() if k != "_line"}
+            for r in storage.read_journal(out, spec)]
     order = {c.label: i for i, c in enumerate(spec.curves)}
-    rows = sorted({(r["curve"], r["flow_index"], r["run"]): r for r in rows}.values(),
-                  key=lambda r: (order[r["curve"]], r["flow_index"], r["run"]))
+    rows = sorted(rows, key=lambda r: (order[r["curve"]], r["flow_index"], r["run"]))
     expected = spec.runs * sum(len(c.flows) for c in spec.curves)
     if len(rows) != expected:
         raise RuntimeError(f"sweep in {out} has {len(rows)} of {expected} realisations; run "
