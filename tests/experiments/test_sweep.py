@@ -161,3 +161,55 @@ def test_cli_sweep_prints_the_fit(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--out",
                           str(tmp_path / "x")], capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "--flows is empty" in bad.stderr
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("finished")
+    run_sweep(SPEC, out, workers=1, progress=False)
+    return out
+
+
+def edited_journal(finished: Path, tmp_path: Path, edit) -> Path:
+    """A copy of the finished sweep whose journal lines (header first) went through edit."""
+    out = tmp_path / "sweep"
+    out.mkdir()
+    for name in ("spec.json", "journal.csv"):
+        (out / name).write_text((finished / name).read_text())
+    lines = (out / "journal.csv").read_text().splitlines()
+    (out / "journal.csv").write_text("\n".join(edit(lines)) + "\n")
+    return out
+
+
+def replace_field(line: str, field: str, value: str) -> str:
+    from tpacc_gym.experiments.tasks import ROW_FIELDS
+
+    cells = line.split(",")
+    cells[ROW_FIELDS.index(field)] = value
+    return ",".join(cells)
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda ls: ls[:2] + [replace_field(ls[2], "curve", "zzz")] + ls[3:],
+     ["journal.csv:3:", "curve 'zzz' is not in the sweep's spec"]),
+    (lambda ls: ls[:2] + [replace_field(ls[2], "run", "99")] + ls[3:],
+     ["journal.csv:3:", "run = 99 is outside [0, 5]"]),
+    (lambda ls: ls[:2] + [replace_field(ls[2], "flow_index", "7")] + ls[3:],
+     ["journal.csv:3:", "flow_index = 7 is outside [0, 2]"]),
+    (lambda ls: ls + [replace_field(ls[1], "breakdown", "False" if "True" in ls[1] else "True")],
+     ["lines 2 and 32 give different results for run"]),
+])
+def test_journal_rows_that_do_not_fit_the_spec_are_errors_naming_the_line(
+        finished, tmp_path, edit, words):
+    out = edited_journal(finished, tmp_path, edit)
+    with pytest.raises(ValueError) as info:
+        run_sweep(SPEC, out, workers=1, progress=False)
+    for w in words:
+        assert w in str(info.value)
+
+
+def test_a_row_repeated_exactly_counts_once(finished, tmp_path):
+    out = edited_journal(finished, tmp_path, lambda ls: ls + ls[1:4])
+    result = run_sweep(SPEC, out, workers=1, progress=False)
+    assert result.ran == 0 and len(result.runs) == 30
+    assert (out / "runs.csv").read_text() == (finished / "runs.csv").read_text()
