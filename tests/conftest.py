@@ -14,6 +14,7 @@ did. The tally is printed in either case.
 
 from __future__ import annotations
 
+import os
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -21,6 +22,15 @@ from pathlib import Path
 import pytest
 
 DEFAULT_FUZZ_EXAMPLES = 12
+
+# One math-library thread per test process, and per subprocess a test starts (they inherit the
+# environment), set before any test module imports torch or numpy. CI runs pytest-xdist with a
+# worker per core: a policy's many small torch forwards with 2 intra-op threads per worker on a
+# shared core ran 10 times slower (the sweep's worker initializer does the same, see
+# `tpacc_gym.experiments.sweep.one_thread_per_worker`). Results do not depend on it; an
+# explicit setting in the environment is kept.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 
 def pytest_addoption(parser):

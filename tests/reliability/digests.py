@@ -30,6 +30,11 @@ def _sha(*parts) -> str:
 
 
 ROAD = {"length": 4000.0, "x_on": 3000.0}
+# The envs' road: the short one with a short warm-up, as the other results (the default 15 km
+# road and its 800 s warm-up per fresh road made the env digests 40 s of the run without numba).
+# Its egos start 200-1000 m before the merge and leave the road within an episode, so the
+# episodes below end by termination as well as truncation and are reset with and without seeds.
+ENV_ROAD = {"road": ROAD, "warmup": 100}
 
 
 def simulation() -> str:
@@ -68,8 +73,8 @@ def env_episode() -> str:
 
     import tpacc_gym  # noqa: F401
 
-    env = gym.make("TPACC-OnRamp-v0", config={"q_on": 600.0, "max_steps": 150,
-                                              "follower": True, "frames": 2})
+    env = gym.make("TPACC-OnRamp-v0", config={"q_on": 600.0, "max_steps": 70,
+                                              "follower": True, "frames": 2, **ENV_ROAD})
     rng = np.random.default_rng(7)
     obs, info = env.reset(seed=5)
     parts = [obs, info["traffic_t"]]
@@ -86,7 +91,7 @@ def env_episode() -> str:
 def vector_env() -> str:
     from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 
-    env = TPACCOnRampVectorEnv(3, config={"q_on": 600.0, "max_steps": 100})
+    env = TPACCOnRampVectorEnv(3, config={"q_on": 600.0, "max_steps": 100, **ENV_ROAD})
     rng = np.random.default_rng(8)
     obs, _ = env.reset(seed=11)
     parts = [obs]
