@@ -300,24 +300,27 @@ def ego_step(st, kp, noise, rec, active, accel, eg, ep):
 
 
 @kernel
-def info_columns(eg, t, warmup_steps, n_warm, max_minutes, floats, ints):
+def info_columns(row, override, measures, min_merge, capped, interventions, vid, steps, t,
+                 warmup_steps, n_warm, max_minutes, floats, ints):
     """Fill floats (len(INFO_FLOATS), N) and ints (len(INFO_INTS), N) with the info scalars of
-    every ego, in one call: t is the realisations' step counter (s), warmup_steps the traffic's
-    start (s), n_warm and max_minutes bound the recorded minutes. time_headway is
-    `reward.time_headway`, NaN when undefined; min_speed_merge NaN before the merge zone."""
-    for i in range(eg.vid.shape[0]):
-        floats[0, i] = eg.override[i]
-        floats[1, i] = eg.measures[i, M_SPEED]
-        floats[2, i] = eg.row[i, _V]
-        floats[3, i] = eg.row[i, _X_REL]
-        floats[4, i] = time_headway(eg.row[i, _GAP], eg.row[i, _V])
-        floats[5, i] = np.nan if eg.min_merge[i] == np.inf else eg.min_merge[i]
-        ints[0, i] = eg.capped[i]
-        ints[1, i] = int(eg.measures[i, M_PASSED])
-        ints[2, i] = int(eg.measures[i, M_QUEUED])
-        ints[3, i] = eg.interventions[i]
-        ints[4, i] = eg.vid[i]
-        ints[5, i] = int(eg.row[i, _LANE])
-        ints[6, i] = eg.steps[i]
+    every ego, in one call, from `EgoState` fields (passed one by one: unboxing the whole
+    NamedTuple costs more than the work). t is the realisations' step counter (s),
+    warmup_steps the traffic's start (s), n_warm and max_minutes bound the recorded minutes.
+    time_headway is `reward.time_headway`, NaN when undefined; min_speed_merge NaN before the
+    merge zone."""
+    for i in range(vid.shape[0]):
+        floats[0, i] = override[i]
+        floats[1, i] = measures[i, M_SPEED]
+        floats[2, i] = row[i, _V]
+        floats[3, i] = row[i, _X_REL]
+        floats[4, i] = time_headway(row[i, _GAP], row[i, _V])
+        floats[5, i] = np.nan if min_merge[i] == np.inf else min_merge[i]
+        ints[0, i] = capped[i]
+        ints[1, i] = int(measures[i, M_PASSED])
+        ints[2, i] = int(measures[i, M_QUEUED])
+        ints[3, i] = interventions[i]
+        ints[4, i] = vid[i]
+        ints[5, i] = int(row[i, _LANE])
+        ints[6, i] = steps[i]
         ints[7, i] = t[i] - warmup_steps
         ints[8, i] = min(max(t[i] - n_warm, 0) // 60, max_minutes)
