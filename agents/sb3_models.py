@@ -4,6 +4,7 @@ missing file, a file that is not an SB3 model, and a model whose spaces do not f
 from __future__ import annotations
 
 import json
+import os
 import zipfile
 import zlib
 from pathlib import Path
@@ -66,8 +67,14 @@ def load_policy(path):
         from agents.mlp import load_mlp
 
         return load_mlp(path)
+    if path.is_dir():
+        raise ValueError(f"load_policy: {path} is a folder, not a model file; give the model "
+                         f"zip in it (e.g. {path / 'model.zip'})")
     if not path.is_file():
         raise FileNotFoundError(f"load_policy: model file {path} does not exist")
+    if not os.access(path, os.R_OK):
+        raise PermissionError(f"load_policy: model file {path} cannot be read (permission "
+                              f"denied)")
     name = algorithm_of(path)
     sb3 = require("stable_baselines3", "train", f"loading the SB3 model {path.name}")
     cls = getattr(sb3, name)

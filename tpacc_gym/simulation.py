@@ -39,6 +39,8 @@ from tpacc_gym.progress import progress_bar
 
 MAX_DURATION_S = 7 * 24 * 3600
 MAX_RUNS = 100_000
+# Default time bin of the speed map, s.
+MAP_DT_S = 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,7 +206,7 @@ def _breakdowns(sim: ControlledSimulator, layout: DetectorLayout, criterion):
 
 
 def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
-             detectors: Sequence[float] | None = None, map_dt: int = 10,
+             detectors: Sequence[float] | None = None, map_dt: int = MAP_DT_S,
              map_dx: float = 50.0, trajectories: bool = False,
              criterion: BreakdownCriterion = DEFAULT_CRITERION,
              controller: Controller | None = None,

@@ -107,10 +107,15 @@ def _vector(config: dict, seed: int, num_envs: int):
     return run, num_envs, env
 
 
-def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
+# Env steps per record when `soak` is not given a window (at most `steps`).
+DEFAULT_WINDOW = 50_000
+
+
+def soak(steps: int = 1_000_000, window: int | None = None, vector_envs: int = 0,
          config: dict | None = None, seed: int = 0, reseed_every: int = 50,
          progress: bool | None = None) -> dict:
-    """Run `steps` env steps in windows of `window`; returns the windows and a summary.
+    """Run `steps` env steps in windows of `window` (default DEFAULT_WINDOW, or all of a
+    shorter run); returns the windows and a summary.
 
     vector_envs: 0 for the single env (gym.make), else that many sub-envs of the native vector
     env (steps count env steps: num_envs per call; steps and window are rounded down to whole
@@ -122,6 +127,8 @@ def soak(steps: int = 1_000_000, window: int = 50_000, vector_envs: int = 0,
 
     check_number("soak", "vector_envs", vector_envs, 0, 4096, integer=True)
     check_number("soak", "steps", steps, max(1, vector_envs), 10**10, integer=True)
+    if window is None:
+        window = min(DEFAULT_WINDOW, steps)
     check_number("soak", "window", window, max(1, vector_envs), steps, integer=True)
     check_number("soak", "reseed_every", reseed_every, 0, 10**9, integer=True)
     config = dict(config or {})

@@ -32,7 +32,11 @@ def _add_flows(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_simulate(args) -> int:
-    from tpacc_gym.simulation import simulate
+    from tpacc_gym.simulation import MAP_DT_S, simulate
+
+    if args.plot and args.duration < 2 * MAP_DT_S:
+        raise ValueError(f"--plot needs --duration >= {2 * MAP_DT_S} s (two speed-map bins of "
+                         f"{MAP_DT_S} s); got {args.duration}")
 
     result = simulate(_scenario(args), duration=args.duration, seed=args.seed,
                       progress=None if not args.json else False)
@@ -107,7 +111,13 @@ def _sweep_spec(args):
     from tpacc_gym.experiments import Curve, SweepSpec, spec_from_json
 
     if args.spec:
-        return spec_from_json(open(args.spec).read())
+        path = Path(args.spec)
+        if not path.is_file():
+            raise ValueError(f"--spec {path}: no such file")
+        try:
+            return spec_from_json(path.read_text())
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ValueError(f"--spec {path}: {exc}") from None
     if not args.flows:
         raise ValueError("sweep: --flows is empty; give the flows (veh/h) of the varied axis, "
                          "or --spec FILE")
@@ -127,7 +137,8 @@ def cmd_sweep(args) -> int:
         require("ray", "ray", "tpacc-gym sweep --backend ray")
     spec = _sweep_spec(args)
     result = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
-                       address=args.address, progress=None if not args.json else False)
+                       address=args.address, progress=None if not args.json else False,
+                       trusted_code=args.trust_code)
     if args.json:
         print(json.dumps({"out": str(result.out), "ran": result.ran, "fits": result.fits,
                           "summary": result.summary}, default=str))
@@ -362,7 +373,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("soak", help="millions of env steps with resets: resident memory "
                                     "and step rate per window")
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps per run")
-    p.add_argument("--window", type=int, default=50_000, help="env steps per record")
+    p.add_argument("--window", type=int, default=None,
+                   help="env steps per record (default 50000, or --steps if fewer)")
     p.add_argument("--vector-envs", type=int, nargs="+", default=[0],
                    help="0: the single env (gym.make); N: the native vector env with N "
                         "sub-envs; several values run one after the other (default 0)")
@@ -378,9 +390,12 @@ def build_parser() -> argparse.ArgumentParser:
                                      "results/benchmarks.md)")
     bsub = p.add_subparsers(dest="target", required=True)
     b = bsub.add_parser("core", help="vehicle-updates per second of the core, single core")
-    b.add_argument("--batch", type=int, nargs="+", default=[1, 64], help="batch sizes")
-    b.add_argument("--steps", type=int, default=600, help="timed steps per repeat")
-    b.add_argument("--repeats", type=int, default=5, help="repeats; the median is reported")
+    b.add_argument("--batch", type=positive_int("--batch", 4096), nargs="+", default=[1, 64],
+                   help="batch sizes (default 1 64)")
+    b.add_argument("--steps", type=positive_int("--steps"), default=600,
+                   help="timed steps per repeat (default 600)")
+    b.add_argument("--repeats", type=positive_int("--repeats", 1000), default=5,
+                   help="repeats; the median is reported (default 5)")
     b.add_argument("--av-share", type=float, default=0.2,
                    help="automated share of the second measurement (default 0.2)")
     b.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc")
@@ -388,15 +403,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench)
     b = bsub.add_parser("env", help="env steps per second, single and vector env, beside "
                                     "highway-env merge-v0")
-    b.add_argument("--steps", type=int, default=20000, help="single-env steps per repeat")
-    b.add_argument("--vector-envs", type=int, default=32)
-    b.add_argument("--vector-steps", type=int, default=4000,
+    b.add_argument("--steps", type=positive_int("--steps"), default=20000,
+                   help="single-env steps per repeat (default 20000)")
+    b.add_argument("--vector-envs", type=positive_int("--vector-envs", 4096), default=32)
+    b.add_argument("--vector-steps", type=positive_int("--vector-steps"), default=4000,
                    help="vector-env steps per repeat (each steps every sub-env)")
     b.add_argument("--config", default="{}",
                    help='env config as JSON (default "{}": the defaults), e.g. '
                         '\'{"q_in": 2200, "q_on": 0}\' for a free road of 300 vehicles')
-    b.add_argument("--repeats", type=int, default=3)
-    b.add_argument("--fleet-steps", type=int, default=2000,
+    b.add_argument("--repeats", type=positive_int("--repeats", 1000), default=3)
+    b.add_argument("--fleet-steps", type=int_in("--fleet-steps", 0, 10**9), default=2000,
                    help="fleet-env steps per repeat (8 roads, 20 %% AVs; 0 skips it; needs the "
                         "train extra)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
@@ -420,10 +436,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench_anchors)
     b = bsub.add_parser("sweep", help="wall time of one full P(B) curve, local backend")
-    b.add_argument("--flows", type=int, default=10)
-    b.add_argument("--runs", type=int, default=100)
-    b.add_argument("--duration", type=int, default=1800)
-    b.add_argument("--workers", type=int, default=None, help="default: all cores")
+    b.add_argument("--flows", type=positive_int("--flows", 1000), default=10)
+    b.add_argument("--runs", type=positive_int("--runs", 100_000), default=100)
+    b.add_argument("--duration", type=int_in("--duration", 60, 7 * 24 * 3600), default=1800)
+    b.add_argument("--workers", type=positive_int("--workers", 1024), default=None,
+                   help="default: all cores")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=cmd_bench_sweep)
     return parser

@@ -61,14 +61,18 @@ def check_number(owner: str, name: str, value, low: float, high: float, *,
                  low_open: bool = False, integer: bool = False) -> None:
     """Raise TypeError/ValueError naming `owner.name`, the value and the allowed range."""
     kind = "an integer" if integer else "a number"
+    bracket = "(" if low_open else "["
+    allowed = f"{bracket}{low:g}, {high:g}]"
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**62:
+        digits = str(abs(value))                    # too large for a float: out of range
+        raise ValueError(f"{owner}.{name} = {digits[:12]}... ({len(digits)} digits) is outside "
+                         f"the allowed range {allowed}")
     if isinstance(value, (bool, np.bool_)) or not isinstance(
         value, (int, float, np.integer, np.floating)
     ) or (
         integer and not float(value).is_integer()
     ):
         raise TypeError(f"{owner}.{name} = {value!r} ({type(value).__name__}) must be {kind}")
-    bracket = "(" if low_open else "["
-    allowed = f"{bracket}{low:g}, {high:g}]"
     if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
         raise ValueError(f"{owner}.{name} = {value!r} is outside the allowed range {allowed}")
 

@@ -7,6 +7,7 @@ each kernel call and grows the trajectory buffer as needed. It is pure numpy + n
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -34,6 +35,26 @@ def empty_traffic(batch: int) -> np.ndarray:
     return traffic
 
 
+def physical_memory_bytes() -> int:
+    """This machine's physical memory, bytes (16 GiB where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 16 * 2**30
+
+
+def check_map_memory(shape: tuple[int, int, int]) -> None:
+    """Refuse, before anything is allocated, a speed map (two int64 arrays of `shape`) that
+    needs more than half of this machine's memory; the message gives the estimate."""
+    need = 2 * 8 * math.prod(shape)
+    have = physical_memory_bytes()
+    if need > have / 2:
+        raise ValueError(
+            f"the speed map needs {need / 2**30:.1f} GiB ({shape[0]} realisation(s) x "
+            f"{shape[1]:,} time bins x {shape[2]:,} space bins x 16 B), more than half of this "
+            f"machine's {have / 2**30:.1f} GiB; raise map_dt or map_dx, or shorten the run")
+
+
 def make_recorders(batch: int, scenario: Scenario, duration: int, detectors_m: Sequence[float],
                    map_dt: int, map_dx_m: float, trajectories: bool) -> Recorders:
     """Zeroed recorders for `duration` s of observation (map_dt = 0 switches the map off)."""
@@ -42,6 +63,7 @@ def make_recorders(batch: int, scenario: Scenario, duration: int, detectors_m: S
     if map_dt > 0:
         shape = (batch, math.ceil(duration / map_dt),
                  math.ceil(scenario.road.length / map_dx_m))
+        check_map_memory(shape)
     else:
         shape = (batch, 0, 0)
     return Recorders(

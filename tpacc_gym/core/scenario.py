@@ -32,7 +32,9 @@ class Scenario:
     q_in, q_on: inflows of the main road and of the on-ramp, veh/h, each in [0, 3600].
     av_share: share of automated vehicles in both inflows, [0, 1] (docs/model.md 3.4: each
         entering vehicle is automated with this probability, independently);
-        av_share_in / av_share_on override it for one inflow (None: av_share).
+        av_share_in / av_share_on override it for one inflow (None: av_share), so
+        Scenario(av_share=0.5, av_share_in=0.2) has 0.2 on the main road and 0.5 on the ramp
+        (`share_in`, `share_on`); with both overrides given av_share must be 0.
     av_model: what automated vehicles are: "acc" (4.1), "tpacc" (4.2) or "external"
         (4.3: driven through the external-control interface, e.g. by one policy).
     acc, tpacc, external: their parameters (`ACCParams`, `TPACCParams`, `ExternalParams`).
@@ -61,6 +63,10 @@ class Scenario:
         for name in ("av_share_in", "av_share_on"):
             if getattr(self, name) is not None:
                 check_number("Scenario", name, getattr(self, name), 0.0, 1.0)
+        if None not in (self.av_share_in, self.av_share_on) and self.av_share != 0.0:
+            raise ValueError(f"Scenario: av_share = {self.av_share!r} would apply to no inflow: "
+                             f"av_share_in = {self.av_share_in!r} and av_share_on = "
+                             f"{self.av_share_on!r} override it for both; drop av_share")
         if not isinstance(self.av_model, str) or self.av_model not in AV_MODELS:
             raise ValueError(f"Scenario.av_model = {self.av_model!r} is not one of "
                              f"{sorted(AV_MODELS)}")

@@ -131,13 +131,42 @@ def scenario_from_dict(data: dict) -> Scenario:
     return Scenario(**kwargs)
 
 
+SPEC_KEYS = ("curves", "runs", "duration", "seed", "chunk", "criterion")
+CURVE_KEYS = ("label", "base", "axis", "flows", "policy")
+
+
 def spec_from_json(text: str) -> SweepSpec:
-    """A SweepSpec from `SweepSpec.to_json()` output."""
-    d = json.loads(text)
-    curves = tuple(Curve(label=c["label"], base=scenario_from_dict(c["base"]), axis=c["axis"],
-                         flows=tuple(c["flows"]), policy=c.get("policy"))
-                   for c in d.pop("curves"))
-    return SweepSpec(curves=curves, criterion=BreakdownCriterion(**d.pop("criterion")), **d)
+    """A SweepSpec from `SweepSpec.to_json()` output; ValueError naming what is wrong (not
+    JSON, not an object, a missing or unknown key, a curve that is not an object)."""
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"not valid JSON ({exc})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"a sweep spec is a JSON object with keys {list(SPEC_KEYS)}, not a "
+                         f"{type(d).__name__}")
+    missing = [k for k in ("curves",) if k not in d]
+    unknown = sorted(set(d) - set(SPEC_KEYS))
+    if missing or unknown:
+        raise ValueError(f"a sweep spec needs {missing} and may hold only {list(SPEC_KEYS)}"
+                         if missing else f"unknown key(s) {unknown}; allowed: {list(SPEC_KEYS)}")
+    if not isinstance(d["curves"], list):
+        raise ValueError(f"curves = {d['curves']!r} must be a list of curve objects")
+    curves = []
+    for i, c in enumerate(d.pop("curves")):
+        if not isinstance(c, dict) or not {"label", "base", "axis", "flows"} <= set(c) or (
+                set(c) - set(CURVE_KEYS)):
+            raise ValueError(f"curves[{i}] must be an object with keys label, base, axis, flows "
+                             f"(and optionally policy), got {str(c)[:120]}")
+        if not isinstance(c["base"], dict) or not isinstance(c["flows"], list):
+            raise ValueError(f"curves[{i}]: base must be an object and flows a list")
+        curves.append(Curve(label=c["label"], base=scenario_from_dict(c["base"]),
+                            axis=c["axis"], flows=tuple(c["flows"]), policy=c.get("policy")))
+    criterion = d.pop("criterion", None)
+    if criterion is not None and not isinstance(criterion, dict):
+        raise ValueError(f"criterion = {criterion!r} must be an object")
+    return SweepSpec(curves=tuple(curves), **({} if criterion is None else {
+        "criterion": BreakdownCriterion(**criterion)}), **d)
 
 
 def scenario_seed(base_seed: int, scenario: Scenario) -> int:
