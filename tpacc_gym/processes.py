@@ -5,6 +5,10 @@ POLL_S s whether the process that started the worker is still its parent, and en
 (os._exit) when it is not, so the workers of a sweep killed with SIGKILL end within a second
 instead of running on orphaned.
 
+`kill_when_gone(pids)`: the same for processes that are not our children's children in the
+usual sense, such as the local Ray cluster `ray.init()` starts: a watcher SIGKILLs them when this
+process is gone (Ray's dashboard and runtime-env agents otherwise outlive a killed driver).
+
 `folder_lock(folder, what)`: an exclusive lock (fcntl.flock on `<folder>/.lock`) held for the
 life of a sweep; a second process on the same folder fails at once with `FolderInUse`, naming
 the holder's pid. The kernel drops the lock when the holder dies, however it dies, so a killed
@@ -39,6 +43,69 @@ def die_with_parent() -> None:
     parent = os.getppid()
     threading.Thread(target=_watch_parent, args=(parent,), name="die-with-parent",
                      daemon=True).start()
+
+
+def _start_time(pid: int) -> int | None:
+    """The start time of process `pid` (clock ticks since boot, Linux), or None if it is gone."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def descendants(pid: int) -> list[int]:
+    """The processes below `pid` (children, their children, ...), from /proc (Linux; [] where
+    there is no /proc)."""
+    parent = {}
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            parent[int(entry.name)] = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+    below, frontier = set(), {pid}
+    while frontier:
+        frontier = {c for c, p in parent.items() if p in frontier} - below
+        below |= frontier
+    return sorted(below)
+
+
+# The watcher of `kill_when_gone`: once its parent has gone, SIGKILL every listed process that
+# is still the one listed (the same start time), then exit.
+_WATCHER = """
+import json, os, signal, sys, time
+parent, procs, poll = int(sys.argv[1]), json.loads(sys.argv[2]), float(sys.argv[3])
+def start(pid):
+    try:
+        return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[19])
+    except (OSError, IndexError, ValueError):
+        return None
+while os.getppid() == parent:
+    time.sleep(poll)
+for pid, t0 in procs:
+    if start(pid) == t0:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+"""
+
+
+def kill_when_gone(pids) -> None:
+    """Make sure the processes `pids` (e.g. the local Ray cluster this process started) end
+    when this process does, however it ends: a small watcher process SIGKILLs those still alive
+    (checked by start time, never a reused pid) once this process is gone. Linux only; a no-op
+    without /proc."""
+    import json
+    import subprocess
+    import sys
+
+    procs = [(pid, t) for pid in pids if (t := _start_time(pid)) is not None]
+    if not procs:
+        return
+    subprocess.Popen([sys.executable, "-c", _WATCHER, str(os.getpid()), json.dumps(procs),
+                      str(POLL_S)],
+                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                     stderr=subprocess.DEVNULL, close_fds=True)
 
 
 class FolderInUse(OSError):

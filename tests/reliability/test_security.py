@@ -116,3 +116,17 @@ def test_the_files_that_are_pickles_are_documented():
     from agents.sb3_models import load_policy
 
     assert "pickle" in load_policy.__doc__ and "trust" in load_policy.__doc__
+
+
+def test_trust_code_on_the_command_line_runs_the_named_factory(tmp_path):
+    import os
+
+    spec = tmp_path / "spec.json"
+    spec.write_text(spec_with_policy("trusted_factory:make:0.0").to_json())
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), str(ROOT)])}
+    out = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--spec",
+                          str(spec), "--out", str(tmp_path / "out"), "--workers", "1",
+                          "--trust-code", "trusted_factory:make", "--json"],
+                         capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["ran"] == 2

@@ -158,11 +158,12 @@ def test_a_task_that_keeps_killing_its_worker_stops_the_sweep_with_a_clear_error
     assert journal_rows(tmp_path) == 0
 
 
-def start_sweep(spec_file: Path, out: Path, log: Path) -> subprocess.Popen:
+def start_sweep(spec_file: Path, out: Path, log: Path, *extra: str) -> subprocess.Popen:
     """`tpacc-gym sweep --spec` with 2 workers in a session of its own; returns once it has
     journaled a row (its workers are busy, its folder locked)."""
     proc = subprocess.Popen([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--spec",
-                             str(spec_file), "--out", str(out), "--workers", "2", "--json"],
+                             str(spec_file), "--out", str(out), "--workers", "2", "--json",
+                             *extra],
                             stdout=subprocess.DEVNULL, stderr=log.open("w"),
                             start_new_session=True)
     deadline = time.time() + 300
@@ -182,16 +183,23 @@ def alive(pid: int) -> bool:
         return False
 
 
-def test_workers_end_within_seconds_when_the_sweep_process_is_killed_alone(tmp_path):
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_workers_end_within_seconds_when_the_sweep_process_is_killed_alone(tmp_path, backend):
+    if backend == "ray":
+        pytest.importorskip("ray")
     spec_file = tmp_path / "spec.json"
     spec_file.write_text(SPEC.to_json())
-    proc = start_sweep(spec_file, tmp_path / "sweep", tmp_path / "stderr.txt")
+    proc = start_sweep(spec_file, tmp_path / "sweep", tmp_path / "stderr.txt", "--backend",
+                       backend)
     try:
         children = descendants(proc.pid)
-        assert len([p for p in children if b"spawn_main" in cmdline(p)]) == 2
+        if backend == "local":
+            assert len([p for p in children if b"spawn_main" in cmdline(p)]) == 2
+        else:                                          # the raylet, its agents and workers
+            assert any(cmdline(p).startswith(b"ray::") for p in children)
         os.kill(proc.pid, signal.SIGKILL)              # the main process only, not the group
         proc.wait()
-        deadline = time.time() + 5.0
+        deadline = time.time() + (5.0 if backend == "local" else 10.0)
         while any(alive(p) for p in children) and time.time() < deadline:
             time.sleep(0.05)
         assert not [p for p in children if alive(p)], "orphaned workers outlived the sweep"
