@@ -108,6 +108,15 @@ def kill_when_gone(pids) -> None:
                      stderr=subprocess.DEVNULL, close_fds=True)
 
 
+def started_processes_end_with_us(start):
+    """Call start() (e.g. `ray.init` of a local cluster) and `kill_when_gone` the processes it
+    started below this one (those that were not there before the call); returns its result."""
+    before = set(descendants(os.getpid()))
+    result = start()
+    kill_when_gone(sorted(set(descendants(os.getpid())) - before))
+    return result
+
+
 class FolderInUse(OSError):
     """Another live process holds the output folder's lock."""
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from tpacc_gym.extras import MissingExtra, require
 from tpacc_gym.files import write_json_atomic
+from tpacc_gym.processes import started_processes_end_with_us
 
 ENV_NAME = "tpacc_fleet"                   # the name RLlib's registry knows the env by
 SHARED = "shared"                          # the one module every agent maps to
@@ -120,8 +121,8 @@ def train(out: Path, iterations: int, **kwargs) -> list[dict]:
     out.mkdir(parents=True, exist_ok=True)
     started = not ray.is_initialized()
     if started:
-        ray.init(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
-                 num_cpus=1)
+        started_processes_end_with_us(lambda: ray.init(      # local Ray ends with us
+            include_dashboard=False, log_to_driver=False, logging_level="ERROR", num_cpus=1))
     try:
         algo = ppo_config(**kwargs).build_algo()
         rows = run_iterations(algo, out, iterations)

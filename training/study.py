@@ -43,6 +43,7 @@ from pathlib import Path
 from tpacc_gym.core.params import check_number
 from tpacc_gym.extras import require
 from tpacc_gym.files import read_json, write_json_atomic
+from tpacc_gym.processes import started_processes_end_with_us
 
 SPEC_KEYS = {"name", "base", "grid", "search", "samples", "resources", "max_failures"}
 # The trial settings and the TrainConfig field each sets.
@@ -400,8 +401,12 @@ def _init_ray(ray, address: str | None, cpus: int | None):
         return False
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
     kwargs = {"address": address} if address else {"num_cpus": cpus}
-    ray.init(include_dashboard=False, log_to_driver=False, runtime_env=env,
-             logging_level="ERROR", **kwargs)
+    start = lambda: ray.init(include_dashboard=False, log_to_driver=False,  # noqa: E731
+                             runtime_env=env, logging_level="ERROR", **kwargs)
+    if address:
+        start()
+    else:                                   # our own local cluster: it ends with us
+        started_processes_end_with_us(start)
     return True
 
 

@@ -26,7 +26,7 @@ from tpacc_gym.extras import require
 from tpacc_gym.files import without_nan
 from tpacc_gym.metrics.probability import fit_logistic, wilson_interval
 from tpacc_gym.metrics.served import POINT_FIELDS, SERVED_FIELDS, summarise_point
-from tpacc_gym.processes import descendants, die_with_parent, folder_lock, kill_when_gone
+from tpacc_gym.processes import die_with_parent, folder_lock, started_processes_end_with_us
 from tpacc_gym.progress import progress_bar
 
 BACKENDS = ("local", "ray")
@@ -177,9 +177,12 @@ def _ray(tasks: list[Task], workers: int, address: str | None) -> Iterator[list[
     started = not ray.is_initialized()
     if started:
         kwargs = {"address": address} if address else {"num_cpus": workers}
-        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
-        if not address:                       # our own local cluster: it ends with us
-            kill_when_gone(descendants(os.getpid()))
+        start = lambda: ray.init(include_dashboard=False, log_to_driver=False,  # noqa: E731
+                                 **kwargs)
+        if address:
+            start()
+        else:                                 # our own local cluster: it ends with us
+            started_processes_end_with_us(start)
     try:
         remote = ray.remote(max_retries=3, runtime_env={"env_vars": {
             "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}})(run_task)
