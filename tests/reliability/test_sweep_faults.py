@@ -3,6 +3,7 @@ its workers; every case ends with the tables of an uninterrupted run."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -211,21 +212,24 @@ def test_workers_end_within_seconds_when_the_sweep_process_is_killed_alone(tmp_p
 
 
 def test_a_second_sweep_on_a_folder_in_use_fails_at_once_naming_the_holder(tmp_path):
+    """The holder runs 5 times SPEC's work, so it is still running when the second starts (the
+    second could only succeed once the lock is free); after the holder is killed the lock is
+    free at once."""
+    from tpacc_gym.processes import folder_lock
+
     spec_file, out = tmp_path / "spec.json", tmp_path / "sweep"
-    spec_file.write_text(SPEC.to_json())
+    spec_file.write_text(dataclasses.replace(SPEC, runs=40).to_json())
     proc = start_sweep(spec_file, out, tmp_path / "stderr.txt")
     try:
         t0 = time.time()
         second = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--spec",
                                  str(spec_file), "--out", str(out), "--workers", "1"],
                                 capture_output=True, text=True, timeout=120)
-        assert second.returncode == 2 and "Traceback" not in second.stderr
+        assert second.returncode == 2 and "Traceback" not in second.stderr, second.stderr
         assert f"is in use by another process (pid {proc.pid} on " in second.stderr
         assert time.time() - t0 < 30                  # at once: no realisation was run
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
-    rows = journal_rows(out)
-    assert rows < 24
-    resumed = run_sweep(SPEC, out, workers=2, progress=False)   # the lock died with its holder
-    assert resumed.ran == 24 - rows
+    with folder_lock(out, "the test"):                # the lock died with its holder
+        assert "the test" in (out / ".lock").read_text()
