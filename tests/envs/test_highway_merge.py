@@ -18,6 +18,11 @@ def test_gymnasium_checker_passes_and_spaces_match_the_kk_env():
 
     env = TPACCHighwayMergeEnv(config=SMALL)
     check_env(env, skip_render_check=True)
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    sb3_checker.check_env(TPACCHighwayMergeEnv(config=SMALL), warn=True)   # plain bools
+    env.reset(seed=0)
+    _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+    assert type(terminated) is bool and type(truncated) is bool
     kk = gym.make("TPACC-OnRamp-v0")
     assert env.observation_space == kk.observation_space
     assert env.action_space == kk.action_space

@@ -81,7 +81,8 @@ def check_group(owner: str, name: str, value, cls) -> None:
     """Raise TypeError naming `owner.name` unless `value` is a `cls`."""
     if not isinstance(value, cls):
         raise TypeError(
-            f"{owner}.{name} = {value!r} must be a {cls.__name__}, not {type(value).__name__}"
+            f"{owner}.{name} = {value!r} must be {'an' if cls.__name__[0] in 'AEIOU' else 'a'} "
+            f"{cls.__name__}, not {type(value).__name__}"
         )
 
 

@@ -223,8 +223,8 @@ class TPACCHighwayMergeEnv(gym.Env):
         crashed = bool(self.ego.crashed)
         self.collisions += crashed
         new_crashes = sum(v.crashed for v in self.road.vehicles if v is not self.ego)
-        terminated = crashed or x > c["x_on"] + c["merge_length"] + 300.0
-        truncated = not terminated and self.steps >= c["max_steps"]
+        terminated = bool(crashed or x > c["x_on"] + c["merge_length"] + 300.0)
+        truncated = bool(not terminated and self.steps >= c["max_steps"])
         reward = self.ego.speed / c["v_free"] - float(crashed)
         info = self._info(row, self.ego.speed - v_before, drop)
         info["others_crashed"] = int(new_crashes - others_crashed)
