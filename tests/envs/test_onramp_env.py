@@ -223,3 +223,34 @@ def test_episode_time_space_diagram(tmp_path):
         plain = gym.make(ENV_ID, config=FAST)
         plain.reset(seed=0)
         plain.unwrapped.plot_episode()
+
+
+def test_the_env_class_carries_gymnasiums_sections_and_the_config_table():
+    from tpacc_gym.envs.config import CONFIG_HELP, config_table, default_config
+    from tpacc_gym.envs.onramp_env import TPACCOnRampEnv
+
+    doc = gym.make(ENV_ID).unwrapped.__doc__
+    for section in ("## Description", "## Action Space", "## Observation Space", "## Rewards",
+                    "## Starting State", "## Episode End", "## Arguments", "## Config keys"):
+        assert section in doc, section
+    assert set(CONFIG_HELP) == set(default_config())          # every key explained, no stale one
+    table = [ln.strip() for ln in doc.split("## Config keys", 1)[1].splitlines() if ln.strip()]
+    assert table == [ln for ln in config_table().splitlines() if ln.strip()]
+    for key, value in default_config().items():
+        if key != "reward_weights":
+            assert f"| `{key}` | `{value!r}` |" in doc, key
+    assert "envs.observation" not in doc.replace("control.observation", "")
+    assert TPACCOnRampEnv.default_config() == default_config()
+
+
+def test_configure_sets_keys_for_the_next_reset_as_highway_env_does():
+    env = gym.make(ENV_ID, config=FAST)
+    env.reset(seed=0)
+    env.unwrapped.configure({"frames": 2})
+    assert env.unwrapped.config["frames"] == 1               # not before the reset
+    obs, _ = env.reset(seed=0)
+    assert env.unwrapped.config["frames"] == 2 and obs.shape == (34,)
+    with pytest.raises(ValueError, match="frames"):
+        env.unwrapped.configure({"frames": 0})               # checked at once
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (34,)

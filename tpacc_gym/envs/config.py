@@ -22,8 +22,8 @@ from tpacc_gym.core.params import (
 )
 from tpacc_gym.core.scenario import Scenario
 
-__all__ = ["REWARD_TERMS", "default_config", "ego_lanes", "merge_config", "reset_config_update",
-           "scenario", "validate"]
+__all__ = ["CONFIG_HELP", "REWARD_TERMS", "config_table", "default_config", "ego_lanes",
+           "merge_config", "reset_config_update", "scenario", "validate"]
 EGO_LANES = ("main", "ramp", "both")
 # Smallest inflow of the ego's lane, veh/h: a vehicle to become the ego arrives within 1 h.
 MIN_EGO_LANE_FLOW = 1.0
@@ -67,6 +67,53 @@ def default_config() -> dict:
         "headway_band": list(DEFAULT_HEADWAY_BAND),   # s, [τ_low, τ_high]: free headways
         "disturbance_followers": 3,      # followers whose speed drops count
     }
+
+
+# What each config key means and what it allows (the env's docstring table, `config_table`;
+# tests/envs/test_onramp_env.py checks that every key of `default_config` is here).
+CONFIG_HELP = {
+    "q_in": ("main-road inflow, veh/h", "[0, 3600]"),
+    "q_on": ("on-ramp inflow from the end of the warm-up, veh/h", "[0, 3600]"),
+    "av_share": ("share of automated vehicles in both inflows", "[0, 1]"),
+    "av_model": ("what the automated vehicles drive", '"tpacc", "acc", "external"'),
+    "acc": ("ACCParams fields (classical ACC)", "docs/model.md 4.1"),
+    "tpacc": ("TPACCParams fields", "docs/model.md 4.2"),
+    "kk": ("KKParams fields (human drivers)", "docs/model.md 2"),
+    "road": ("RoadParams fields (length, x_on, merge and ramp lengths, ...)", "docs/model.md 3"),
+    "warmup": ("warm-up before q_on starts, s (None: L/v_free + 5 min)", "None or [0, 86400]"),
+    "ego_lane": ("lane the ego starts on", '"main", "ramp", "both"'),
+    "ramp_probability": ('chance of an on-ramp ego with ego_lane "both"', "[0, 1]"),
+    "ego_start": ("m upstream of x_on (main) or of the ramp's end: a number or [lo, hi]",
+                  "within the lane"),
+    "a_max": ("largest requested acceleration, m/s² (action +1)", "[0.01, 10]"),
+    "b_max": ("largest requested deceleration, m/s² (action -1)", "[0.01, 10]"),
+    "max_steps": ("steps (s) before truncation", "[1, 10^7]"),
+    "traffic_horizon": ("s of traffic that successive episodes share", "[0, 86400]"),
+    "fresh_road_probability": ("chance that a reset starts a fresh road anyway", "[0, 1]"),
+    "warm_snapshots": ("> 0: fresh roads start from this many kept warmed-up roads",
+                       "[0, 1024]"),
+    "record_episode": ("keep a speed map for plot_episode (10 s x 50 m)", "True / False"),
+    "follower": ("add the follower's gap and speed to the observation", "True / False"),
+    "frames": ("observation frames stacked, oldest first", "[1, 64]"),
+    "action": ("action space", '"continuous", "discrete"'),
+    "discrete_actions": ("accelerations of the discrete actions, m/s²", "[-b_max, a_max] each"),
+    "reward_weights": ("weight of each reward term (control.reward)", "[-10^6, 10^6] each"),
+    "headway_band": ("[τ_low, τ_high] of free time headways, s", "0.1 ≤ τ_low ≤ τ_high ≤ 100"),
+    "disturbance_followers": ("followers whose speed drops the disturbance term counts",
+                              f"[0, {MAX_FOLLOWERS}]"),
+}
+
+
+def config_table() -> str:
+    """The markdown table of every config key: its default (`default_config()`), meaning and
+    allowed values."""
+    rows = ["| key | default | meaning | allowed |", "|---|---|---|---|"]
+    for key, value in default_config().items():
+        meaning, allowed = CONFIG_HELP[key]
+        shown = "{...}" if key == "reward_weights" else repr(value)
+        rows.append(f"| `{key}` | `{shown}` | {meaning} | {allowed} |")
+    weights = ", ".join(f"{t} {w:g}" for t, w in default_config()["reward_weights"].items())
+    return "\n".join(rows) + f"\n\nDefault reward_weights: {weights}.\n"
 
 
 def reset_config_update(options: dict | None) -> dict | None:

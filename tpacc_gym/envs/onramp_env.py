@@ -1,79 +1,7 @@
 """TPACC-OnRamp-v0: one controllable vehicle in Kerner–Klenov mixed traffic at an on-ramp.
 
-## Description
-A single-lane road with an on-ramp bottleneck (seed paper; docs/model.md 3): human drivers
-follow the stochastic KK model, a share of automated vehicles classical ACC or TPACC. After the
-warm-up the vehicle nearest to `ego_start` m upstream of the merge (a distance, or drawn from
-[lo, hi]; default [200, 1000] m) becomes the ego, an externally controlled vehicle whose
-acceleration the agent sets each 1-s step. Its lane: `ego_lane` "main" (default), "ramp" or
-"both" (the on-ramp with `ramp_probability`, default 0.25: that share of the episodes begins
-with a merge). A reset continues the running traffic with a new ego unless `traffic_horizon` has
-passed or `fresh_road_probability` (0.25) draws a fresh road: episodes start in free flow,
-congestion and at the merge.
-
-## Action Space
-`Box(-1, 1, (1,), float32)`, mapped linearly to [-b_max, a_max] m/s² (`action_to_accel`);
-outside the box it is clipped. NaN or inf raise ValueError and change nothing. The request then
-goes through the core's (C2)–(C3): floored to 0.01 m/s², clipped, capped by the safe speed (a
-cap is a safety intervention). With `action="discrete"`: `Discrete(n)` over `discrete_actions`.
-
-## Observation Space
-float32 `Box` with finite bounds, layout `envs.observation.feature_names(follower, frames)`:
-
-| name | meaning | unit / scale |
-|---|---|---|
-| v, v_leader | own and leader speed | m/s / 32 |
-| gap | the law's gap to the leader (on-ramp, merge region: B1's g⁺) | m / 128, in [-1, 4] |
-| dv | v_leader − v | m/s / 32 |
-| v_leader_lag1..7 | the leader's speed 1..7 s ago | m/s / 32 |
-| v_safe | safe speed that caps the next speed (A7) | m/s / 32 |
-| x_rel_merge | x − x_on | m / 1024 |
-| in_merge | inside the merging region | 0/1 |
-| other_dx, other_v, has_other | nearest vehicle of the other lane | m / 128, m/s / 32, 0/1 |
-| follower_gap, follower_v, has_follower | (follower=True) the one behind | m / 128, m/s / 32 |
-
-## Rewards
-Weighted sum (weights `reward_weights`, defaults `control.reward.DEFAULT_WEIGHTS`) of named
-terms, each in `info["rewards"]`, every one a cost (≤ 0 on average); formulas and the choice of
-the weights: `tpacc_gym.control.reward`, docs/model.md 4.7:
-- efficiency = v / v_free − 1 (summed over the trip: minus its travel time, plus a constant);
-- comfort = −(Δv / a_max)²;
-- speed_dip: the dip below the entry speed in the merge zone (x_on − 500 m … end + 500 m);
-- disturbance: the speed drops of the next `disturbance_followers` followers;
-- headway: a band `headway_band` (default [1, 3] s) of free time headways; tailgating below it
-  and hanging back above it (while slower than the lane's free speed − 1 m/s) cost;
-- safety = −override / a_max, the m/s by which the safe speed (A7) cut the request
-  (`info["safety_override_mps"]`);
-- throughput, queue, bottleneck, breakdown: the road's (weight 0 by default; `info["road"]`).
-
-## Starting State
-Warm-up with q_in only (L/v_free + 5 min), then q_on on and the ego chosen as above (if the
-ego's lane is empty, the traffic runs on until a vehicle is on it; the config guarantees one
-within 1 h: the lane's inflow is at least 1 veh/h, and an on-ramp ego needs a ramp of at least
-v_free,on · 1 s). Successive
-episodes share the traffic for `traffic_horizon` s (default 1800 s, the paper's T_ob): a reset
-without a seed picks a new ego in the running traffic (the last one, if still on the road,
-drives on as its own type), and after the horizon the road is warmed up afresh with a new
-noise stream. `reset(seed=...)` always starts a fresh road; `traffic_horizon=0` warms up at
-every reset (independent episodes, 10–15 ms each on the paper's road). `info["traffic_t"]`
-is the traffic's time since its warm-up; the breakdown flag and time refer to that traffic.
-`warm_snapshots=K` (default 0) skips the warm-up of fresh roads: each starts as one of K
-warmed-up roads kept by the env (docs/model.md 4.6), continued with its own noise stream.
-
-## Rendering
-`render_mode="rgb_array"`: the ego's neighbourhood with highway-env's road and vehicle graphics,
-headless (`envs.render`; human blue, ACC red, TPACC yellow, ego green); works with
-Gymnasium's `RecordVideo` (needs moviepy, in the `highway` extra).
-
-## Episode End
-Terminated when the ego leaves the road downstream; truncated after `max_steps` steps.
-
-## Arguments
-`gym.make("TPACC-OnRamp-v0", config={...})`, `reset(seed=..., options={"config": {...}})`;
-`default_config()` lists every key. Unknown keys and bad values raise at make/reset.
-
-## Version History
-- v0: first version.
+The env is `TPACCOnRampEnv`; its docstring (`help(env.unwrapped)`) has Gymnasium's sections:
+description, spaces, rewards, starting state, episode end, arguments with the config table.
 """
 
 from __future__ import annotations
@@ -88,7 +16,12 @@ from tpacc_gym.envs.actions import (
     action_to_accel,
     parse_action,
 )
-from tpacc_gym.envs.config import default_config, merge_config, reset_config_update
+from tpacc_gym.envs.config import (
+    config_table,
+    default_config,
+    merge_config,
+    reset_config_update,
+)
 from tpacc_gym.envs.episodes import MAP_DT_S, MAP_DX_M, EgoBatch
 from tpacc_gym.envs.render import check_render_mode
 
@@ -104,7 +37,86 @@ def spaces(config: dict):
 
 
 class TPACCOnRampEnv(gym.Env):
-    """See the module docstring."""
+    """TPACC-OnRamp-v0: one controllable vehicle in Kerner–Klenov mixed traffic at an on-ramp.
+
+    ## Description
+    A single-lane road with an on-ramp bottleneck (seed paper; docs/model.md 3): human drivers
+    follow the stochastic KK model, a share of automated vehicles classical ACC or TPACC. After the
+    warm-up the vehicle nearest to `ego_start` m upstream of the merge (a distance, or drawn from
+    [lo, hi]; default [200, 1000] m) becomes the ego, an externally controlled vehicle whose
+    acceleration the agent sets each 1-s step. Its lane: `ego_lane` "main" (default), "ramp" or
+    "both" (the on-ramp with `ramp_probability`, default 0.25: that share of the episodes begins
+    with a merge). A reset continues the running traffic with a new ego unless `traffic_horizon` has
+    passed or `fresh_road_probability` (0.25) draws a fresh road: episodes start in free flow,
+    congestion and at the merge.
+
+    ## Action Space
+    `Box(-1, 1, (1,), float32)`, mapped linearly to [-b_max, a_max] m/s² (`action_to_accel`);
+    outside the box it is clipped. NaN or inf raise ValueError and change nothing. The request then
+    goes through the core's (C2)–(C3): floored to 0.01 m/s², clipped, capped by the safe speed (a
+    cap is a safety intervention). With `action="discrete"`: `Discrete(n)` over `discrete_actions`.
+
+    ## Observation Space
+    float32 `Box` with finite bounds, layout
+    `tpacc_gym.control.observation.feature_names(follower, frames)`:
+
+    | name | meaning | unit / scale |
+    |---|---|---|
+    | v, v_leader | own and leader speed | m/s / 32 |
+    | gap | the law's gap to the leader (on-ramp, merge region: B1's g⁺) | m / 128, in [-1, 4] |
+    | dv | v_leader − v | m/s / 32 |
+    | v_leader_lag1..7 | the leader's speed 1..7 s ago | m/s / 32 |
+    | v_safe | safe speed that caps the next speed (A7) | m/s / 32 |
+    | x_rel_merge | x − x_on | m / 1024 |
+    | in_merge | inside the merging region | 0/1 |
+    | other_dx, other_v, has_other | nearest vehicle of the other lane | m / 128, m/s / 32, 0/1 |
+    | follower_gap, follower_v, has_follower | (follower=True) the one behind | m / 128, m/s / 32 |
+
+    ## Rewards
+    Weighted sum (weights `reward_weights`, defaults `control.reward.DEFAULT_WEIGHTS`) of named
+    terms, each in `info["rewards"]`, every one a cost (≤ 0 on average); formulas and the choice of
+    the weights: `tpacc_gym.control.reward`, docs/model.md 4.7:
+    - efficiency = v / v_free − 1 (summed over the trip: minus its travel time, plus a constant);
+    - comfort = −(Δv / a_max)²;
+    - speed_dip: the dip below the entry speed in the merge zone (x_on − 500 m … end + 500 m);
+    - disturbance: the speed drops of the next `disturbance_followers` followers;
+    - headway: a band `headway_band` (default [1, 3] s) of free time headways; tailgating below it
+      and hanging back above it (while slower than the lane's free speed − 1 m/s) cost;
+    - safety = −override / a_max, the m/s by which the safe speed (A7) cut the request
+      (`info["safety_override_mps"]`);
+    - throughput, queue, bottleneck, breakdown: the road's (weight 0 by default; `info["road"]`).
+
+    ## Starting State
+    Warm-up with q_in only (L/v_free + 5 min), then q_on on and the ego chosen as above (if the
+    ego's lane is empty, the traffic runs on until a vehicle is on it; the config guarantees one
+    within 1 h: the lane's inflow is at least 1 veh/h, and an on-ramp ego needs a ramp of at least
+    v_free,on · 1 s). Successive
+    episodes share the traffic for `traffic_horizon` s (default 1800 s, the paper's T_ob): a reset
+    without a seed picks a new ego in the running traffic (the last one, if still on the road,
+    drives on as its own type), and after the horizon the road is warmed up afresh with a new
+    noise stream. `reset(seed=...)` always starts a fresh road; `traffic_horizon=0` warms up at
+    every reset (independent episodes, 10–15 ms each on the paper's road). `info["traffic_t"]`
+    is the traffic's time since its warm-up; the breakdown flag and time refer to that traffic.
+    `warm_snapshots=K` (default 0) skips the warm-up of fresh roads: each starts as one of K
+    warmed-up roads kept by the env (docs/model.md 4.6), continued with its own noise stream.
+
+    ## Rendering
+    `render_mode="rgb_array"`: the ego's neighbourhood with highway-env's road and vehicle graphics,
+    headless (`envs.render`; human blue, ACC red, TPACC yellow, ego green); works with
+    Gymnasium's `RecordVideo` (needs moviepy, in the `highway` extra).
+
+    ## Episode End
+    Terminated when the ego leaves the road downstream; truncated after `max_steps` steps.
+
+    ## Arguments
+    `gym.make("TPACC-OnRamp-v0", config={...})`, `reset(seed=..., options={"config": {...}})`;
+    `tpacc_gym.envs.config.default_config()` (also `TPACCOnRampEnv.default_config()`) lists
+    every key, in the table below. Unknown keys and bad values raise at make/reset.
+    `env.unwrapped.configure({...})` (highway-env's habit) sets keys for the next reset.
+
+    ## Version History
+    - v0: first version.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
@@ -118,11 +130,22 @@ class TPACCOnRampEnv(gym.Env):
 
     @staticmethod
     def default_config() -> dict:
+        """A fresh copy of the default config (every key: the class docstring's table)."""
         return default_config()
+
+    def configure(self, config: dict) -> None:
+        """Set config keys (validated now), taking effect at the next reset, as highway-env's
+        `env.unwrapped.configure(...)` does; the same as reset(options={"config": config})
+        except that the reset is yours to call."""
+        merge_config(self.config, config)                  # raises naming a bad key
+        self._pending = {**getattr(self, "_pending", {}), **config}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         update = reset_config_update(options)
+        pending = self.__dict__.pop("_pending", None)
+        if pending is not None:
+            update = {**pending, **(update or {})}
         if update is not None:
             self.config = merge_config(self.config, update)
             self.observation_space, self.action_space, self.observation_names = spaces(
@@ -209,3 +232,7 @@ class TPACCOnRampEnv(gym.Env):
         if path is not None:
             save_figure(ax.figure, path)
         return ax
+
+
+TPACCOnRampEnv.__doc__ += "\n    ## Config keys\n\n" + "\n".join(
+    "    " + line if line else "" for line in config_table().splitlines()) + "\n"
