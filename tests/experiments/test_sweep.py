@@ -151,13 +151,21 @@ def test_unreachable_ray_address_is_a_clear_error_and_keeps_nothing_half_done(tm
     assert storage.read_journal(tmp_path) == []
 
 
-def test_cli_sweep_prints_the_fit(tmp_path):
+def test_cli_sweep_prints_the_fit_and_plots_the_curves(tmp_path):
+    png = tmp_path / "pb.png"
     out = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--flows",
                           "300", "800", "--runs", "3", "--duration", "120", "--out",
-                          str(tmp_path), "--workers", "1"], capture_output=True, text=True,
-                         timeout=600)
+                          str(tmp_path), "--workers", "1", "--plot", str(png)],
+                         capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "fit: q_P" in out.stdout and (tmp_path / "summary.csv").exists()
+    assert f"P(B) curves: {png}" in out.stdout and png.stat().st_size > 10_000
+    missing = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--flows",
+                              "300", "--runs", "3", "--out", str(tmp_path / "o"), "--plot",
+                              str(tmp_path / "no" / "pb.png")], capture_output=True, text=True,
+                             timeout=600)
+    assert missing.returncode == 2 and "does not exist" in missing.stderr
+    assert not (tmp_path / "o").exists()
     bad = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "sweep", "--out",
                           str(tmp_path / "x")], capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "--flows is empty" in bad.stderr

@@ -136,12 +136,15 @@ def cmd_sweep(args) -> int:
     if args.backend == "ray":
         require("ray", "ray", "tpacc-gym sweep --backend ray")
     spec = _sweep_spec(args)
+    if args.plot is not None and not Path(args.plot).parent.is_dir():
+        raise ValueError(f"--plot {args.plot}: folder {Path(args.plot).parent} does not exist")
     result = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
                        address=args.address, progress=None if not args.json else False,
                        trusted_code=args.trust_code)
+    plot = None if args.plot is None else plot_sweep(result.summary, args.plot)
     if args.json:
         print(json.dumps({"out": str(result.out), "ran": result.ran, "fits": result.fits,
-                          "summary": result.summary}, default=str))
+                          "summary": result.summary, "plot": plot}, default=str))
         return 0
     print(f"sweep in {result.out}: {result.ran} realisations run now, "
           f"{len(result.runs)} in all")
@@ -152,7 +155,31 @@ def cmd_sweep(args) -> int:
         print(f"  {f['curve']:>12} fit: q_P = {f['q_p']:.1f} veh/h, beta = {f['beta']:.4f} h/veh"
               f"{'' if f['converged'] else ' (not converged)'}")
     print(f"tables: {result.out}/runs.csv, summary.csv, fits.csv")
+    if plot is not None:
+        print(f"P(B) curves: {plot}")
     return 0
+
+
+def plot_sweep(summary: list[dict], path) -> Path:
+    """P(B) against q_sum of every curve of a sweep's summary rows, with Wilson intervals and
+    each curve's logistic fit (labelled by the curve), saved to `path` (PNG)."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from tpacc_gym.metrics.probability import fit_logistic
+    from tpacc_gym.plots import plot_breakdown_curve, save_figure
+
+    fig = Figure(figsize=(9.5, 4.5), layout="constrained")
+    ax = fig.subplots()
+    for curve in dict.fromkeys(r["curve"] for r in summary):
+        rows = sorted((r for r in summary if r["curve"] == curve), key=lambda r: r["q_sum"])
+        col = {k: np.array([r[k] for r in rows], float)
+               for k in ("q_sum", "p", "low", "high", "breakdowns", "runs")}
+        fit = fit_logistic(col["q_sum"], col["breakdowns"].astype(int), col["runs"].astype(int))
+        plot_breakdown_curve(col["q_sum"], col["p"], col["low"], col["high"], fit=fit, ax=ax,
+                             label=curve)
+    ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize="small")
+    return save_figure(fig, path)
 
 
 def cmd_bench_sweep(args) -> int:
@@ -342,6 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    p.add_argument("--plot", type=Path, default=None,
+                   help="also draw the P(B) curves with intervals and fits (PNG)")
     p.add_argument("--trust-code", action="append", default=[], metavar="MODULE:FUNCTION",
                    help="let a --spec curve's policy 'MODULE:FUNCTION:ARGUMENT' call this "
                         "factory: it imports and runs that Python code (a spec alone may name "
