@@ -127,6 +127,7 @@ class TPACCOnRampEnv(gym.Env):
         self.observation_space, self.action_space, self.observation_names = spaces(self.config)
         self.episodes: EgoBatch | None = None
         self._done = False
+        self._pending: dict = {}                     # configure()'s keys for the next reset
 
     @staticmethod
     def default_config() -> dict:
@@ -138,14 +139,13 @@ class TPACCOnRampEnv(gym.Env):
         `env.unwrapped.configure(...)` does; the same as reset(options={"config": config})
         except that the reset is yours to call."""
         merge_config(self.config, config)                  # raises naming a bad key
-        self._pending = {**getattr(self, "_pending", {}), **config}
+        self._pending = {**self._pending, **config}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         update = reset_config_update(options)
-        pending = self.__dict__.pop("_pending", None)
-        if pending is not None:
-            update = {**pending, **(update or {})}
+        if self._pending:                                  # keys set by configure()
+            update, self._pending = {**self._pending, **(update or {})}, {}
         if update is not None:
             self.config = merge_config(self.config, update)
             self.observation_space, self.action_space, self.observation_names = spaces(
