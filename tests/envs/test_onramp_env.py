@@ -190,9 +190,11 @@ def test_rgb_array_rendering_and_record_video(tmp_path):
     env = gym.make(ENV_ID, render_mode="rgb_array", config={**FAST, "av_share": 0.5})
     env.reset(seed=0)
     frame = env.render()
-    assert frame.shape == (150, 900, 3) and frame.dtype == np.uint8
+    assert frame.shape == (200, 960, 3) and frame.dtype == np.uint8
     colours = {tuple(c) for c in frame.reshape(-1, 3)[::7]}
     assert (50, 200, 0) in colours                       # the ego is drawn, centred
+    band = frame[:44]                                    # the readout band, with dark text
+    assert (band == (235, 235, 235)).all(axis=2).mean() > 0.5 and (band < 100).all(axis=2).any()
     pytest.importorskip("moviepy")
     from gymnasium.wrappers import RecordVideo
 
@@ -254,3 +256,54 @@ def test_configure_sets_keys_for_the_next_reset_as_highway_env_does():
         env.unwrapped.configure({"frames": 0})               # checked at once
     obs, _ = env.reset(seed=0)
     assert obs.shape == (34,)
+
+
+def test_interpolation_between_steps_matches_vehicles_by_id():
+    from tpacc_gym.envs.render import Readout, Snapshot, interpolate, interpolate_readout
+
+    a = Snapshot(np.array([1, 2, 3]), np.array([0.0, 50.0, 100.0]), np.array([0.0, 4.0, 0.0]),
+                 np.array([10.0, 20.0, 30.0]), np.array([0, 0, 1]))
+    b = Snapshot(np.array([2, 3, 4]), np.array([70.0, 130.0, 5.0]), np.array([0.0, 0.0, 0.0]),
+                 np.array([20.0, 30.0, 1.0]), np.array([0, 1, 2]))
+    mid = interpolate(a, b, 0.25)
+    assert mid.vid.tolist() == [2, 3, 4]                  # 1 has left, 4 has just entered
+    assert mid.x.tolist() == [55.0, 107.5, 5.0]           # 50 + 0.25 * 20, 100 + 0.25 * 30
+    assert mid.y.tolist() == [3.0, 0.0, 0.0]              # 2 merges from the ramp (y = 4 m)
+    r = interpolate_readout(Readout(t=4, v=20.0, gap=30.0, x_rel=-100.0),
+                            Readout(t=5, v=22.0, gap=None, x_rel=-79.0, caps=1, caps_total=3), 0.5)
+    assert (r.t, r.v, r.gap, r.x_rel, r.caps, r.caps_total) == (4.5, 21.0, None, -89.5, 1, 3)
+    assert "no leader" in r.lines()[0] and "capped" in r.lines()[1]
+
+
+def test_smooth_video_has_ten_interpolated_frames_per_step_and_a_readout(tmp_path):
+    """RecordSmoothVideo: 1 + 10 × steps frames at 10 fps; a frame read back from the mp4 has
+    the readout band and the shaded merge zone, and the vehicles move between two steps."""
+    pytest.importorskip("highway_env")
+    pytest.importorskip("moviepy")
+    from moviepy import VideoFileClip
+
+    from tpacc_gym.envs.render import MERGE_ZONE_RGBA
+    from tpacc_gym.envs.video import RecordSmoothVideo
+
+    env = gym.make(ENV_ID, render_mode="rgb_array", config={**FAST, "ego_start": [60.0, 80.0]})
+    video = RecordSmoothVideo(env, str(tmp_path / "v"), episode_trigger=lambda e: True)
+    assert video.frames_per_sec == 10
+    video.reset(seed=2)
+    steps = 6
+    for _ in range(steps):
+        video.step(np.array([0.0], np.float32))
+    assert len(video.recorded_frames) == 1 + 10 * steps
+    frames = video.recorded_frames
+    assert not np.array_equal(frames[3][44:], frames[4][44:])     # in-between frames differ
+    r, g, b, alpha = MERGE_ZONE_RGBA                              # shaded over the grey road
+    shade = np.array([r, g, b]) * alpha / 255 + 100 * (1 - alpha / 255)
+    assert (np.abs(frames[-1][44:] - shade).max(axis=2) <= 2).mean() > 0.005
+    video.close()
+    clip = VideoFileClip(str(next((tmp_path / "v").glob("*.mp4"))))
+    assert clip.fps == 10 and abs(clip.duration - (1 + 10 * steps) / 10) < 0.15
+    frame = clip.get_frame(3.25)
+    clip.close()
+    assert frame.shape == (200, 960, 3)
+    assert (np.abs(frame[:44].astype(int) - 235) < 12).all(axis=2).mean() > 0.5   # the band
+    with pytest.raises(ValueError, match="frames_per_step"):
+        RecordSmoothVideo(gym.make(ENV_ID, render_mode="rgb_array"), str(tmp_path), 0)

@@ -102,8 +102,11 @@ class TPACCOnRampEnv(gym.Env):
 
     ## Rendering
     `render_mode="rgb_array"`: the ego's neighbourhood with highway-env's road and vehicle graphics,
-    headless (`envs.render`; human blue, ACC red, TPACC yellow, ego green); works with
-    Gymnasium's `RecordVideo` (needs moviepy, in the `highway` extra).
+    headless (`envs.render`; human blue, ACC red, TPACC yellow, ego green; the merge zone shaded),
+    with a band reading out t, the ego's speed, gap, x − x_on and the safe-speed caps. Gymnasium's
+    `RecordVideo` saves one frame per 1-s step (render_fps = 1);
+    `tpacc_gym.envs.video.RecordSmoothVideo` saves 10 frames per step, interpolated, at 10 fps
+    (both need moviepy, in the `highway` extra).
 
     ## Episode End
     Terminated when the ego leaves the road downstream; truncated after `max_steps` steps.
@@ -198,16 +201,43 @@ class TPACCOnRampEnv(gym.Env):
         return eg.obs[0].copy(), float(eg.reward[0]), terminated, truncated, ep.info(0)
 
     def render(self):
-        """An rgb_array of the ego's neighbourhood (highway-env graphics; `envs.render`)."""
+        """An rgb_array of the ego's neighbourhood (highway-env graphics; `envs.render`) with
+        the readout band: t, ego speed, gap, x − x_on, safe-speed caps."""
+        return self._draw(1)[-1] if self.render_mode == "rgb_array" else None
+
+    def render_frames(self, n: int = 10) -> list:
+        """The rgb_array frames since the last call: n of them, the vehicles interpolated
+        between the previous 1-s step and this one, when the last call was one step ago; else
+        one (after a reset). `envs.video.RecordSmoothVideo` saves them at n fps."""
         if self.render_mode != "rgb_array":
-            return None
+            raise RuntimeError('render_frames() needs render_mode="rgb_array"')
+        return self._draw(int(n))
+
+    def readout(self):
+        """The frame's readout (`envs.render.Readout`) at the current step."""
+        from tpacc_gym.control.external import NO_LEADER_GAP_M, OBS_INDEX
+        from tpacc_gym.envs.render import Readout
+
+        info = self.episodes.info(0)
+        row = info["ego_observation"]
+        gap = float(row[OBS_INDEX["gap"]])
+        return Readout(t=float(info["t"]), v=float(row[OBS_INDEX["v"]]),
+                       gap=None if gap >= NO_LEADER_GAP_M else gap,
+                       x_rel=float(row[OBS_INDEX["x_rel_merge"]]),
+                       caps=int(info["safety_interventions"]),
+                       caps_total=int(info["safety_interventions_total"]),
+                       cut=float(info["safety_override_mps"]))
+
+    def _draw(self, n: int) -> list:
+        """Renderer.frames at the current step (a list of n or 1 frames)."""
         if self.episodes is None:
             raise RuntimeError("call reset() before render()")
         if self._renderer is None:
             from tpacc_gym.envs.render import Renderer
 
             self._renderer = Renderer(self.scenario)
-        return self._renderer.frame(self.sim, 0, self.ego)
+        step = int(self.episodes.info(0)["traffic_t"])
+        return self._renderer.frames(self.sim, 0, self.ego, step, self.readout(), n)
 
     def plot_episode(self, path=None):
         """Speed time-space diagram of the traffic so far with the ego's trajectory (white);
