@@ -82,3 +82,37 @@ def test_sb3_bridge_gives_terminal_observations_and_ppo_learns_a_little():
                 n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(256)
     assert model.num_timesteps >= 256
+
+
+def _episode_ends(venv, steps: int = 120):
+    """Step a 1-sub-env vector env braking gently (so every real step costs): (t of each ending
+    step, the reward, done flag and info["t"] of the step after it)."""
+    venv.reset(seed=3)
+    ends, after, last_end = [], [], None
+    for t in range(steps):
+        _, r, te, tr, info = venv.step(np.full((1, 1), -0.3, np.float32))
+        if last_end == t - 1:
+            after.append((float(r[0]), bool(te[0] or tr[0]), int(info["t"][0])))
+        if te[0] or tr[0]:
+            ends.append(t)
+            last_end = t
+    return ends, after
+
+
+def test_reset_semantics_of_each_vectorization_mode():
+    """The native env (SAME_STEP) starts the next episode in the ending step itself; Gymnasium's
+    sync env (NEXT_STEP by default) spends one more step on the reset, with reward 0, ignoring
+    its action; sync with autoreset_mode=SAME_STEP behaves as the native env."""
+    cfg = dict(CFG, max_steps=20)
+    native = gym.make_vec(ENV_ID, 1, vectorization_mode="vector_entry_point", config=cfg)
+    sync = gym.make_vec(ENV_ID, 1, vectorization_mode="sync", config=cfg)
+    assert sync.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    ends, after = _episode_ends(native)
+    assert ends == [19, 39, 59, 79, 99, 119]             # every 20 steps, no step lost
+    assert all(t == 1 and r != 0.0 for r, _, t in after)  # the step after is the new episode's 1st
+    ends, after = _episode_ends(sync)
+    assert ends == [19, 40, 61, 82, 103]                 # one extra step per episode
+    assert all(r == 0.0 and not done and t == 0 for r, done, t in after)   # the reset step
+    same = gym.make_vec(ENV_ID, 1, vectorization_mode="sync", config=cfg,
+                        vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP})
+    assert _episode_ends(same)[0] == [19, 39, 59, 79, 99, 119]

@@ -116,6 +116,9 @@ class TPACCOnRampEnv(gym.Env):
     `tpacc_gym.envs.config.default_config()` (also `TPACCOnRampEnv.default_config()`) lists
     every key, in the table below. Unknown keys and bad values raise at make/reset.
     `env.unwrapped.configure({...})` (highway-env's habit) sets keys for the next reset.
+    `gym.make_vec(..., vectorization_mode="vector_entry_point")` is the native vector env
+    (`envs.vector_env`: autoreset SAME_STEP, the new episode starts in the ending step);
+    "sync" and "async" add a reset step with reward 0 after each episode (NEXT_STEP).
 
     ## Version History
     - v0: first version.

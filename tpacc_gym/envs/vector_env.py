@@ -8,6 +8,14 @@ that same step; the returned observation is its first observation of the new epi
 ones, as Gymnasium's SyncVectorEnv does in SAME_STEP mode. Sub-env i seeded with seed + i runs
 exactly as a single env seeded with seed + i whose later resets pass no seed (tested).
 
+The vectorization modes differ at an episode's end (tested in tests/envs/test_vector_env.py):
+- "vector_entry_point" (this class): SAME_STEP, no step is spent on resets;
+- "sync" / "async" (Gymnasium's SyncVectorEnv / AsyncVectorEnv around single envs): NEXT_STEP
+  by default, so the step after an episode's last one resets that sub-env, ignores its action
+  and returns the first observation with reward 0 and terminated = truncated = False (one step
+  per episode that learners must mask, as `infos` does not flag it); pass
+  `vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP}` to get this class's semantics.
+
 Infos are grouped as Gymnasium's vector envs group them (an array over sub-envs per key, with a
 mask "_key"); where the single env's info has None the vector info has NaN.
 `info_of(i)` gives sub-env i's info as the single env returns it.
