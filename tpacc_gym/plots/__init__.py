@@ -9,12 +9,18 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from tpacc_gym.plots.breakdown_curve import plot_breakdown_curve
-from tpacc_gym.plots.time_space import plot_speed_map
+from tpacc_gym.plots.breakdown_curve import (
+    fit_label,
+    legend_outside,
+    plot_breakdown_curve,
+    plot_breakdown_curves,
+)
+from tpacc_gym.plots.time_space import SPEED_CMAP, plot_speed_map, speed_range
 from tpacc_gym.plots.trajectories import plot_fragments, speed_limits
 
-__all__ = ["plot_breakdown_curve", "plot_fragments", "plot_speed_map", "save_figure",
-           "speed_limits"]
+__all__ = ["SPEED_CMAP", "fit_label", "legend_outside", "plot_breakdown_curve",
+           "plot_breakdown_curves", "plot_fragments", "plot_speed_map", "save_figure",
+           "speed_limits", "speed_range"]
 
 
 def save_figure(fig, path, *, dpi: int = 150) -> Path:
