@@ -101,7 +101,7 @@ def test_leaderboard_script(tmp_path):
                           "--workers", "1", "--models", "ppo-residual-20pct-s0", "--out",
                           str(tmp_path)], capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr
-    for f in ("leaderboard.md", "leaderboard.csv", "pb_bars.png", "gain_vs_frequency.png",
+    for f in ("leaderboard.md", "leaderboard.csv", "pb_curves.png", "gain_vs_frequency.png",
               "consistency.md", "meta.json", "agents/idm.json"):
         assert (tmp_path / f).stat().st_size > 0, f
     text = (tmp_path / "consistency.md").read_text()

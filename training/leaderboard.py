@@ -1,6 +1,6 @@
 """The leaderboard from per-agent results: leaderboard.md (verdicts first, then one row per
-agent, intervals in brackets), leaderboard.csv, pb_bars.png (P(B) with Wilson intervals) and
-gain_vs_frequency.png.
+agent, intervals in brackets), leaderboard.csv, pb_curves.png (P(B) against q_sum with Wilson
+intervals, one curve per agent, one panel per share) and gain_vs_frequency.png.
 
 Verdicts (`tpacc_gym.metrics.verdict`) are against five references when they are on the
 board: TPACC K_dv = 0.6 (`vs_tpacc`), the tuned TPACC (`vs_tpacc_tuned`, results/
@@ -246,46 +246,89 @@ def write_tables(results: list[dict], out: Path, shares, q_sums, header: str) ->
     return text
 
 
-def plot_all(results: list[dict], out: Path, shares, q_sums) -> None:
-    """pb_bars.png and gain_vs_frequency.png."""
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "*")
+
+
+def _is_model(res: dict) -> bool:
+    """A trained model (spec: a model.zip / model.npz path), not a preset or human."""
+    return str(res.get("spec", "")).endswith((".zip", ".npz"))
+
+
+def _agent_styles(results: list[dict]) -> list[dict]:
+    """Colour, marker and line style per agent, distinct for up to 20 agents (tab20 beyond 10);
+    presets and human drawn solid, trained models dashed."""
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10" if len(results) <= 10 else "tab20"]
+    return [{"color": cmap(k % cmap.N), "marker": MARKERS[k % len(MARKERS)],
+             "linestyle": "--" if _is_model(res) else "-"} for k, res in enumerate(results)]
+
+
+def plot_pb_curves(results: list[dict], shares, q_sums):
+    """P(B) against q_sum with 95 % Wilson intervals: one panel per share, one curve per agent
+    (points with error bars joined by lines; a zero P(B) is a point at 0 with its interval; a
+    throttled point is an open marker; agents are offset a little along q_sum so that their
+    intervals do not hide each other). The legend is outside the panels. Returns the Figure."""
     import numpy as np
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    q = np.asarray(q_sums, dtype=float)
+    spacing = float(np.diff(q).min()) if q.size > 1 else 20.0
+    n = max(1, len(results))
+    offsets = (np.arange(n) - (n - 1) / 2) * (0.7 * spacing / n)
+    styles = _agent_styles(results)
+    fig = Figure(figsize=(5.2 * len(shares) + 3.2, 4.4), layout="constrained")
+    axes = fig.subplots(1, len(shares), squeeze=False, sharey=True)[0]
+    for ax, share in zip(axes, shares, strict=True):
+        for res, off, st in zip(results, offsets, styles, strict=True):
+            pts = [_pb(res["breakdown"], share, x) for x in q_sums]
+            p = np.array([r["p"] if r else np.nan for r in pts])
+            lo = np.array([r["p"] - r["low"] if r else np.nan for r in pts])
+            hi = np.array([r["high"] - r["p"] if r else np.nan for r in pts])
+            thr = np.array([bool(r and r.get("throttled")) for r in pts])
+            x = q + off
+            ax.errorbar(x, p, yerr=[lo, hi], color=st["color"], linestyle=st["linestyle"],
+                        linewidth=1.0, capsize=2, elinewidth=0.8)
+            ax.plot(x[~thr], p[~thr], linestyle="none", marker=st["marker"], markersize=5,
+                    color=st["color"])
+            ax.plot(x[thr], p[thr], linestyle="none", marker=st["marker"], markersize=5,
+                    markerfacecolor="white", markeredgecolor=st["color"])
+        ax.set_xticks(q, [f"{v:g}" for v in q])
+        ax.set_xlim(q.min() - 0.6 * spacing, q.max() + 0.6 * spacing)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("q_sum (veh/h)")
+        ax.set_title(f"{share:.0%} automated vehicles")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("P(B), 95 % Wilson interval")
+    handles = [Line2D([], [], label=res["agent"], markersize=5, **st)
+               for res, st in zip(results, styles, strict=True)]
+    handles.append(Line2D([], [], color="0.4", marker="o", markerfacecolor="white",
+                          linestyle="none", label="open marker: throttled point"))
+    fig.legend(handles=handles, loc="outside right center", fontsize=7)
+    return fig
+
+
+def plot_all(results: list[dict], out: Path, shares, q_sums) -> None:
+    """pb_curves.png (`plot_pb_curves`) and gain_vs_frequency.png."""
     from matplotlib.figure import Figure
 
     from tpacc_gym.plots import save_figure
 
-    fig = Figure(figsize=(5.5 * len(shares), 4.2), layout="constrained")
-    axes = fig.subplots(1, len(shares), squeeze=False)[0]
-    width = 0.8 / max(1, len(results))
-    for ax, share in zip(axes, shares, strict=True):
-        for k, res in enumerate(results):
-            pts = [_pb(res["breakdown"], share, q) for q in q_sums]
-            p = np.array([r["p"] if r else np.nan for r in pts])
-            lo = np.array([r["p"] - r["low"] if r else 0 for r in pts])
-            hi = np.array([r["high"] - r["p"] if r else 0 for r in pts])
-            x = np.arange(len(q_sums)) + (k - (len(results) - 1) / 2) * width
-            bars = ax.bar(x, p, width, yerr=[lo, hi], capsize=2, label=res["agent"])
-            for bar, r in zip(bars, pts, strict=True):
-                if r and r.get("throttled"):             # a starved bottleneck: no win
-                    bar.set_hatch("xx")
-                    bar.set_edgecolor("k")
-        ax.set_xticks(np.arange(len(q_sums)), [f"{q:g}" for q in q_sums])
-        ax.set_xlabel("q_sum (veh/h)")
-        ax.set_ylabel("P(B), 95 % Wilson interval")
-        ax.set_ylim(0, 1.05)
-        ax.set_title(f"{share:.0%} automated vehicles (hatched: throttled)")
-    axes[-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    save_figure(fig, out / "pb_bars.png")
+    save_figure(plot_pb_curves(results, shares, q_sums), out / "pb_curves.png")
 
-    fig = Figure(figsize=(6.5, 4.2), layout="constrained")
+    fig = Figure(figsize=(9.0, 4.4), layout="constrained")
     ax = fig.subplots()
-    for res in results:
+    for res, st in zip(results, _agent_styles(results), strict=True):   # pb_curves' styles
         ss = res.get("string_stability")
         if ss is not None:
-            ax.plot(ss["omegas"], ss["gain_per_omega"], "o-", label=res["agent"])
+            ax.plot(ss["omegas"], ss["gain_per_omega"], label=res["agent"], markersize=5,
+                    linewidth=1.0, **st)
     ax.axhline(1.0, color="k", lw=0.8, ls="--")
     ax.set_xscale("log")
     ax.set_xlabel("ω (rad/s)")
     ax.set_ylabel("largest |V_i| / |V_i−1| along the platoon")
     ax.set_title("string stability: sine-sweep gain")
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        fig.legend(loc="outside right center", fontsize=7)
     save_figure(fig, out / "gain_vs_frequency.png")

@@ -8,8 +8,8 @@ Agents: human only, ACC K2 = 0.3 and 0.6, TPACC K_dv = 0.3 and 0.6, the tuned AC
 (results/classical_tuning), IDM, the adversarial floor-it and hang-back, and the trained
 models in results/models/*/model.zip (SB3) or model.npz (an exported MLP actor), with the
 harness's default settings (`training.eval_runs.Settings`). Writes leaderboard.md / .csv,
-pb_bars.png, gain_vs_frequency.png, agents/*.json, sweeps/, consistency.md and meta.json into
---out.
+pb_curves.png, gain_vs_frequency.png, agents/*.json, sweeps/, consistency.md and meta.json into
+--out; --plot-only redraws the two figures from agents/*.json and leaderboard.csv.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
 from training.eval_runs import Settings  # noqa: E402
 from training.evaluate import evaluate  # noqa: E402
+from training.leaderboard import plot_all  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 AGENTS = ("human", "acc-k2-0.3", "acc-k2-0.6", "acc-tuned", "tpacc-kdv-0.3", "tpacc-kdv-0.6",
@@ -130,7 +131,29 @@ def consistency(out: Path) -> str:
     return text
 
 
+def cached_results(out: Path) -> list[dict]:
+    """Every agent's results (out/agents/*.json) in the board's order (out/leaderboard.csv)."""
+    by_name = {}
+    for path in sorted((out / "agents").glob("*.json")):
+        res = json.loads(path.read_text())
+        by_name[res["agent"]] = res
+    order = [r["agent"] for r in _rows(out / "leaderboard.csv")]
+    missing = [a for a in order if a not in by_name]
+    if missing:
+        raise ValueError(f"{out}/agents: no results for {missing} of leaderboard.csv")
+    return [by_name[a] for a in order]
+
+
+def replot(out: Path) -> None:
+    """pb_curves.png and gain_vs_frequency.png from the cached results, with their settings."""
+    results = cached_results(out)
+    s = results[0]["settings"]
+    plot_all(results, out, s["shares"], [s["q_in"] + q for q in s["q_ons"]])
+
+
 def report(args) -> str:
+    if args.plot_only:                 # a full run has just drawn them (training.evaluate)
+        replot(args.out)
     return (args.out / "leaderboard.md").read_text() + "\n" + consistency(args.out)
 
 

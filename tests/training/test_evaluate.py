@@ -18,7 +18,7 @@ TINY = Settings(runs=3, duration=120, q_ons=(300.0, 360.0), bottleneck_duration=
 
 def test_small_leaderboard_end_to_end_and_cached(tmp_path):
     results = evaluate(["human", "tpacc-kdv-0.6", "idm"], TINY, tmp_path, progress=False)
-    for name in ("leaderboard.md", "leaderboard.csv", "pb_bars.png", "gain_vs_frequency.png"):
+    for name in ("leaderboard.md", "leaderboard.csv", "pb_curves.png", "gain_vs_frequency.png"):
         assert (tmp_path / name).stat().st_size > 200, name
     human, tpacc, idm = results
     assert human["string_stability"] is None and human["env"] is None
