@@ -155,25 +155,17 @@ def plot(out: Path) -> None:
     """P(B) per mix: one panel each, a curve per variant (human-only for reference)."""
     from matplotlib.figure import Figure
 
-    from tpacc_gym.plots import plot_breakdown_curve, save_figure
+    from tpacc_gym.plots import plot_breakdown_curves, save_figure
 
-    summaries = {}
-    for sweep in sweeps_done(out):
-        for row in read_table(sweep / "summary.csv"):
-            summaries.setdefault(row["curve"], []).append(row)
-    fig = Figure(figsize=(12, 4.5), layout="constrained")
-    axes = fig.subplots(1, len(MIXES))
+    rows = [row for sweep in sweeps_done(out) for row in read_table(sweep / "summary.csv")]
+    done = {r["curve"] for r in rows}
+    fig = Figure(figsize=(16, 6.5), layout="constrained")
+    axes = fig.subplots(1, len(MIXES), sharey=True)
     for ax, (key, label, _, _, pts_name) in zip(axes, MIXES, strict=True):
         names = [f"human-{pts_name}"] + [f"{key}|{variant_key(d, m)}" for d, m in VARIANTS]
-        for curve in [c for c in names if c in summaries]:
-            pts = curve_points(summaries[curve], curve)
-            fit = fit_logistic(pts["q_sum"], pts["breakdowns"].astype(int),
-                               pts["runs"].astype(int))
-            plot_breakdown_curve(pts["q_sum"], pts["p"], pts["low"], pts["high"], fit=fit, ax=ax,
-                                 label=curve.partition("|")[2] or "human")
-        ax.set_title(label)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize="xx-small", loc="upper left")
+        labels = {c: c.partition("|")[2] or "human" for c in names if c in done}
+        plot_breakdown_curves(rows, labels=labels, ax=ax, title=label, legend="below",
+                              legend_kw={"ncols": 1, "fontsize": "x-small"})
     save_figure(fig, out / "ablations.png")
 
 

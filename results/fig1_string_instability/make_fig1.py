@@ -21,7 +21,7 @@ from tpacc_gym.experiments.artefacts import result_parser, run_script, table_and
 from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics import linear_gain, string_stability
 from tpacc_gym.metrics.disturbances import minimum_speed, moving_jams
-from tpacc_gym.plots import plot_speed_map, save_figure
+from tpacc_gym.plots import plot_speed_map, save_figure, speed_range
 
 HERE = Path(__file__).resolve().parent
 Q_IN, Q_ON, GAIN = 2002.6, 320.0, 0.3
@@ -91,11 +91,18 @@ def plot(out: Path) -> None:
 
     d = np.load(out / "maps.npz")
     road = tg.RoadParams()
-    fig = Figure(figsize=(12, 4.5), layout="constrained")
-    for ax, model in zip(fig.subplots(1, 2), MODELS, strict=True):
+    fig = Figure(figsize=(16, 4.5), layout="constrained")
+    axes = fig.subplots(1, 3)
+    shared = speed_range(*(d[f"{m}_speed_map"] for m in MODELS))    # one scale: comparable
+    for ax, model in zip(axes, MODELS, strict=False):
         plot_speed_map(d[f"{model}_speed_map"], d["map_times"], d["map_positions"], ax=ax,
                        title=f"{MODELS[model][0]}: 100 % automated", x_on_m=road.x_on,
-                       merge_end_m=road.x_on + road.merge_length)
+                       merge_end_m=road.x_on + road.merge_length, vmin=shared[0],
+                       vmax=shared[1])
+    plot_speed_map(d["tpacc_speed_map"], d["map_times"], d["map_positions"], ax=axes[2],
+                   title="TPACC, finer speed scale", x_on_m=road.x_on,
+                   merge_end_m=road.x_on + road.merge_length)       # its own range
+    for ax in axes:
         ax.set_ylim(4, 15)
     save_figure(fig, out / "fig1_speed_maps.png")
     probes = json.loads((out / "string_stability.json").read_text())

@@ -21,7 +21,13 @@ import tpacc_gym as tg
 from tpacc_gym.experiments.artefacts import result_parser, run_script, table_and_plot
 from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics.disturbances import merge_neighbourhood, merge_speed_drops, minimum_speed
-from tpacc_gym.plots import plot_fragments, plot_speed_map, save_figure, speed_limits
+from tpacc_gym.plots import (
+    plot_fragments,
+    plot_speed_map,
+    save_figure,
+    speed_limits,
+    speed_range,
+)
 
 HERE = Path(__file__).resolve().parent
 Q_IN, Q_ON, GAIN = 2002.6, 320.0, 0.6
@@ -113,14 +119,16 @@ def plot(out: Path) -> None:
     d = np.load(out / "runs.npz")
     fig = Figure(figsize=(16, 4.5), layout="constrained")
     axes = fig.subplots(1, 3)
-    for ax, (model, vmin) in zip(axes, (("acc", 0.0), ("tpacc", 0.0)), strict=False):
+    shared = speed_range(*(d[f"{m}_speed_map"] for m in ("acc", "tpacc")))  # comparable
+    for ax, model in zip(axes, ("acc", "tpacc"), strict=False):
         plot_speed_map(d[f"{model}_speed_map"], d["map_times"], d["map_positions"], ax=ax,
                        title=MODELS[model][0], x_on_m=ROAD.x_on,
-                       merge_end_m=ROAD.x_on + ROAD.merge_length, vmin=vmin)
+                       merge_end_m=ROAD.x_on + ROAD.merge_length, vmin=shared[0],
+                       vmax=shared[1])
         ax.set_ylim(8, 12)
     plot_speed_map(d["tpacc_speed_map"], d["map_times"], d["map_positions"], ax=axes[2],
                    title="TPACC, finer speed scale", x_on_m=ROAD.x_on,
-                   merge_end_m=ROAD.x_on + ROAD.merge_length, vmin=28.0, vmax=30.0)
+                   merge_end_m=ROAD.x_on + ROAD.merge_length)     # its own range
     axes[2].set_ylim(8, 12)
     save_figure(fig, out / "fig2_speed_maps.png")
 

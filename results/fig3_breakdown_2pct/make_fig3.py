@@ -25,11 +25,17 @@ import tpacc_gym as tg
 from tpacc_gym.core.state import MAIN
 from tpacc_gym.experiments import Curve, SweepSpec, run_sweep, scenario_seed
 from tpacc_gym.experiments.artefacts import result_parser, run_script
-from tpacc_gym.experiments.report import plot_curves, q_p_table
+from tpacc_gym.experiments.report import q_p_table, read_table
 from tpacc_gym.experiments.single_vehicle import single_vehicle_run, single_vehicle_runs
 from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics.detectors import speed_map
-from tpacc_gym.plots import plot_fragments, plot_speed_map, save_figure
+from tpacc_gym.plots import (
+    plot_breakdown_curves,
+    plot_fragments,
+    plot_speed_map,
+    save_figure,
+    speed_range,
+)
 
 HERE = Path(__file__).resolve().parent
 Q_IN, SHARE = 2000.0, 0.02
@@ -93,24 +99,30 @@ def _neighbours(tr: dict, vid: int, x_on: float) -> tuple[list[int], float]:
 
 
 def plot_single(out: Path) -> None:
+    from matplotlib import patheffects
     from matplotlib.figure import Figure
 
     d = np.load(out / "single_vehicle.npz")
     road = tg.RoadParams()
     stats = json.loads((out / "single_vehicle.json").read_text())
     fig = Figure(figsize=(16, 4.5), layout="constrained")
-    for ax, name in zip(fig.subplots(1, 3), ("control", "acc", "tpacc"), strict=True):
+    names = ("control", "acc", "tpacc")
+    vrange = speed_range(*(d[f"{n}_speed_map"] for n in names))     # one scale: comparable
+    for ax, name in zip(fig.subplots(1, 3), names, strict=True):
         m = d[f"{name}_speed_map"]
         plot_speed_map(m, d["map_dt"] * np.arange(m.shape[0]), d["map_dx"] *
                        np.arange(m.shape[1]), ax=ax, x_on_m=road.x_on,
-                       merge_end_m=road.x_on + road.merge_length,
+                       merge_end_m=road.x_on + road.merge_length, vmin=vrange[0],
+                       vmax=vrange[1],
                        title={"control": "human only (control)", "acc": "one ACC vehicle",
                               "tpacc": "one TPACC vehicle"}[name]
                        + f", seed {stats['shown_seed']}")
         if name != "control":
             tr = _traj(d[f"{name}_traj"])
             mine = tr["vid"] == int(d["vid"])
-            ax.plot(tr["t"][mine] / 60.0, tr["x"][mine] / 1000.0, "w-", lw=1.5)
+            ax.plot(tr["t"][mine] / 60.0, tr["x"][mine] / 1000.0, "c-", lw=1.5,
+                    path_effects=[patheffects.Stroke(linewidth=3.0, foreground="k"),
+                                  patheffects.Normal()])
         ax.set_ylim(6, 12)
     save_figure(fig, out / "fig3_single_vehicle_maps.png")
     fig = Figure(figsize=(12, 7), layout="constrained")
@@ -149,8 +161,9 @@ def report(args) -> str:
                   f"{s['breakdown_without_vehicle']} | {s['triggered_by_vehicle']} "
                   f"({s['fraction_triggered']:.1%}) |\n")
     (args.out / "table.md").write_text(table)
-    plot_curves(sweep_dir, labels, "2 % automated, q_in = 2000 veh/h, T_ob = 30 min",
-                args.out / "fig3_pb_curves.png")
+    ax = plot_breakdown_curves(read_table(sweep_dir / "summary.csv"), labels=labels,
+                               title="2 % automated, q_in = 2000 veh/h, T_ob = 30 min")
+    save_figure(ax.figure, args.out / "fig3_pb_curves.png")
     plot_single(args.out)
     return table
 

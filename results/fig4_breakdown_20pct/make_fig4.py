@@ -13,7 +13,8 @@ from pathlib import Path
 import tpacc_gym as tg
 from tpacc_gym.experiments import Curve, SweepSpec, run_sweep
 from tpacc_gym.experiments.artefacts import result_parser, run_script
-from tpacc_gym.experiments.report import plot_curves, q_p_table
+from tpacc_gym.experiments.report import q_p_table, read_table
+from tpacc_gym.plots import plot_breakdown_curves, save_figure
 
 HERE = Path(__file__).resolve().parent
 Q_ON, SHARE = 320.0, 0.2
@@ -41,8 +42,9 @@ def report(args) -> str:
     labels = {k: v[0] for k, v in CURVES.items()}
     table = q_p_table(args.out / "sweep", labels)
     (args.out / "table.md").write_text(table)
-    plot_curves(args.out / "sweep", labels, "20 % automated, q_on = 320 veh/h, T_ob = 30 min",
-                args.out / "fig4_pb_curves.png")
+    ax = plot_breakdown_curves(read_table(args.out / "sweep" / "summary.csv"), labels=labels,
+                               title="20 % automated, q_on = 320 veh/h, T_ob = 30 min")
+    save_figure(ax.figure, args.out / "fig4_pb_curves.png")
     return table
 
 

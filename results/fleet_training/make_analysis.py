@@ -96,17 +96,18 @@ def report(args) -> str:
     from matplotlib.figure import Figure
 
     import tpacc_gym as tg
-    from tpacc_gym.plots import plot_speed_map, save_figure
+    from tpacc_gym.plots import plot_speed_map, save_figure, speed_range
 
     d = np.load(args.out / "analysis_data.npz")
     road = tg.RoadParams()
     fig = Figure(figsize=(14, 4), layout="constrained")
-    for ax, (key, title) in zip(fig.subplots(1, 3), (
-            ("learned", "learned policy drives the AVs"), ("tpacc", "TPACC (K_Δv 0.6)"),
-            ("acc", "ACC (K2 0.6)")), strict=True):
+    panels = (("learned", "learned policy drives the AVs"), ("tpacc", "TPACC (K_Δv 0.6)"),
+              ("acc", "ACC (K2 0.6)"))
+    vmin, vmax = speed_range(*(d[f"{key}_speed_map"] for key, _ in panels))   # one scale
+    for ax, (key, title) in zip(fig.subplots(1, 3), panels, strict=True):
         plot_speed_map(d[f"{key}_speed_map"], d["map_times"], d["map_positions"], ax=ax,
                        title=f"20 % AVs, seed 0: {title}", x_on_m=road.x_on,
-                       merge_end_m=road.x_on + road.merge_length)
+                       merge_end_m=road.x_on + road.merge_length, vmin=vmin, vmax=vmax)
     save_figure(fig, args.out / "time_space.png")
 
     sel = (d["v"] > 15) & (d["v"] < 30)

@@ -22,7 +22,7 @@ from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics import fit_logistic
 from tpacc_gym.metrics.breakdown import full_breakdowns
-from tpacc_gym.plots import plot_breakdown_curve, plot_speed_map, save_figure
+from tpacc_gym.plots import plot_breakdown_curve, plot_speed_map, save_figure, speed_range
 
 HERE = Path(__file__).resolve().parent
 Q_IN = 2000.0
@@ -91,18 +91,21 @@ def plot(out: Path) -> None:
     fit = fit_logistic(col["q_sum"], col["breakdowns"].astype(int), col["runs"].astype(int))
     assert abs(fit.q_p - fit_data["q_p"]) < 1e-6, "fit.json does not match pb_curve.csv"
     ax = plot_breakdown_curve(col["q_sum"], col["p"], col["low"], col["high"], fit=fit,
-                              label=f"human only, q_in = {Q_IN:g} veh/h")
+                              label=f"human only, q_in = {Q_IN:g} veh/h", legend="below")
     ax.set_title(f"P(B) at the on-ramp, T_ob = 30 min, {int(col['runs'][0])} runs per flow")
     save_figure(ax.figure, out / "pb_curve.png")
     road = tg.RoadParams()
-    for name in ("free", "breakdown"):
+    names = ("free", "breakdown")
+    vrange = speed_range(*(np.load(out / f"map_{n}.npz")["speed_map"] for n in names))
+    for name in names:                                   # one speed scale: comparable maps
         d = np.load(out / f"map_{name}.npz")
         tb = float(d["breakdown_time"])
         what = "free flow" if np.isnan(tb) else f"breakdown at {tb / 60:.0f} min"
         ax = plot_speed_map(d["speed_map"], d["map_times"], d["map_positions"],
                             title=f"q_in = {Q_IN:g}, q_on = {float(d['q_on']):g} veh/h, seed "
                                   f"{int(d['seed'])}: {what}",
-                            x_on_m=road.x_on, merge_end_m=road.x_on + road.merge_length)
+                            x_on_m=road.x_on, merge_end_m=road.x_on + road.merge_length,
+                            vmin=vrange[0], vmax=vrange[1])
         save_figure(ax.figure, out / f"map_{name}.png")
 
 
