@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from tpacc_gym.metrics.breakdown import full_breakdowns
-from tpacc_gym.metrics.probability import LogisticFit, fit_logistic, q_p_interval
+from tpacc_gym.metrics.probability import fit_logistic, q_p_interval
 
 
 def read_table(path: Path) -> list[dict]:
@@ -63,25 +63,3 @@ def q_p_table(out: Path, labels: dict[str, str]) -> str:
                      f"{float(f['beta']):.4f} | {len(pts['q_sum'])} × {int(pts['runs'][0])} | "
                      f"{full.q_p:.1f}{full_flag} |")
     return "\n".join(lines) + "\n"
-
-
-def plot_curves(out: Path, labels: dict[str, str], title: str, path: Path) -> None:
-    """P(B)(q_sum) of every curve with Wilson bars and its logistic fit, into `path`."""
-    from matplotlib.figure import Figure
-
-    from tpacc_gym.plots import plot_breakdown_curve, save_figure
-
-    summary = read_table(out / "summary.csv")
-    fits = {f["curve"]: f for f in read_table(out / "fits.csv")}
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.subplots()
-    for curve, name in labels.items():
-        pts = curve_points(summary, curve)
-        f = fits[curve]
-        fit = LogisticFit(q_p=float(f["q_p"]), beta=float(f["beta"]),
-                          converged=f["converged"] == "True", n_points=int(f["n_points"]))
-        plot_breakdown_curve(pts["q_sum"], pts["p"], pts["low"], pts["high"], fit=fit, ax=ax,
-                             label=name)
-    ax.set_title(title)
-    ax.legend(loc="center right", fontsize="small")
-    save_figure(fig, path)
