@@ -1,4 +1,5 @@
-"""Reading a finished sweep: the q_P table (with bootstrap intervals) and the P(B) figure."""
+"""Reading a finished sweep: the q_P table with its bootstrap intervals (the P(B) figure is
+`plots.plot_breakdown_curves`)."""
 
 from __future__ import annotations
 
