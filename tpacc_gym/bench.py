@@ -5,6 +5,9 @@ observation steps for each batch size; the figure is the median of `repeats` tim
 the batch on one thread, so this is a single-core figure. The timed path is the sweep's: kernel
 calls of CHUNK_STEPS steps with the noise buffers topped up between them (`BatchSimulator.
 advance`), and the peak resident memory of the process after each batch size is reported.
+
+Every benchmark takes progress(text), called before each measured item (the commands print
+it to stderr, "bench core: batch 64: repeat 2/5"); None: silent.
 """
 
 from __future__ import annotations
@@ -58,13 +61,19 @@ def peak_rss_mib() -> float:
     return round(peak / (2**20 if sys.platform == "darwin" else 1024), 1)
 
 
-def _interleaved_rates(scenarios, batches, steps: int, repeats: int, seed: int):
+def _silent(text: str) -> None:
+    """The progress callback of a benchmark run without one."""
+
+
+def _interleaved_rates(scenarios, batches, steps: int, repeats: int, seed: int,
+                       say=_silent):
     """Median vehicle-updates per second per scenario and batch size, and all samples. The
     scenarios' timings alternate within each repeat, so they see the same machine noise."""
     rates = [{} for _ in scenarios]
     samples = [{} for _ in scenarios]
     peaks = {}
     for batch in batches:
+        say(f"batch {batch}: warm-up of {len(scenarios)} x {batch} road(s), not timed")
         sims = []
         for sc in scenarios:
             sim = BatchSimulator(sc, [realisation_rng(seed, i) for i in range(batch)],
@@ -73,7 +82,9 @@ def _interleaved_rates(scenarios, batches, steps: int, repeats: int, seed: int):
             sim.advance(sc.warmup_steps)            # compiles, fills the road; not timed
             sims.append(sim)
         runs = [[] for _ in scenarios]
-        for _ in range(repeats):
+        for r in range(repeats):
+            say(f"batch {batch}: repeat {r + 1}/{repeats}, {steps} steps of each of "
+                f"{len(scenarios)} scenarios")
             for k, sim in enumerate(sims):
                 updates, seconds = _timed_updates(sim, steps)
                 runs[k].append(updates / seconds)
@@ -86,13 +97,14 @@ def _interleaved_rates(scenarios, batches, steps: int, repeats: int, seed: int):
 
 
 def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 0,
-               av_share: float = 0.2, av_model: str = "tpacc") -> dict:
+               av_share: float = 0.2, av_model: str = "tpacc", progress=None) -> dict:
     """Vehicle-updates per second per batch size (median of `repeats`), human-only and with
-    `av_share` automated vehicles of `av_model` (timed alternately in one run), with the ratio."""
+    `av_share` automated vehicles of `av_model` (timed alternately in one run), with the ratio.
+    progress(text) is called before each warm-up and repeat."""
     human = Scenario(q_in=2000.0, q_on=320.0)
     mixed = dataclasses.replace(human, av_share=av_share, av_model=av_model)
     (rates, rates_av), (samples, samples_av), peaks = _interleaved_rates(
-        (human, mixed), batches, steps, repeats, seed)
+        (human, mixed), batches, steps, repeats, seed, progress or _silent)
     return {
         "benchmark": "core",
         "scenario": {"q_in": human.q_in, "q_on": human.q_on},
@@ -111,8 +123,9 @@ def bench_core(batches=(1, 64), steps: int = 600, repeats: int = 3, seed: int = 
 
 
 def bench_sweep(flows: int = 10, runs: int = 100, duration: int = 1800,
-                workers: int | None = None) -> dict:
-    """Wall time (s) of one full P(B) curve on the local backend, into a fresh folder."""
+                workers: int | None = None, progress=None) -> dict:
+    """Wall time (s) of one full P(B) curve on the local backend, into a fresh folder. With
+    progress(text), the sweep reports its progress too (`tpacc_gym.progress`)."""
     import tempfile
 
     from tpacc_gym.experiments import Curve, SweepSpec, run_sweep
@@ -121,9 +134,12 @@ def bench_sweep(flows: int = 10, runs: int = 100, duration: int = 1800,
     spec = SweepSpec(curves=(Curve("bench", Scenario(q_in=2000.0), "q_on", q_on),), runs=runs,
                      duration=duration)
     workers = workers or os.cpu_count() or 1
+    if progress is not None:
+        progress(f"one curve of {flows} flows x {runs} runs x {duration} s on {workers} "
+                 f"worker(s)")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        run_sweep(spec, tmp, workers=workers, progress=False)
+        run_sweep(spec, tmp, workers=workers, progress=None if progress is not None else False)
         wall = time.perf_counter() - t0
     return {"benchmark": "sweep", "flows": flows, "runs": runs, "duration_s": duration,
             "workers": workers, "curve_wall_s": round(wall, 2), "machine": machine_info(),
@@ -166,11 +182,15 @@ def _vector_env_stepper(n: int, config: dict):
     return vector_step
 
 
-def _env_rate(step, n_steps: int, repeats: int, per_step: int = 1) -> tuple[float, float]:
+def _env_rate(step, n_steps: int, repeats: int, per_step: int = 1,
+              say=None) -> tuple[float, float]:
     """(median env-steps per second, mean vehicles on the road) of `repeats` runs of `n_steps`
-    calls of step(); step() resets what has ended and returns the vehicles on the road."""
+    calls of step(); step() resets what has ended and returns the vehicles on the road.
+    say(text) is called before each run."""
     rates, vehicles = [], []
-    for _ in range(repeats):
+    for r in range(repeats):
+        if say is not None:
+            say(f"repeat {r + 1}/{repeats}, {n_steps} steps")
         t0 = time.perf_counter()
         for _ in range(n_steps):
             vehicles.append(step())
@@ -194,7 +214,7 @@ class _ZeroDriver:
 
 
 def bench_fleet(steps: int = 2000, n_roads: int = 8, slots_per_road: int = 48,
-                repeats: int = 3, preset: str = "20pct") -> dict | None:
+                repeats: int = 3, preset: str = "20pct", progress=None) -> dict | None:
     """Agent-steps per second of `FleetVecEnv` (every AV of every road stepped: the slots' and
     the driver's), road episodes of the default 1800 s including their warm-ups; None without
     stable-baselines3 (the "train" extra)."""
@@ -215,8 +235,10 @@ def bench_fleet(steps: int = 2000, n_roads: int = 8, slots_per_road: int = 48,
         env.step(actions)
         return n
 
+    say = progress or _silent
     rates, avs = [], []
-    for _ in range(repeats):
+    for r in range(repeats):
+        say(f"fleet env ({n_roads} roads, {preset}): repeat {r + 1}/{repeats}, {steps} steps")
         t0 = time.perf_counter()
         n_agent_steps = 0
         for _ in range(steps):
@@ -232,22 +254,29 @@ def bench_fleet(steps: int = 2000, n_roads: int = 8, slots_per_road: int = 48,
 
 def bench_env(steps: int = 20000, vector_envs: int = 32, vector_steps: int = 4000,
               repeats: int = 3, highway_steps: int = 200, config: dict | None = None,
-              fleet_steps: int = 2000) -> dict:
+              fleet_steps: int = 2000, progress=None) -> dict:
     """Env steps per second, everything an agent's loop costs included (episode resets, fresh
     warm-ups after the traffic horizon): gym.make("TPACC-OnRamp-v0") with its wrappers for
     `steps` steps, the native vector env for `vector_steps` steps of `vector_envs` sub-envs,
     the fleet env (`bench_fleet`, 20 % AVs, `fleet_steps` steps of 8 roads; 0: skipped) and
     highway-env's merge-v0, in one run; medians of `repeats`. `config`: the env config
-    (default: the env's defaults)."""
+    (default: the env's defaults). progress(text) is called before each timed run."""
+    say = progress or _silent
     config = dict(config or {})
+    say("single env: make and reset")
     single_step, _ = _single_env_stepper(config)
-    single, single_veh = _env_rate(single_step, steps, repeats)
+    single, single_veh = _env_rate(single_step, steps, repeats,
+                                   say=lambda text: say(f"single env: {text}"))
+    say(f"vector env ({vector_envs} sub-envs): make and reset")
     vector_step = _vector_env_stepper(vector_envs, config)
-    vector, vector_veh = _env_rate(vector_step, vector_steps, repeats, per_step=vector_envs)
-    fleet = bench_fleet(steps=fleet_steps, repeats=repeats) if fleet_steps > 0 else None
+    vector, vector_veh = _env_rate(vector_step, vector_steps, repeats, per_step=vector_envs,
+                                   say=lambda text: say(f"vector env: {text}"))
+    fleet = (bench_fleet(steps=fleet_steps, repeats=repeats, progress=say)
+             if fleet_steps > 0 else None)
     highway_step = highway_merge_stepper()
-    highway = None if highway_step is None else _env_rate(highway_step, highway_steps,
-                                                          repeats)[0]
+    highway = None if highway_step is None else _env_rate(
+        highway_step, highway_steps, repeats, say=lambda text: say(f"highway-env merge-v0: "
+                                                                   f"{text}"))[0]
     return {
         "benchmark": "env", "config": config,
         "env_steps_per_s": round(single, 1), "vector_env_steps_per_s": round(vector, 1),

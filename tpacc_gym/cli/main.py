@@ -87,11 +87,18 @@ def cmd_probability(args) -> int:
     return 0
 
 
+def _say(name: str):
+    """A benchmark's progress callback: each text as a line "<name>: <text>" on stderr (stdout
+    keeps the figures, or the one JSON object of --json)."""
+    return lambda text: print(f"{name}: {text}", file=sys.stderr, flush=True)
+
+
 def cmd_bench(args) -> int:
     from tpacc_gym.bench import bench_core
 
     result = bench_core(batches=tuple(args.batch), steps=args.steps, repeats=args.repeats,
-                        av_share=args.av_share, av_model=args.av_model)
+                        av_share=args.av_share, av_model=args.av_model,
+                        progress=_say("bench core"))
     if args.json:
         print(json.dumps(result))
         return 0
@@ -186,7 +193,7 @@ def cmd_bench_sweep(args) -> int:
     from tpacc_gym.bench import bench_sweep
 
     result = bench_sweep(flows=args.flows, runs=args.runs, duration=args.duration,
-                         workers=args.workers)
+                         workers=args.workers, progress=_say("bench sweep"))
     if args.json:
         print(json.dumps(result))
     else:
@@ -209,7 +216,7 @@ def cmd_bench_env(args) -> int:
     result = bench_env(steps=args.steps, vector_envs=args.vector_envs,
                        vector_steps=args.vector_steps, repeats=args.repeats,
                        config=_checked_json("--config", args.config),
-                       fleet_steps=args.fleet_steps)
+                       fleet_steps=args.fleet_steps, progress=_say("bench env"))
     if args.json:
         print(json.dumps(result))
     else:
@@ -236,8 +243,7 @@ def cmd_bench_anchors(args) -> int:
 
     result = bench_anchors(repeats=args.repeats, sumo_duration=args.sumo_duration,
                            rss=not args.no_rss,
-                           progress=lambda text: print(f"bench anchors: {text}",
-                                                       file=sys.stderr, flush=True))
+                           progress=_say("bench anchors"))
     if args.json:
         print(json.dumps(result))
         return 0
