@@ -23,6 +23,11 @@ name and then moved into place, so a run killed at any moment leaves complete fi
 (checkpoints: replay buffer first, model zip last); a damaged newest checkpoint or run record
 is reported by --resume, naming the file.
 
+Progress: SB3's bar on a terminal; when stderr is piped, a line every 10 % of the env steps
+with the ETA (`tpacc_gym.progress`). At the end stderr gets a summary (where best_model.zip is,
+what the quick board said of it, `tensorboard --logdir <out>/tb`) and stdout one JSON line,
+train.json's content.
+
 Needs the "train" extra (stable-baselines3, torch, tensorboard, pyyaml, rich); without it the
 command says so in one line before it starts. This module imports without it (`--help`).
 """
@@ -45,6 +50,7 @@ from tpacc_gym.files import (  # noqa: E402
     read_json,
     write_json_atomic,
 )
+from tpacc_gym.progress import HelpFormatter, ProgressLines, duration_text, wanted  # noqa: E402
 from training.config import (  # noqa: E402
     ALGORITHMS,
     OFF_POLICY,
@@ -192,7 +198,6 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     torch = require("torch", "train", FEATURE)
     from stable_baselines3.common.callbacks import CallbackList
 
-    from tpacc_gym.progress import wanted
     from tpacc_gym.provenance import git_commit, machine_info
     from training.callbacks import (
         BEST_FILE,
@@ -237,8 +242,11 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
                       QuickBoard(runs=cfg.eval_runs, duration=cfg.eval_duration),
                       wrap=lambda m: scored_policy(plan, m))
     logger = FleetLogger() if plan["env"] == "fleet" else TrafficLogger()
-    callbacks = CallbackList([checkpoints, logger, quick])
     remaining = max(0, plan["total_timesteps"] - model.num_timesteps)
+    lines = (ProgressLines(remaining, "train", "env step")      # piped: plain lines; on a
+             if progress is None and not wanted(None) and remaining > 0 else None)  # terminal
+    callbacks = CallbackList([checkpoints, logger, quick] +     # SB3's progress bar
+                             ([progress_lines(lines, model.num_timesteps)] if lines else []))
     t0, start_steps = time.perf_counter(), model.num_timesteps
     interrupted = False
     try:
@@ -260,6 +268,9 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
         save_checkpoint(model, cfg.out / "checkpoints", replay_buffer=off_policy)
         print(f"train: interrupted at {model.num_timesteps} steps; saved "
               f"{cfg.out / 'interrupted_model.zip'} (resume with --resume)", file=sys.stderr)
+    finally:
+        if lines is not None:
+            lines.close()
     wall = time.perf_counter() - t0
     if not interrupted:
         save_model_atomic(model, cfg.out / "final_model.zip")
@@ -287,19 +298,68 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     return result
 
 
+def progress_lines(lines: ProgressLines, start: int):
+    """An SB3 callback that feeds the env steps since `start` to `lines` (the progress of a run
+    whose stderr is no terminal; on a terminal SB3's own progress bar shows)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ProgressLinesCallback(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.seen = start
+
+        def _on_step(self) -> bool:
+            lines.update(self.num_timesteps - self.seen)
+            self.seen = self.num_timesteps
+            return True
+
+    return ProgressLinesCallback()
+
+
+def summary(result: dict, out: Path) -> str:
+    """What a finished (or interrupted) run tells a person, on stderr: the steps and time, where
+    the best model is and what the quick board said of it, the final model, TensorBoard."""
+    out = Path(out)
+    head = (f"{'interrupted' if result['interrupted'] else 'trained'} {result['algo'].upper()} "
+            f"on the {result['env']} env: {result['timesteps']:,} env steps, "
+            f"{duration_text(result['wall_s'])} ({result['steps_per_s']:,} env steps/s)")
+    lines = [head]
+    best = result.get("best")
+    if best:
+        verdicts = ", ".join(f"{v} {k}" for k, v in best.get("verdicts", {}).items())
+        pb = ", ".join(f"{best[k]:.2f} at {float(k[3:]) * 100:g} %" for k in best
+                       if k.startswith("pb_") and best[k] is not None)
+        lines.append(f"  best model:  {out / 'best_model.zip'} (after {best['timesteps']:,} "
+                     f"env steps; quick board: {verdicts or 'no verdicts'}"
+                     + (f"; P(B) {pb} share" if pb else "")
+                     + (f"; throughput {best['throughput']:.0f} veh/h"
+                        if best.get("throughput") is not None else "") + ")")
+    else:
+        lines.append(f"  best model:  none yet (no quick-board evaluation in {out})")
+    final = out / ("interrupted_model.zip" if result["interrupted"] else "final_model.zip")
+    lines.append(f"  {'last' if result['interrupted'] else 'final'} model: {final}"
+                 + (" (continue with --resume)" if result["interrupted"] else ""))
+    lines.append(f"  TensorBoard: tensorboard --logdir {out / 'tb'}")
+    return "\n".join(lines)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.set_defaults(prog=p.prog)               # the prefix of error lines, as argparse's own
     p.add_argument("--algo", required=True, help=f"one of {sorted(ALGORITHMS)}")
     p.add_argument("--out", type=Path, required=True, help="run folder")
-    p.add_argument("--steps", type=int, default=None, help="total env steps (default: file)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None,
+                   help="total env steps (default: the hyperparameter file's n_timesteps)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the env and the model")
     p.add_argument("--hyperparams", type=Path, default=None,
                    help="rl-zoo3 YAML (default training/hyperparams/<algo>.yml)")
     p.add_argument("--reward-weights", default=None,
                    help='JSON overrides of the env reward weights, e.g. \'{"disturbance": 2}\'')
     p.add_argument("--env-config", default=None,
                    help='JSON overrides of the env config, e.g. \'{"headway_band": [1.0, 2.0]}\'')
-    p.add_argument("--checkpoint-every", type=int, default=50_000)
-    p.add_argument("--eval-every", type=int, default=50_000)
+    p.add_argument("--checkpoint-every", type=int, default=50_000,
+                   help="env steps between checkpoints")
+    p.add_argument("--eval-every", type=int, default=50_000,
+                   help="env steps between quick-board evaluations (best_model.zip)")
     p.add_argument("--eval-runs", type=int, default=24,
                    help="realisations per P(B) point of the quick board that picks best_model")
     p.add_argument("--env", default="onramp", choices=("onramp", "fleet"),
@@ -333,28 +393,37 @@ def config_from(args) -> TrainConfig:
 
 
 def run(args) -> int:
-    """The command; MissingExtra (an ImportError) if the train extra is not installed."""
+    """The command; MissingExtra (an ImportError) if the train extra is not installed. Errors
+    are one line "<prog>: error: ..." on stderr (prog: "tpacc-gym train", argparse's prefix of
+    the command's own errors); the progress (when piped) and a summary go to stderr; stdout
+    holds one JSON line, train.json's content."""
     require_extra("train", FEATURE)                 # before any check: one line, no traceback
+    prog = getattr(args, "prog", "tpacc-gym train")
     try:
         cfg = config_from(args)
         prepare(cfg)                                # every check before any training starts
     except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
-        print(f"train: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     try:
         result = train(cfg)
     except DamagedFileError as exc:                 # a damaged checkpoint found while loading
-        print(f"train: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
+    print(f"{prog}: {summary(result, cfg.out)}", file=sys.stderr, flush=True)
     print(json.dumps(result))
     return 0
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="train", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+def build_parser(prog: str = "train") -> argparse.ArgumentParser:
+    """The script's parser (`tpacc-gym train` adds the same arguments to its subcommand)."""
+    p = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     add_arguments(p)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         return run(args)
     except MissingExtra as exc:

@@ -268,3 +268,47 @@ def test_quick_eval_of_a_resumed_run_waits_for_the_next_multiple_of_every(tmp_pa
         model.num_timesteps += 2
         quick.on_step()
     assert at == [1100, 1200]
+
+
+def test_a_piped_run_reports_progress_and_ends_with_a_summary(tmp_path, monkeypatch, capsys):
+    """stderr (no terminal here): a line every 10 % of the env steps with the ETA, then where
+    the best model is, what the quick board said of it and the TensorBoard command; stdout:
+    train.json's content as the one last line."""
+    import tpacc_gym.progress as progress_module
+    from tpacc_gym.cli.main import build_parser
+
+    monkeypatch.setattr(progress_module, "QUIET_S", 0.0)
+    out = tmp_path / "run"
+    args = build_parser().parse_args([
+        "train", "--algo", "ppo", "--out", str(out), "--steps", "256", "--hyperparams",
+        str(small_file(tmp_path, "ppo")), "--eval-every", "256", "--eval-runs", "1",
+        "--eval-duration", "120"])
+    assert args.func(args) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out.splitlines()[-1]) == json.loads(
+        (out / "train.json").read_text())
+    err = captured.err.splitlines()
+    progress = [ln for ln in err if ln.startswith("train: ") and " % (" in ln]
+    assert len(progress) == 10                              # 2 env steps per call
+    assert progress[0].startswith("train: 10 % (26/256 env steps), ") and "ETA" in progress[0]
+    assert progress[-1].startswith("train: 100 % (256/256 env steps), ")
+    summary = err[err.index(next(ln for ln in err if ln.startswith("tpacc-gym train: "))):]
+    assert summary[0].startswith("tpacc-gym train: trained PPO on the onramp env: 256 env steps")
+    assert summary[1].startswith(f"  best model:  {out / 'best_model.zip'} (after ")
+    assert "quick board: " in summary[1] and " human" in summary[1]
+    assert summary[2] == f"  final model: {out / 'final_model.zip'}"
+    assert summary[3] == f"  TensorBoard: tensorboard --logdir {out / 'tb'}"
+
+
+def test_unknown_hyperparameters_list_only_public_keys(tmp_path):
+    bad = tmp_path / "bad.yml"
+    for algo in ("ppo", "sac", "td3"):
+        bad.write_text("TPACC-OnRamp-v0:\n  n_env: 4\n")
+        with pytest.raises(ValueError, match=r"unknown key\(s\) \['n_env'\]") as info:
+            load_hyperparams(bad, algo)
+        allowed = str(info.value).split("allowed ")[1]
+        assert "learning_rate" in allowed and "_init_setup_model" not in allowed
+        assert "'_" not in allowed, allowed
+        with pytest.raises(ValueError, match="_init_setup_model") as info:   # nor as a key
+            load_hyperparams(bad, algo, overrides={"_init_setup_model": False})
+        assert "override(s) ['_init_setup_model']" in str(info.value)
