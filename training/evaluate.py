@@ -30,7 +30,7 @@ if __package__ in (None, ""):                     # run as a script: make `train
 
 from tpacc_gym.extras import MissingExtra, require  # noqa: E402
 from tpacc_gym.files import damaged, read_json, write_atomic, write_json_atomic  # noqa: E402
-from tpacc_gym.progress import progress_bar  # noqa: E402
+from tpacc_gym.progress import HelpFormatter, progress_bar  # noqa: E402
 from training.eval_runs import (  # noqa: E402
     Settings,
     make_agent,
@@ -119,11 +119,11 @@ def _settings_key(s: Settings) -> dict:
 def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[dict]:
     """Evaluate every agent (in order), then write the leaderboard files into `out`."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     agents = [make_agent(s) for s in specs]          # bad specs fail before any work starts
-    if len({a.slug for a in agents}) != len(agents):
+    if len({a.slug for a in agents}) != len(agents):  # (and before the folder is made)
         raise ValueError(f"agents {specs} are not distinct (file names "
                          f"{[a.slug for a in agents]})")
+    out.mkdir(parents=True, exist_ok=True)
     results = [evaluate_agent(s, settings, out, progress) for s in specs]
     q_sums = [settings.q_in + q for q in settings.q_ons]
     header = (f"## Leaderboard\n\nP(B): {settings.runs} realisations per point, T_ob = "
@@ -207,14 +207,14 @@ def evaluate_highway(specs: list[str], seeds: int, out, progress=None) -> str:
 
 
 def build_parser(prog: str = "evaluate") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     add_arguments(p)
     return p
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = Settings()
+    p.set_defaults(prog=p.prog)               # the prefix of error lines, as argparse's own
     p.add_argument("--agents", nargs="+", required=True,
                    help="'human', presets (agents.PRESETS) or SB3 model .zip files")
     p.add_argument("--out", type=Path, required=True, help="output folder (resumed)")
@@ -222,11 +222,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=int, default=d.duration, help="T_ob of P(B), s")
     p.add_argument("--q-ons", type=float, nargs="+", default=list(d.q_ons),
                    help="on-ramp flows of the P(B) points, veh/h")
-    p.add_argument("--bottleneck-duration", type=int, default=d.bottleneck_duration)
-    p.add_argument("--env-seeds", type=int, default=d.env_seeds)
-    p.add_argument("--platoon", type=int, default=d.platoon)
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--bottleneck-duration", type=int, default=d.bottleneck_duration,
+                   help="length of the Fig. 2 bottleneck test, s")
+    p.add_argument("--env-seeds", type=int, default=d.env_seeds,
+                   help="TPACC-OnRamp-v0 episodes per agent (with --world highway: "
+                        "TPACC-HighwayMerge-v0 episodes)")
+    p.add_argument("--platoon", type=int, default=d.platoon,
+                   help="followers in the string-stability probes")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes or Ray CPUs of the P(B) sweeps (default: all cores)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="the P(B) sweeps' backend: local processes, or Ray (a local instance "
+                        "or --address)")
+    p.add_argument("--address", default=None,
+                   help="an existing Ray cluster, host:port (--backend ray; default: start Ray "
+                        "locally)")
     p.add_argument("--world", choices=["kk", "highway"], default="kk",
                    help="kk: the full evaluation; highway: the agents as the ego of "
                         "TPACC-HighwayMerge-v0 (highway.md)")
@@ -248,24 +258,43 @@ def require_extras(args) -> None:
         require("stable_baselines3", "train", "tpacc-gym evaluate of an SB3 model (.zip)")
 
 
+def backend_session(args):
+    """The Ray session of --backend ray, up (an unreachable --address refused in one line)
+    before the output folder is created and shared by every agent's sweeps; else nothing."""
+    import contextlib
+
+    address = getattr(args, "address", None)
+    if address and args.backend != "ray":
+        raise ValueError("--address is for --backend ray")
+    if args.backend != "ray" or args.world == "highway":
+        return contextlib.nullcontext()
+    from tpacc_gym.experiments.sweep import ray_session
+
+    return ray_session(args.workers, address)
+
+
 def run(args) -> int:
     """The command: evaluate, write meta.json (command, runtime, commit), print the table.
-    MissingExtra (an ImportError) if an option needs an extra that is not installed."""
+    MissingExtra (an ImportError) if an option needs an extra that is not installed. Errors
+    are one line "<prog>: error: ..." on stderr (prog: "tpacc-gym evaluate", argparse's prefix
+    of the command's own errors)."""
     from tpacc_gym.provenance import git_commit, machine_info
 
     require_extras(args)
+    prog = getattr(args, "prog", "tpacc-gym evaluate")
     t0 = time.perf_counter()
     if args.world == "highway":
         try:
             print(evaluate_highway(args.agents, args.env_seeds, args.out))
         except (ValueError, FileNotFoundError) as exc:
-            print(f"evaluate: {exc}", file=sys.stderr)
+            print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
         return 0
     try:
-        results = evaluate(args.agents, settings_from(args), args.out)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"evaluate: {exc}", file=sys.stderr)
+        with backend_session(args):
+            results = evaluate(args.agents, settings_from(args), args.out)
+    except (ValueError, FileNotFoundError, ConnectionError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     argv = sys.argv[1:]
     command = ("tpacc-gym " if Path(sys.argv[0]).name == "tpacc-gym" else

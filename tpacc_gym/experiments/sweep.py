@@ -8,6 +8,7 @@ tasks, so they give the same tables.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -152,47 +153,88 @@ def _local_pool(tasks: list[Task], todo: list[int], workers: int) -> Iterator[li
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+# The client preface of HTTP/2 with an empty SETTINGS frame: Ray's GCS and Ray Client servers
+# speak gRPC, so they answer with a SETTINGS frame (type 4) of their own.
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
+def parse_address(address: str) -> tuple[str, int]:
+    """(host, port) of a Ray address "host:port" or "ray://host:port"; ValueError otherwise."""
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"Ray address {address!r} must be host:port (or ray://host:port)")
+    return host.strip("[]"), int(port)
+
+
 def check_reachable(address: str, timeout_s: float = 5.0) -> None:
-    """Fail fast with a clear error if nothing listens at a Ray address host:port."""
-    host, _, port = address.rpartition(":")
-    if address.startswith("ray://"):
-        host, _, port = address[len("ray://"):].rpartition(":")
+    """Fail fast, in one line, unless a Ray cluster answers at `address` (host:port): a TCP
+    connection within timeout_s, and an answer to HTTP/2's preface (Ray's servers speak gRPC).
+    Without this check ray.init retries an unreachable or wrong address for minutes, printing
+    its warnings."""
+    host, port = parse_address(address)
+    advice = "start one with `ray start --head` or drop --address to run locally"
     try:
-        port_n = int(port)
-    except ValueError:
-        raise ValueError(f"Ray address {address!r} must be host:port (or ray://host:port)"
-                         ) from None
-    try:
-        socket.create_connection((host or "127.0.0.1", port_n), timeout=timeout_s).close()
+        sock = socket.create_connection((host, port), timeout=timeout_s)
     except OSError as exc:
-        raise ConnectionError(f"no Ray cluster reachable at {address!r} ({exc}); start one "
-                              f"with `ray start --head` or drop --address to run locally"
+        raise ConnectionError(f"no Ray cluster reachable at {address!r} ({exc}); {advice}"
                               ) from exc
+    answer = b""
+    with sock:
+        try:
+            sock.settimeout(timeout_s)
+            sock.sendall(_HTTP2_PREFACE)
+            while len(answer) < 9:
+                chunk = sock.recv(9 - len(answer))
+                if not chunk:
+                    break
+                answer += chunk
+        except OSError:
+            pass
+    if len(answer) < 9 or answer[3] != 0x04:
+        raise ConnectionError(f"no Ray cluster at {address!r}: something listens there but "
+                              f"does not answer as Ray's gRPC server within {timeout_s:g} s; "
+                              f"give the head node's address (`ray start --head` prints it, "
+                              f"port 6379 by default)")
+
+
+@contextlib.contextmanager
+def ray_session(workers: int, address: str | None = None):
+    """Ray, up for the block: the cluster at `address` (checked first, `check_reachable`), or a
+    local instance of `workers` CPUs that ends with this process; shut down after the block if
+    this call started it. An initialised Ray (a caller's session) is used as it is."""
+    ray = require("ray", "ray", "the ray backend of sweeps")
+    if ray.is_initialized():
+        yield ray
+        return
+    if address:
+        check_reachable(address)
+    kwargs = {"address": address} if address else {"num_cpus": workers}
+    start = lambda: ray.init(include_dashboard=False, log_to_driver=False,  # noqa: E731
+                             **kwargs)
+    if address:
+        try:
+            start()
+        except (ConnectionError, RuntimeError, TimeoutError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise ConnectionError(f"could not join the Ray cluster at {address!r}: {first}"
+                                  ) from exc
+    else:                                     # our own local cluster: it ends with us
+        started_processes_end_with_us(start)
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
 
 
 def _ray(tasks: list[Task], workers: int, address: str | None) -> Iterator[list[dict]]:
-    ray = require("ray", "ray", "the ray backend of sweeps")
-    if address:
-        check_reachable(address)
-    started = not ray.is_initialized()
-    if started:
-        kwargs = {"address": address} if address else {"num_cpus": workers}
-        start = lambda: ray.init(include_dashboard=False, log_to_driver=False,  # noqa: E731
-                                 **kwargs)
-        if address:
-            start()
-        else:                                 # our own local cluster: it ends with us
-            started_processes_end_with_us(start)
-    try:
+    with ray_session(workers, address) as ray:
         remote = ray.remote(max_retries=3, runtime_env={"env_vars": {
             "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}})(run_task)
         pending = [remote.remote(t) for t in tasks]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             yield ray.get(ready[0])
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | None = None,
@@ -205,7 +247,8 @@ def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | No
 
     Finished realisations in out/journal.csv are not run again; the tables equal those of an
     uninterrupted run on any backend with any number of workers. workers: processes or Ray CPUs
-    (default: all cores). address: an existing Ray cluster (backend "ray").
+    (default: all cores). address: an existing Ray cluster (backend "ray"). The Ray backend is
+    up (an unreachable address refused in one line) before `out` is created.
     """
     if not isinstance(spec, SweepSpec):
         raise TypeError(f"run_sweep: spec = {spec!r} must be a SweepSpec")
@@ -220,9 +263,12 @@ def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | No
     trusted = tuple(trusted_code)
     check_policies(spec, trusted)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    with folder_lock(out, f"tpacc-gym sweep of {len(spec.curves)} curve(s)"):
-        return _run(spec, out, backend, workers, address, progress, trusted)
+    with contextlib.ExitStack() as backend_up:
+        if backend == "ray":                  # no folder for a sweep whose backend fails
+            backend_up.enter_context(ray_session(workers, address))
+        out.mkdir(parents=True, exist_ok=True)
+        with folder_lock(out, f"tpacc-gym sweep of {len(spec.curves)} curve(s)"):
+            return _run(spec, out, backend, workers, address, progress, trusted)
 
 
 def _run(spec: SweepSpec, out: Path, backend: str, workers: int, address: str | None,
