@@ -26,14 +26,26 @@ def _add_flows(p: argparse.ArgumentParser) -> None:
     p.add_argument("--q-in", type=float, default=2000.0, help="main-road inflow, veh/h [0, 3600]")
     p.add_argument("--q-on", type=float, default=320.0, help="on-ramp inflow, veh/h [0, 3600]")
     p.add_argument("--duration", type=int, default=1800,
-                   help="observation time after the warm-up, s (default 1800)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+                   help="observation time after the warm-up, s")
+    p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
+
+
+def check_folder_of(option: str, path) -> None:
+    """Refuse, before any work, an output file (--plot, --out) whose folder does not exist:
+    ValueError "--plot: folder 'x/y' does not exist" (no folder is created)."""
+    if path is None:
+        return
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise ValueError(f"{option}: folder '{folder}' "
+                         + ("is not a folder" if folder.exists() else "does not exist"))
 
 
 def cmd_simulate(args) -> int:
     from tpacc_gym.simulation import MAP_DT_S, simulate
 
+    check_folder_of("--plot", args.plot)
     if args.plot and args.duration < 2 * MAP_DT_S:
         raise ValueError(f"--plot needs --duration >= {2 * MAP_DT_S} s (two speed-map bins of "
                          f"{MAP_DT_S} s); got {args.duration}")
@@ -143,11 +155,10 @@ def cmd_sweep(args) -> int:
     if args.backend == "ray":
         require("ray", "ray", "tpacc-gym sweep --backend ray")
     spec = _sweep_spec(args)
-    if args.plot is not None and not Path(args.plot).parent.is_dir():
-        raise ValueError(f"--plot {args.plot}: folder {Path(args.plot).parent} does not exist")
+    check_folder_of("--plot", args.plot)
     result = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
                        address=args.address, progress=None if not args.json else False,
-                       trusted_code=args.trust_code)
+                       trusted_code=args.trust_code or ())
     plot = None if args.plot is None else plot_sweep(result.summary, args.plot)
     if args.json:
         print(json.dumps({"out": str(result.out), "ran": result.ran, "fits": result.fits,
@@ -291,6 +302,8 @@ def cmd_soak(args) -> int:
     from tpacc_gym.soak import plot_soak, soak
 
     config = _checked_json("--config", args.config)
+    check_folder_of("--out", args.out)
+    check_folder_of("--plot", args.plot)
     commit = git_commit()                       # of the code that runs, not of a later edit
     results = []
     for n in args.vector_envs:
