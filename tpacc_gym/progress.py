@@ -57,8 +57,8 @@ def _plural(unit: str) -> str:
 class ProgressLines:
     """tqdm's update(n) / close() as plain lines on `stream` (default stderr): one line each time
     the work crosses a multiple of `every` percent, with the elapsed time and the ETA
-    (elapsed · left / done), once at least `quiet_s` seconds (default QUIET_S) have passed. update() is cheap (a
-    sum and a comparison), so it may be called for every step."""
+    (elapsed · left / done), once at least `quiet_s` seconds (default QUIET_S) have passed.
+    update() is cheap (a sum and a comparison), so it may be called for every step."""
 
     def __init__(self, total: int, desc: str, unit: str, *, every: int = EVERY_PERCENT,
                  quiet_s: float | None = None, stream=None, clock=time.monotonic):

@@ -622,6 +622,7 @@ def _references(rows: list[dict]) -> dict:
 
 
 def add_arguments(p) -> None:
+    p.set_defaults(prog=p.prog)               # the prefix of error lines, as argparse's own
     p.add_argument("spec", type=Path, help="the study spec (JSON; training/study.py says how)")
     p.add_argument("--out", type=Path, required=True,
                    help="study folder: runs/, tune/, study.json (resumed if it holds this "
@@ -636,9 +637,12 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    """The command: check everything, then run or resume the study and print its table."""
+    """The command: check everything, then run or resume the study and print its table.
+    Errors are one line "<prog>: error: ..." on stderr (prog: "tpacc-gym study", argparse's
+    prefix of the command's own errors)."""
     import sys
 
+    prog = getattr(args, "prog", "tpacc-gym study")
     try:
         spec = read_spec(args.spec)
         if args.cpus is not None:
@@ -648,12 +652,12 @@ def run(args) -> int:
         rows = run_study(spec, args.out, address=args.address, cpus=args.cpus,
                          report=args.report, verbose=0 if args.quiet else 1)
     except (ValueError, TypeError, ConnectionError, FileNotFoundError) as exc:
-        print(f"study: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     print(table(spec, rows))
     failed = [r["trial"] for r in rows if "error" in r]
     if failed:
-        print(f"study: {len(failed)} trial(s) failed: {failed}; run the command again to "
-              f"retry them", file=sys.stderr)
+        print(f"{prog}: error: {len(failed)} trial(s) failed: {failed}; run the command again "
+              f"to retry them", file=sys.stderr)
         return 1
     return 0

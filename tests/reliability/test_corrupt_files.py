@@ -148,7 +148,7 @@ def test_evaluate_command_reports_a_damaged_cache_in_one_line(tmp_path, capsys):
     assert evaluate_module.main(["--agents", "idm", "--out", str(tmp_path),
                                  "--env-seeds", "2"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"evaluate: {path} (cached agent results) is not valid JSON"), err
+    assert err.startswith(f"evaluate: error: {path} (cached agent results) is not valid JSON"), err
     assert "Traceback" not in err
 
 
@@ -351,7 +351,7 @@ def test_resume_from_a_damaged_checkpoint_fails_before_training(tmp_path, model_
     damage(newest, truncated, model_zip)
     assert main(["--algo", "ppo", "--out", str(tmp_path / "run"), "--resume"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"train: resume: checkpoint {newest} is damaged"), err
+    assert err.startswith(f"train: error: resume: checkpoint {newest} is damaged"), err
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["checkpoints"]
 
 

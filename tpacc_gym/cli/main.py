@@ -16,6 +16,7 @@ from tpacc_gym.core.params import KKParams, RoadParams
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.extras import MissingExtra, require, require_extra
 from tpacc_gym.files import json_object
+from tpacc_gym.progress import HelpFormatter
 
 
 def _scenario(args) -> Scenario:
@@ -138,7 +139,7 @@ def _sweep_spec(args):
         except (ValueError, TypeError, KeyError) as exc:
             raise ValueError(f"--spec {path}: {exc}") from None
     if not args.flows:
-        raise ValueError("sweep: --flows is empty; give the flows (veh/h) of the varied axis, "
+        raise ValueError("--flows is empty; give the flows (veh/h) of the varied axis, "
                          "or --spec FILE")
     acc = ACCParams(k2=args.k2, tau_d=args.tau_d)
     tpacc = TPACCParams(k2=args.k2, k_dv=args.k_dv)
@@ -215,10 +216,8 @@ def cmd_bench_sweep(args) -> int:
 
 
 def _checked_json(option: str, text: str) -> dict:
-    try:
-        return json_object(option, text) or {}
-    except ValueError as exc:
-        raise SystemExit(f"tpacc-gym: {exc}") from exc
+    """The JSON object of an option; ValueError naming the option otherwise."""
+    return json_object(option, text) or {}
 
 
 def cmd_bench_env(args) -> int:
@@ -280,7 +279,7 @@ def cmd_bench_train(args) -> int:
     require_extra("train", "tpacc-gym bench train")
     for name in ("steps", "repeats"):
         if getattr(args, name) < 1:
-            raise SystemExit(f"tpacc-gym: --{name} = {getattr(args, name)} must be >= 1")
+            raise ValueError(f"--{name} = {getattr(args, name)} must be >= 1")
     from training.throughput import bench_training
 
     result = bench_training(steps=args.steps, preset=args.preset, repeats=args.repeats)
@@ -350,147 +349,163 @@ def cmd_study(args) -> int:
     return run(args)
 
 
+def _command(sub, name: str, func, help: str) -> argparse.ArgumentParser:
+    """A subcommand's parser: defaults in its --help (`HelpFormatter`), and its prog
+    ("tpacc-gym sweep") in args.prog, the prefix of its error lines as of argparse's own."""
+    p = sub.add_parser(name, help=help, formatter_class=HelpFormatter)
+    p.set_defaults(func=func, prog=p.prog)
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tpacc-gym", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("simulate", help="simulate the on-ramp bottleneck once")
+    p = _command(sub, "simulate", cmd_simulate, "simulate the on-ramp bottleneck once")
     _add_flows(p)
-    p.add_argument("--plot", metavar="PNG", help="write a speed time-space diagram here")
-    p.set_defaults(func=cmd_simulate)
+    p.add_argument("--plot", metavar="PNG",
+                   help="write a speed time-space diagram here (its folder must exist)")
 
-    p = sub.add_parser("probability", help="breakdown probability P(B) over many runs")
+    p = _command(sub, "probability", cmd_probability,
+                 "breakdown probability P(B) over many runs")
     _add_flows(p)
-    p.add_argument("--runs", type=int, default=100, help="realisations (default 100)")
-    p.set_defaults(func=cmd_probability)
+    p.add_argument("--runs", type=int, default=100, help="realisations")
 
-    p = sub.add_parser("sweep", help="P(B) against q_sum: resumable, local processes or Ray")
-    p.add_argument("--label", default="curve", help="name of the curve (default 'curve')")
+    p = _command(sub, "sweep", cmd_sweep, "P(B) against q_sum: resumable, local processes or Ray")
+    p.add_argument("--label", default="curve", help="name of the curve")
     p.add_argument("--axis", choices=["q_on", "q_in"], default="q_on",
-                   help="the flow that is varied (default q_on)")
-    p.add_argument("--flows", type=float, nargs="*", default=[],
-                   help="values of the varied flow, veh/h")
-    p.add_argument("--q-in", type=float, default=2000.0, help="main inflow when not varied")
-    p.add_argument("--q-on", type=float, default=320.0, help="on-ramp inflow when not varied")
+                   help="the flow that is varied")
+    p.add_argument("--flows", type=float, nargs="*", default=None,
+                   help="values of the varied flow, veh/h (required without --spec)")
+    p.add_argument("--q-in", type=float, default=2000.0, help="main inflow when not varied, "
+                                                              "veh/h")
+    p.add_argument("--q-on", type=float, default=320.0, help="on-ramp inflow when not varied, "
+                                                             "veh/h")
     p.add_argument("--av-share", type=float, default=0.0, help="automated share [0, 1]")
-    p.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc")
+    p.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc",
+                   help="the automated vehicles' model")
     p.add_argument("--k2", type=float, default=0.6, help="ACC/TPACC K2, 1/s")
     p.add_argument("--k-dv", type=float, default=0.6, help="TPACC K_dv, 1/s")
     p.add_argument("--tau-d", type=float, default=1.3, help="ACC desired time headway, s")
-    p.add_argument("--runs", type=int, default=100, help="realisations per flow (default 100)")
-    p.add_argument("--duration", type=int, default=1800, help="T_ob, s (default 1800)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--runs", type=int, default=100, help="realisations per flow")
+    p.add_argument("--duration", type=int, default=1800, help="T_ob, s")
+    p.add_argument("--seed", type=int, default=0, help="noise seed of the sweep")
     p.add_argument("--chunk", type=int, default=25, help="realisations per task")
     p.add_argument("--spec", help="a sweep spec JSON file (SweepSpec.to_json) instead")
     p.add_argument("--out", required=True, help="output folder (resumed if it exists)")
-    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local processes, or Ray (a local instance or --address)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    p.add_argument("--address", default=None,
+                   help="an existing Ray cluster, host:port (backend ray; default: start Ray "
+                        "locally)")
     p.add_argument("--plot", type=Path, default=None,
-                   help="also draw the P(B) curves with intervals and fits (PNG)")
-    p.add_argument("--trust-code", action="append", default=[], metavar="MODULE:FUNCTION",
+                   help="also draw the P(B) curves with intervals and fits (PNG; its folder "
+                        "must exist)")
+    p.add_argument("--trust-code", action="append", default=None, metavar="MODULE:FUNCTION",
                    help="let a --spec curve's policy 'MODULE:FUNCTION:ARGUMENT' call this "
                         "factory: it imports and runs that Python code (a spec alone may name "
                         "only agents presets and model files); repeatable")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("train", help="train PPO/SAC/TD3 on TPACC-OnRamp-v0 "
-                                     "(training/train.py)")
+    p = _command(sub, "train", cmd_train, "train PPO/SAC/TD3 on TPACC-OnRamp-v0 "
+                                          "(training/train.py)")
     from training.train import add_arguments as add_train_arguments
 
     add_train_arguments(p)
-    p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("study", help="a grid or search over training runs on Ray Tune, "
-                                     "resumable (training/study.py)")
+    p = _command(sub, "study", cmd_study, "a grid or search over training runs on Ray Tune, "
+                                          "resumable (training/study.py)")
     from training.study import add_arguments as add_study_arguments
 
     add_study_arguments(p)
-    p.set_defaults(func=cmd_study)
 
-    p = sub.add_parser("evaluate", help="evaluate agents on the paper's criteria: the "
-                                        "leaderboard (training/evaluate.py)")
+    p = _command(sub, "evaluate", cmd_evaluate, "evaluate agents on the paper's criteria: the "
+                                                "leaderboard (training/evaluate.py)")
     from training.evaluate import add_arguments
 
     add_arguments(p)
-    p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("soak", help="millions of env steps with resets: resident memory "
-                                    "and step rate per window")
+    p = _command(sub, "soak", cmd_soak, "millions of env steps with resets: resident memory "
+                                        "and step rate per window")
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps per run")
     p.add_argument("--window", type=int, default=None,
                    help="env steps per record (default 50000, or --steps if fewer)")
     p.add_argument("--vector-envs", type=int, nargs="+", default=[0],
                    help="0: the single env (gym.make); N: the native vector env with N "
-                        "sub-envs; several values run one after the other (default 0)")
+                        "sub-envs; several values run one after the other")
     p.add_argument("--config", default="{}", help="env config as JSON")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the first reset")
     p.add_argument("--reseed-every", type=int, default=50,
                    help="single env: a reset with a new seed (fresh road) every N episodes")
-    p.add_argument("--out", type=Path, default=None, help="write the records as JSON")
-    p.add_argument("--plot", type=Path, default=None, help="plot memory and rate (PNG)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="write the records as JSON (its folder must exist)")
+    p.add_argument("--plot", type=Path, default=None,
+                   help="plot memory and rate (PNG; its folder must exist)")
     p.add_argument("--json", action="store_true", help="print the records as JSON")
-    p.set_defaults(func=cmd_soak)
     p = sub.add_parser("bench", help="benchmarks (print figures; record them in "
-                                     "results/benchmarks.md)")
+                                     "results/benchmarks.md)", formatter_class=HelpFormatter)
     bsub = p.add_subparsers(dest="target", required=True)
-    b = bsub.add_parser("core", help="vehicle-updates per second of the core, single core")
+    b = _command(bsub, "core", cmd_bench, "vehicle-updates per second of the core, single core")
     b.add_argument("--batch", type=positive_int("--batch", 4096), nargs="+", default=[1, 64],
-                   help="batch sizes (default 1 64)")
+                   help="batch sizes")
     b.add_argument("--steps", type=positive_int("--steps"), default=600,
-                   help="timed steps per repeat (default 600)")
+                   help="timed steps per repeat")
     b.add_argument("--repeats", type=positive_int("--repeats", 1000), default=5,
-                   help="repeats; the median is reported (default 5)")
+                   help="repeats; the median is reported")
     b.add_argument("--av-share", type=float, default=0.2,
-                   help="automated share of the second measurement (default 0.2)")
-    b.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc")
+                   help="automated share of the second measurement")
+    b.add_argument("--av-model", choices=["acc", "tpacc"], default="tpacc",
+                   help="the automated vehicles' model of the second measurement")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.set_defaults(func=cmd_bench)
-    b = bsub.add_parser("env", help="env steps per second, single and vector env, beside "
-                                    "highway-env merge-v0")
+    b = _command(bsub, "env", cmd_bench_env, "env steps per second, single and vector env, "
+                                             "beside highway-env merge-v0")
     b.add_argument("--steps", type=positive_int("--steps"), default=20000,
-                   help="single-env steps per repeat (default 20000)")
-    b.add_argument("--vector-envs", type=positive_int("--vector-envs", 4096), default=32)
+                   help="single-env steps per repeat")
+    b.add_argument("--vector-envs", type=positive_int("--vector-envs", 4096), default=32,
+                   help="sub-envs of the native vector env")
     b.add_argument("--vector-steps", type=positive_int("--vector-steps"), default=4000,
                    help="vector-env steps per repeat (each steps every sub-env)")
     b.add_argument("--config", default="{}",
-                   help='env config as JSON (default "{}": the defaults), e.g. '
-                        '\'{"q_in": 2200, "q_on": 0}\' for a free road of 300 vehicles')
-    b.add_argument("--repeats", type=positive_int("--repeats", 1000), default=3)
+                   help='env config as JSON, e.g. \'{"q_in": 2200, "q_on": 0}\' for a free road '
+                        'of 300 vehicles ({}: the env\'s defaults)')
+    b.add_argument("--repeats", type=positive_int("--repeats", 1000), default=3,
+                   help="repeats; medians are reported")
     b.add_argument("--fleet-steps", type=int_in("--fleet-steps", 0, 10**9), default=2000,
                    help="fleet-env steps per repeat (8 roads, 20 %% AVs; 0 skips it; needs the "
                         "train extra)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.set_defaults(func=cmd_bench_env)
-    b = bsub.add_parser("train", help="PPO on the fleet env: AV-steps learned per second and "
-                                      "the env's share of the wall time (train extra)")
+    b = _command(bsub, "train", cmd_bench_train, "PPO on the fleet env: AV-steps learned per "
+                                                 "second and the env's share of the wall time "
+                                                 "(train extra)")
     b.add_argument("--steps", type=int, default=262_144, help="env steps (slot-steps) per run")
-    b.add_argument("--preset", choices=["20pct", "2pct"], default="20pct")
+    b.add_argument("--preset", choices=["20pct", "2pct"], default="20pct",
+                   help="the fleet env's automated share")
     b.add_argument("--repeats", type=int, default=3, help="runs; medians are reported")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.set_defaults(func=cmd_bench_train)
-    b = bsub.add_parser("anchors", help="core, env and vector env beside SUMO on the same road "
-                                        "and highway-env merge-v0, in alternating pairs "
-                                        "(bench extra)")
+    b = _command(bsub, "anchors", cmd_bench_anchors, "core, env and vector env beside SUMO on "
+                                                     "the same road and highway-env merge-v0, "
+                                                     "in alternating pairs (bench extra)")
     b.add_argument("--repeats", type=positive_int("--repeats"), default=3,
-                   help="alternating pairs; medians are reported (default 3)")
+                   help="alternating pairs; medians are reported")
     b.add_argument("--sumo-duration", type=positive_int("--sumo-duration"), default=1800,
-                   help="s of SUMO traffic after its 800-s warm-up (default 1800)")
+                   help="s of SUMO traffic after its 800-s warm-up")
     b.add_argument("--no-rss", action="store_true",
                    help="skip the peak-RSS probes (a 128-sub-env vector env, a batch-64 run)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.set_defaults(func=cmd_bench_anchors)
-    b = bsub.add_parser("sweep", help="wall time of one full P(B) curve, local backend")
-    b.add_argument("--flows", type=positive_int("--flows", 1000), default=10)
-    b.add_argument("--runs", type=positive_int("--runs", 100_000), default=100)
-    b.add_argument("--duration", type=int_in("--duration", 60, 7 * 24 * 3600), default=1800)
+    b = _command(bsub, "sweep", cmd_bench_sweep, "wall time of one full P(B) curve, local "
+                                                 "backend")
+    b.add_argument("--flows", type=positive_int("--flows", 1000), default=10,
+                   help="flows of the curve (q_on from 250 to 400 veh/h)")
+    b.add_argument("--runs", type=positive_int("--runs", 100_000), default=100,
+                   help="realisations per flow")
+    b.add_argument("--duration", type=int_in("--duration", 60, 7 * 24 * 3600), default=1800,
+                   help="T_ob, s")
     b.add_argument("--workers", type=positive_int("--workers", 1024), default=None,
-                   help="default: all cores")
+                   help="processes (default: all cores)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.set_defaults(func=cmd_bench_sweep)
     return parser
 
 
@@ -524,7 +539,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tpacc-gym: {exc}", file=sys.stderr)
         return 2
     except (ValueError, TypeError, ConnectionError, OSError) as exc:
-        print(f"tpacc-gym: error: {exc}", file=sys.stderr)
+        # argparse's own format of the subcommand's errors: "tpacc-gym sweep: error: ..."
+        print(f"{args.prog}: error: {exc}", file=sys.stderr)
         return 2
 
 
