@@ -8,7 +8,7 @@ For each agent ("human", a preset of `agents.PRESETS`, or an SB3 model .zip): st
 share and flow (resumable sweeps under out/sweeps/<agent>, local processes or Ray), throughput
 and travel time, and TPACC-OnRamp-v0 episodes. Each agent's results are written to
 out/agents/<agent>.json as soon as it is done (reused when the settings match: a rerun only does
-what is missing); then leaderboard.md / .csv, pb_bars.png, gain_vs_frequency.png, meta.json.
+what is missing); then leaderboard.md / .csv, pb_curves.png, gain_vs_frequency.png, meta.json.
 Files are written atomically; a damaged cache (cut short, not JSON, a part missing) is an error
 naming the file, never reused nor silently replaced.
 

@@ -182,23 +182,9 @@ def cmd_sweep(args) -> int:
 def plot_sweep(summary: list[dict], path) -> Path:
     """P(B) against q_sum of every curve of a sweep's summary rows, with Wilson intervals and
     each curve's logistic fit (labelled by the curve), saved to `path` (PNG)."""
-    import numpy as np
-    from matplotlib.figure import Figure
+    from tpacc_gym.plots import plot_breakdown_curves, save_figure
 
-    from tpacc_gym.metrics.probability import fit_logistic
-    from tpacc_gym.plots import plot_breakdown_curve, save_figure
-
-    fig = Figure(figsize=(9.5, 4.5), layout="constrained")
-    ax = fig.subplots()
-    for curve in dict.fromkeys(r["curve"] for r in summary):
-        rows = sorted((r for r in summary if r["curve"] == curve), key=lambda r: r["q_sum"])
-        col = {k: np.array([r[k] for r in rows], float)
-               for k in ("q_sum", "p", "low", "high", "breakdowns", "runs")}
-        fit = fit_logistic(col["q_sum"], col["breakdowns"].astype(int), col["runs"].astype(int))
-        plot_breakdown_curve(col["q_sum"], col["p"], col["low"], col["high"], fit=fit, ax=ax,
-                             label=curve)
-    ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize="small")
-    return save_figure(fig, path)
+    return save_figure(plot_breakdown_curves(summary).figure, path)
 
 
 def cmd_bench_sweep(args) -> int:
