@@ -33,6 +33,47 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 
+# The longest tests (25-260 s each, `--durations` of a full run on 2 cores), run first: with a
+# worker per core, one of them started last would leave the other core idle for minutes at the
+# end of the run (pytest-xdist hands out tests in collection order). The order changes no result.
+RUN_FIRST = (
+    "reliability/test_determinism.py::test_same_results_in_subprocesses_with_cold_warm_or_no_",
+    "training/test_study.py::test_a_study_killed_with_its_process_group_resumes_without_",
+    "test_scripts.py::test_leaderboard_script",
+    "test_scripts.py::test_fleet_training_and_analysis_scripts",
+    "experiments/test_sweep.py::test_ray_backend_gives_the_same_tables",
+    "physics/test_kk_human_physics.py::test_breakdown_probability_rises_from_zero_to_one",
+    "test_cli.py::test_bench_env_json",
+    "training/test_train.py::test_ctrl_c_saves_the_model_and_a_checkpoint_to_resume_from",
+    "training/test_train.py::test_resume_continues_the_step_counter",
+    "training/test_train.py::test_each_algorithm_trains_saves_loads_and_evaluates",
+    "test_cli.py::test_bench_train_json_and_bad_counts",
+    "core/test_reference.py::test_mixed_traffic_run_invariants",
+    "training/test_train.py::test_a_killed_run_resumes_its_step_counter_and_optimizer_state",
+    "test_anchors.py::test_sumo_runs_the_road_and_bench_anchors_pairs_the_figures",
+    "test_scripts.py::test_fig3_and_fig4_scripts",
+    "reliability/test_sweep_faults.py::test_workers_end_within_seconds_when_the_sweep_process_",
+    "training/test_rllib.py::test_a_few_iterations_train_one_shared_module_and_export_its_actor",
+    "reliability/test_sweep_faults.py::test_a_killed_ray_worker_task_is_retried_and_the_tables",
+    "test_scripts.py::test_fig1_and_fig2_scripts",
+    "test_readme.py::test_python_block_runs_alone_and_prints_what_the_readme_shows",
+)
+
+
+def _first_rank(item) -> int:
+    """Index of the item's entry in RUN_FIRST (len(RUN_FIRST) if none)."""
+    nodeid = item.nodeid.split("tests/", 1)[-1]
+    for rank, prefix in enumerate(RUN_FIRST):
+        if nodeid.startswith(prefix):
+            return rank
+    return len(RUN_FIRST)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """RUN_FIRST's tests first, in its order; the rest keep theirs (a stable sort)."""
+    items.sort(key=_first_rank)
+
+
 def pytest_addoption(parser):
     group = parser.getgroup("fuzz", "fuzzing (tests/reliability/test_fuzz.py)")
     group.addoption("--fuzz-examples", type=int, default=DEFAULT_FUZZ_EXAMPLES,
