@@ -275,3 +275,12 @@ def test_an_action_of_more_than_one_number_is_refused():
         env.step(actions)
     actions[env.agents[0]] = 0.5                       # a plain number is one action
     env.step(actions)
+
+
+def test_the_env_class_carries_its_sections():
+    from tpacc_gym.envs.fleet.parallel import FleetParallelEnv
+
+    doc = FleetParallelEnv.__doc__
+    for section in ("## Agents", "## Observation and action", "## Reward",
+                    "## Steps without agents", "## Arguments"):
+        assert section in doc, section

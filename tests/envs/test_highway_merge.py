@@ -72,3 +72,16 @@ def test_highway_traffic_does_not_pile_up_at_the_entrance():
     env.reset(seed=0)
     assert not any(v.crashed for v in env.road.vehicles)      # lane speed limits = v_free
     assert len(env.road.vehicles) > 10
+
+
+def test_the_env_class_carries_gymnasiums_sections_and_its_config_table():
+    from tpacc_gym.envs.highway_merge import RANGES, default_config
+
+    doc = gym.make("TPACC-HighwayMerge-v0").unwrapped.__doc__
+    for section in ("## Description", "## Action Space", "## Observation Space", "## Rewards",
+                    "## Starting State", "## Episode End", "## Arguments", "## Config keys"):
+        assert section in doc, section
+    assert set(RANGES) == set(default_config())
+    for key, value in default_config().items():
+        lo, hi = RANGES[key]
+        assert f"| `{key}` | `{value!r}` | [{lo:g}, {hi:g}] |" in doc, key

@@ -1,28 +1,6 @@
 """TPACC-HighwayMerge-v0: the ego of TPACC-OnRamp-v0 in highway-env's world (issue "highway-env
-bridge"). Imports highway-env lazily (extra `highway`).
-
-Lanes carry speed limits v_free / v_ramp: with highway-env's default limit (20 m/s) the IDM
-vehicles spawned at 30 m/s braked into pile-ups at the entrance (59 collisions in 3 episodes;
-none with the limits). The ego enters at no more than the safe speed of its gap. The KK
-safe-speed cap intervenes on a TPACC ego about 12 times per episode: highway-env's IDM keeps
-gaps that the KK safe speed (b = 1 m/s²) deems too short. `training.eval_runs.run_highway`
-counts caps and collisions.
-
-One main lane and an on-ramp whose last `merge_length` m run beside the main lane, built with
-highway-env's `RoadNetwork` and `StraightLane`; the other traffic is highway-env's IDM/MOBIL
-`IDMVehicle`s arriving as inflows q_in and q_on (veh/h), so the ego meets merging vehicles
-throughout an episode. The ego is a kinematic `Vehicle` that keeps the main lane; each 1-s step
-holds the agent's acceleration for `substeps` sub-steps of the road.
-
-Observation and action are those of TPACC-OnRamp-v0 (default layout, `control.observation`; Box(-1,
-1) mapped to [-b_max, a_max]), so every agent of `agents/` and every trained model drives it
-unchanged. The gap is front-to-front distance minus d = 7.5 m as in the KK world (the core's
-vehicle length holds the mean standing gap); v_safe is the KK safe speed (A8) of that gap.
-The ego's request goes through the KK world's safety layer: the next speed is capped by the
-safe speed (A8) of the gap at the start of the step, (C3), counted in
-info["safety_interventions_total"]. Reward: v / v_free, −1 per collision of the ego. The
-episode ends when the ego passes x_on + merge_length + 300 m (terminated), crashes
-(terminated) or after max_steps (truncated).
+bridge"). Imports highway-env lazily (extra `highway`). The env's documentation, with its
+config table, is the docstring of `TPACCHighwayMergeEnv`.
 """
 
 from __future__ import annotations
@@ -84,7 +62,50 @@ def merge_config(update: dict | None) -> dict:
 
 
 class TPACCHighwayMergeEnv(gym.Env):
-    """See the module docstring."""
+    """The ego of TPACC-OnRamp-v0 among highway-env's IDM/MOBIL vehicles.
+
+    ## Description
+    One main lane and an on-ramp whose last `merge_length` m run beside the main lane, built
+    with highway-env's `RoadNetwork` and `StraightLane`; the other traffic is highway-env's
+    IDM/MOBIL `IDMVehicle`s arriving as inflows q_in and q_on (veh/h), so the ego meets merging
+    vehicles throughout an episode. The ego is a kinematic `Vehicle` that keeps the main lane;
+    each 1-s step holds the agent's acceleration for `substeps` sub-steps of the road. Lanes
+    carry speed limits v_free / v_ramp: with highway-env's default limit (20 m/s) the IDM
+    vehicles spawned at 30 m/s braked into pile-ups at the entrance (59 collisions in 3
+    episodes; none with the limits).
+
+    ## Action Space
+    `Box(-1, 1, (1,), float32)`, mapped linearly to [-b_max, a_max] m/s², as in
+    TPACC-OnRamp-v0. The request goes through the KK world's safety layer: the next speed is
+    capped by the safe speed (A8) of the gap at the start of the step, (C3), counted in
+    `info["safety_interventions_total"]`. The cap intervenes on a TPACC ego about 12 times per
+    episode: highway-env's IDM keeps gaps that the KK safe speed (b = 1 m/s²) deems too short.
+
+    ## Observation Space
+    TPACC-OnRamp-v0's default layout (`control.observation`, float32 scaled to O(1)), so every
+    agent of `agents/` and every trained model drives it unchanged. The gap is front-to-front
+    distance minus d = 7.5 m as in the KK world (the core's vehicle length holds the mean
+    standing gap); v_safe is the KK safe speed (A8) of that gap.
+
+    ## Rewards
+    v / v_free per step, −1 per collision of the ego.
+
+    ## Starting State
+    After `warmup` s of highway-env traffic, the ego enters the main lane at `ego_start` m at
+    no more than the safe speed of its gap.
+
+    ## Episode End
+    Terminated when the ego passes x_on + merge_length + 300 m or crashes; truncated after
+    `max_steps` steps. `training.eval_runs.run_highway` counts caps and collisions.
+
+    ## Arguments
+    `gym.make("TPACC-HighwayMerge-v0", config={...}, render_mode="rgb_array")`;
+    `reset(seed=..., options={"config": {...}})`. Unknown keys and bad values raise, naming
+    the key and its range. Lengths m, flows veh/h, speeds m/s.
+
+    ## Version History
+    - v0: first version.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
@@ -310,3 +331,16 @@ class TPACCHighwayMergeEnv(gym.Env):
             v.color = COLORS[3] if v is self.ego else COLORS[0]
         return draw_road(self.road, self.road.vehicles,
                          np.array([self.ego.position[0], LANE_W / 2]))
+
+
+def config_table() -> str:
+    """The markdown table of every config key with its default and allowed range."""
+    rows = ["| key | default | allowed |", "|---|---|---|"]
+    for key, value in default_config().items():
+        lo, hi = RANGES[key]
+        rows.append(f"| `{key}` | `{value!r}` | [{lo:g}, {hi:g}] |")
+    return "\n".join(rows) + ("\n\nAlso ego_start < x_on < length − merge_length − 300 m.\n")
+
+
+TPACCHighwayMergeEnv.__doc__ += "\n    ## Config keys\n\n" + "\n".join(
+    "    " + line if line else "" for line in config_table().splitlines()) + "\n"

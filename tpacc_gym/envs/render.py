@@ -96,7 +96,7 @@ def snapshot(sim, b: int, d: float) -> Snapshot:
         y = 0.0 if lane == MAIN else LANE_WIDTH_M
         parts.append((st.vid[b, lane, sl].astype(np.int64), st.x[b, lane, sl] / 100.0 - d / 2.0,
                       np.full(n, y), st.v[b, lane, sl] / 100.0, st.vtype[b, lane, sl]))
-    return Snapshot(*(np.concatenate(col) for col in zip(*parts)))
+    return Snapshot(*(np.concatenate(col) for col in zip(*parts, strict=True)))
 
 
 def interpolate(a: Snapshot, b: Snapshot, s: float) -> Snapshot:
@@ -174,7 +174,8 @@ class Renderer:
         from highway_env.vehicle.kinematics import Vehicle
 
         vehicles, centre = [], np.zeros(2)
-        for vid, x, y, v, vt in zip(cars.vid, cars.x, cars.y, cars.v, cars.vtype):
+        for vid, x, y, v, vt in zip(cars.vid, cars.x, cars.y, cars.v, cars.vtype,
+                                       strict=True):
             car = Vehicle(self.road, [float(x), float(y)], heading=0.0, speed=float(v))
             car.color = COLORS.get(int(vt), COLORS[VTYPE_HUMAN])
             vehicles.append(car)

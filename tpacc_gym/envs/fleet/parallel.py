@@ -1,37 +1,5 @@
 """The fleet env as a PettingZoo `ParallelEnv`: one road, every automated vehicle an agent.
-
-## Agents
-A share γ of both inflows (config `av_share`; presets "2pct", "20pct") are automated vehicles
-(AVs). Each AV on the road is an agent named `"av_<vehicle id>"`, from the step it enters (or
-the reset, for those already there) until it leaves the road's end (terminated) or the road's
-episode ends after `max_steps` s (truncated). Agents appear as AVs enter: `env.agents` changes
-from step to step. During the warm-up the AVs drive TPACC; from the reset on, the policy.
-
-## Observation and action (each agent; the same as TPACC-OnRamp-v0's defaults)
-Observation: `Box` float32 with the layout `control.observation.feature_names(False, 1)`.
-Action: `Box(-1, 1, (1,), float32)`, mapped linearly to [-b_max, a_max] m/s²; clipped outside
-the box; NaN or inf raise ValueError. The request goes through the core's (C2)-(C3) (grid,
-clip, cap by the safe speed). So every model drives this env, TPACC-OnRamp-v0 and the
-leaderboard alike.
-
-## Reward
-Per agent and step, Σ_k w_k · term_k over `control.reward.FLEET_TERMS` (weights: config
-`reward_weights`, defaults `FLEET_DEFAULT_WEIGHTS`): the agent's own efficiency, comfort,
-headway band and safety override, plus the system terms of its road (throughput, queue growth,
-bottleneck speed drop, breakdown), which every agent of the road shares. `infos[agent]`
-holds every term (`"rewards"`), the override in m/s and the vehicle id; `infos[agent]["road"]`
-the road's measures.
-
-## Steps without agents
-A step after which no AV is on the road (thin shares) simulates on until one enters or the
-episode ends; `infos[agent]["t"]` is the road's step count, so such steps show as a jump. The
-system terms of those steps reach no agent, and the `"road"` info of the agents that left in
-the step shows the last simulated step.
-
-## Arguments
-`tpacc_gym.envs.fleet.parallel_env(config={...})` (PettingZoo's convention);
-`reset(seed=..., options={"config": {...}})`; other option keys are ignored with a warning
-(PettingZoo's API test passes some). Unknown config keys and bad values raise at construction.
+Its documentation is the docstring of `FleetParallelEnv`.
 """
 
 from __future__ import annotations
@@ -76,7 +44,41 @@ def agent_name(vid: int) -> str:
 
 
 class FleetParallelEnv(ParallelEnv):
-    """See the module docstring."""
+    """One road of the fleet env: every automated vehicle an agent, one shared policy.
+
+    ## Agents
+    A share γ of both inflows (config `av_share`; presets "2pct", "20pct") are automated vehicles
+    (AVs). Each AV on the road is an agent named `"av_<vehicle id>"`, from the step it enters (or
+    the reset, for those already there) until it leaves the road's end (terminated) or the road's
+    episode ends after `max_steps` s (truncated). Agents appear as AVs enter: `env.agents` changes
+    from step to step. During the warm-up the AVs drive TPACC; from the reset on, the policy.
+
+    ## Observation and action (each agent; the same as TPACC-OnRamp-v0's defaults)
+    Observation: `Box` float32 with the layout `control.observation.feature_names(False, 1)`.
+    Action: `Box(-1, 1, (1,), float32)`, mapped linearly to [-b_max, a_max] m/s²; clipped outside
+    the box; NaN or inf raise ValueError. The request goes through the core's (C2)-(C3) (grid,
+    clip, cap by the safe speed). So every model drives this env, TPACC-OnRamp-v0 and the
+    leaderboard alike.
+
+    ## Reward
+    Per agent and step, Σ_k w_k · term_k over `control.reward.FLEET_TERMS` (weights: config
+    `reward_weights`, defaults `FLEET_DEFAULT_WEIGHTS`): the agent's own efficiency, comfort,
+    headway band and safety override, plus the system terms of its road (throughput, queue growth,
+    bottleneck speed drop, breakdown), which every agent of the road shares. `infos[agent]`
+    holds every term (`"rewards"`), the override in m/s and the vehicle id; `infos[agent]["road"]`
+    the road's measures.
+
+    ## Steps without agents
+    A step after which no AV is on the road (thin shares) simulates on until one enters or the
+    episode ends; `infos[agent]["t"]` is the road's step count, so such steps show as a jump. The
+    system terms of those steps reach no agent, and the `"road"` info of the agents that left in
+    the step shows the last simulated step.
+
+    ## Arguments
+    `tpacc_gym.envs.fleet.parallel_env(config={...})` (PettingZoo's convention);
+    `reset(seed=..., options={"config": {...}})`; other option keys are ignored with a warning
+    (PettingZoo's API test passes some). Unknown config keys and bad values raise at construction.
+    """
 
     metadata = {"name": "tpacc_fleet_v0", "render_modes": [], "is_parallelizable": True}
 
