@@ -266,9 +266,10 @@ def test_interpolation_between_steps_matches_vehicles_by_id():
     b = Snapshot(np.array([2, 3, 4]), np.array([70.0, 130.0, 5.0]), np.array([0.0, 0.0, 0.0]),
                  np.array([20.0, 30.0, 1.0]), np.array([0, 1, 2]))
     mid = interpolate(a, b, 0.25)
-    assert mid.vid.tolist() == [2, 3, 4]                  # 1 has left, 4 has just entered
-    assert mid.x.tolist() == [55.0, 107.5, 5.0]           # 50 + 0.25 * 20, 100 + 0.25 * 30
-    assert mid.y.tolist() == [3.0, 0.0, 0.0]              # 2 merges from the ramp (y = 4 m)
+    assert mid.vid.tolist() == [2, 3, 4, 1]               # 4 has just entered, 1 is leaving
+    assert mid.x.tolist() == [55.0, 107.5, 5.0, 2.5]      # 50 + 0.25 * 20, ..., 0 + 0.25 * 10
+    assert mid.y.tolist() == [3.0, 0.0, 0.0, 0.0]         # 2 merges from the ramp (y = 4 m)
+    assert interpolate(a, b, 1.0).vid.tolist() == [2, 3, 4]   # at step b, 1 has left
     r = interpolate_readout(Readout(t=4, v=20.0, gap=30.0, x_rel=-100.0),
                             Readout(t=5, v=22.0, gap=None, x_rel=-79.0, caps=1, caps_total=3), 0.5)
     assert (r.t, r.v, r.gap, r.x_rel, r.caps, r.caps_total) == (4.5, 21.0, None, -89.5, 1, 3)
@@ -306,4 +307,26 @@ def test_smooth_video_has_ten_interpolated_frames_per_step_and_a_readout(tmp_pat
     assert frame.shape == (200, 960, 3)
     assert (np.abs(frame[:44].astype(int) - 235) < 12).all(axis=2).mean() > 0.5   # the band
     with pytest.raises(ValueError, match="frames_per_step"):
-        RecordSmoothVideo(gym.make(ENV_ID, render_mode="rgb_array"), str(tmp_path), 0)
+        RecordSmoothVideo(gym.make(ENV_ID, render_mode="rgb_array"), str(tmp_path),
+                          frames_per_step=0)
+    fast = RecordSmoothVideo(gym.make(ENV_ID, render_mode="rgb_array"), str(tmp_path / "w"),
+                             lambda e: False, frames_per_step=5, speedup=2.5)   # as RecordVideo
+    assert fast.frames_per_sec == 12.5 and fast.episode_trigger(0) is False
+
+
+def test_the_ego_stays_in_view_to_the_last_frame_and_a_reset_starts_afresh():
+    pytest.importorskip("highway_env")
+    env = gym.make(ENV_ID, render_mode="rgb_array", config=FAST)
+    env.reset(seed=4)
+    end = FAST["road"]["length"] - FAST["road"]["x_on"]
+    terminated, info, frames = False, {}, []
+    while not terminated:
+        _, _, terminated, truncated, info = env.step(np.array([0.0], np.float32))
+        assert not truncated
+        if info["ego"]["x_rel_merge"] > end - 120:               # the last few steps
+            frames += env.unwrapped.render_frames(10)
+    assert len(frames) > 10
+    for frame in frames[:-1]:                                  # the ego drives off the road
+        assert ((frame == (50, 200, 0)).all(axis=2)).any(), "the ego is not in view"
+    env.reset()
+    assert len(env.unwrapped.render_frames(10)) == 1           # nothing from the last episode

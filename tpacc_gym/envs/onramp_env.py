@@ -164,6 +164,8 @@ class TPACCOnRampEnv(gym.Env):
         # seeded generator, so reset(seed=s) is reproducible
         self.episodes.start([0], [self.np_random], force=seed is not None)
         self._done = False
+        if self._renderer is not None:
+            self._renderer.forget()                        # a new ego: no frames from the last
         return self.episodes.egos.obs[0].copy(), self.episodes.info(0)
 
     @property

@@ -102,15 +102,20 @@ def snapshot(sim, b: int, d: float) -> Snapshot:
 def interpolate(a: Snapshot, b: Snapshot, s: float) -> Snapshot:
     """The vehicles a fraction s ∈ [0, 1] of the way from step a to step b: those on the road
     at both steps (matched by vid) at linearly interpolated x, y and v, with b's type; those
-    only in b (entered) are drawn where b has them; those only in a (left) are not drawn."""
+    only in b (entered) are drawn where b has them; those only in a (they left the road's end
+    in the step) drive on at their speed of step a until s = 1, where they are gone."""
     common, ia, ib = np.intersect1d(a.vid, b.vid, assume_unique=True, return_indices=True)
     new = np.setdiff1d(np.arange(b.vid.size), ib, assume_unique=True)
+    gone = (np.setdiff1d(np.arange(a.vid.size), ia, assume_unique=True) if s < 1
+            else np.zeros(0, np.int64))
 
     def mix(pa, pb):
-        return np.concatenate([pa[ia] + s * (pb[ib] - pa[ia]), pb[new]])
+        return np.concatenate([pa[ia] + s * (pb[ib] - pa[ia]), pb[new], pa[gone]])
 
-    return Snapshot(np.concatenate([common, b.vid[new]]), mix(a.x, b.x), mix(a.y, b.y),
-                    mix(a.v, b.v), np.concatenate([b.vtype[ib], b.vtype[new]]))
+    x = mix(a.x, b.x)
+    x[ia.size + new.size:] += s * a.v[gone]                 # 1 s per step
+    return Snapshot(np.concatenate([common, b.vid[new], a.vid[gone]]), x, mix(a.y, b.y),
+                    mix(a.v, b.v), np.concatenate([b.vtype[ib], b.vtype[new], a.vtype[gone]]))
 
 
 class Renderer:
@@ -144,6 +149,11 @@ class Renderer:
         self.scaling = scaling
         self.d = scenario.kk.d
         self._last: tuple[int, Snapshot, Readout | None] | None = None   # (step, vehicles, text)
+        self._centre = np.zeros(2)                      # where the last frame was centred, m
+
+    def forget(self) -> None:
+        """Start afresh (at a reset): the next frames are not interpolated from the last ones."""
+        self._last = None
 
     def frame(self, sim, b: int, centre_vid: int, readout: Readout | None = None) -> np.ndarray:
         """(height, width, 3) uint8 picture centred on vehicle `centre_vid` of realisation b,
@@ -170,10 +180,11 @@ class Renderer:
         return out
 
     def draw(self, cars: Snapshot, centre_vid: int, readout: Readout | None) -> np.ndarray:
-        """One picture of `cars` centred on vehicle `centre_vid` (or x = 0 if it is absent)."""
+        """One picture of `cars` centred on vehicle `centre_vid` (where the last picture was
+        centred if it is absent: it has left the road)."""
         from highway_env.vehicle.kinematics import Vehicle
 
-        vehicles, centre = [], np.zeros(2)
+        vehicles, centre = [], self._centre
         for vid, x, y, v, vt in zip(cars.vid, cars.x, cars.y, cars.v, cars.vtype,
                                        strict=True):
             car = Vehicle(self.road, [float(x), float(y)], heading=0.0, speed=float(v))
@@ -181,6 +192,7 @@ class Renderer:
             vehicles.append(car)
             if int(vid) == centre_vid:
                 centre = np.array([float(x), LANE_WIDTH_M / 2.0])
+        self._centre = centre
         return draw_road(self.road, vehicles, centre, self.size, self.scaling,
                          merge_zone=self.merge_zone, font=self.font,
                          lines=readout.lines() if readout is not None else ())
