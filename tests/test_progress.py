@@ -38,8 +38,8 @@ def test_a_line_every_10_percent_with_elapsed_time_and_eta():
 def test_small_updates_print_once_per_step_of_10_percent_and_big_ones_once():
     assert len(lines_of(2400, [1] * 2400, 0.01, unit="s", quiet_s=0)) == 10
     lines = lines_of(100, [25, 25, 50], 1.0, quiet_s=0)
-    assert [ln.split(" (")[0] for ln in lines] == ["sweep: 20 %", "sweep: 50 %", "sweep: 100 %"]
-    assert "(25/100 runs)" in lines[0]                     # the count done, not the 20 % mark
+    assert [ln.split(" (")[0] for ln in lines] == ["sweep: 25 %", "sweep: 50 %", "sweep: 100 %"]
+    assert "(25/100 runs)" in lines[0]                     # the share done, not the 20 % mark
 
 
 def test_short_work_stays_quiet():
@@ -77,7 +77,7 @@ def test_a_piped_sweep_reports_its_progress_on_stderr(tmp_path, monkeypatch, cap
                      chunk=1)
     run_sweep(spec, tmp_path / "out", workers=1)            # progress=None; stderr is no tty
     err = capsys.readouterr().err.splitlines()
-    assert [ln.split(" (")[0] for ln in err] == ["sweep: 20 %", "sweep: 50 %", "sweep: 70 %",
+    assert [ln.split(" (")[0] for ln in err] == ["sweep: 25 %", "sweep: 50 %", "sweep: 75 %",
                                                  "sweep: 100 %"]
     assert err[1].startswith("sweep: 50 % (2/4 runs), ") and "ETA" in err[1]
     run_sweep(spec, tmp_path / "again", workers=1, progress=False)

@@ -92,7 +92,8 @@ class ProgressLines:
             return
         done = min(self.n, self.total)
         eta = elapsed * (self.total - done) / done if done else math.inf
-        print(f"{self.desc}: {percent} % ({_count(done)}/{_count(self.total)} {self.unit}), "
+        share = int(100 * done / self.total)       # what is done (the line's trigger: `percent`)
+        print(f"{self.desc}: {share} % ({_count(done)}/{_count(self.total)} {self.unit}), "
               f"{duration_text(elapsed)} elapsed"
               + (f", ETA {duration_text(eta)}" if percent < 100 else ""),
               file=self.stream if self.stream is not None else sys.stderr, flush=True)
