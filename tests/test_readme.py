@@ -16,8 +16,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
-# modules whose absence skips a block (the extra it needs is named in the README beside it)
-OPTIONAL = ("stable_baselines3", "pettingzoo", "highway_env", "moviepy", "ray")
+# what in a block needs which optional module; a block whose module is missing is skipped
+# (the extra it needs is named in the README beside it)
+NEEDS = {"stable_baselines3": ("stable_baselines3", "load_policy(", "FleetVecEnv"),
+         "pettingzoo": ("pettingzoo", "parallel_env"),
+         "highway_env": ("highway_env", "rgb_array"), "moviepy": ("moviepy", "Video"),
+         "ray": ("ray", 'backend="ray"')}
 FENCE = re.compile(r"```(\w+)\n(.*?)```", flags=re.S)
 
 
@@ -59,11 +63,9 @@ def test_the_readme_has_its_examples():
 @pytest.mark.parametrize("name, code, expected", PYTHON, ids=[p[0] for p in PYTHON])
 def test_python_block_runs_alone_and_prints_what_the_readme_shows(name, code, expected,
                                                                   tmp_path):
-    for module in OPTIONAL:
-        if re.search(rf"\b{module}\b", code) or (module in ("highway_env", "moviepy")
-                                                 and "rgb_array" in code):
-            if importlib.util.find_spec(module) is None:
-                pytest.skip(f"needs {module}")
+    for module, signs in NEEDS.items():
+        if any(sign in code for sign in signs) and importlib.util.find_spec(module) is None:
+            pytest.skip(f"needs {module}")
     (tmp_path / "results").symlink_to(ROOT / "results")      # "from the repo root", read only
     script = tmp_path / "example.py"
     script.write_text(code)

@@ -116,13 +116,19 @@ def _settings_key(s: Settings) -> dict:
     return json.loads(json.dumps(d))
 
 
+def check_agents(specs: list[str]) -> None:
+    """ValueError (FileNotFoundError for a missing model) unless every spec makes an agent
+    and their file names differ."""
+    agents = [make_agent(s) for s in specs]
+    if len({a.slug for a in agents}) != len(agents):
+        raise ValueError(f"agents {specs} are not distinct (file names "
+                         f"{[a.slug for a in agents]})")
+
+
 def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[dict]:
     """Evaluate every agent (in order), then write the leaderboard files into `out`."""
     out = Path(out)
-    agents = [make_agent(s) for s in specs]          # bad specs fail before any work starts
-    if len({a.slug for a in agents}) != len(agents):  # (and before the folder is made)
-        raise ValueError(f"agents {specs} are not distinct (file names "
-                         f"{[a.slug for a in agents]})")
+    check_agents(specs)                  # bad specs fail before any work and any folder
     out.mkdir(parents=True, exist_ok=True)
     results = [evaluate_agent(s, settings, out, progress) for s in specs]
     q_sums = [settings.q_in + q for q in settings.q_ons]
@@ -291,6 +297,7 @@ def run(args) -> int:
             return 2
         return 0
     try:
+        check_agents(args.agents)        # before Ray starts for a command that cannot run
         with backend_session(args):
             results = evaluate(args.agents, settings_from(args), args.out)
     except (ValueError, FileNotFoundError, ConnectionError) as exc:

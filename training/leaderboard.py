@@ -273,7 +273,8 @@ def plot_pb_curves(results: list[dict], shares, q_sums):
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 
-    q = np.asarray(q_sums, dtype=float)
+    q = np.unique(np.asarray(q_sums, dtype=float))     # sorted, once each (as given: any order)
+    q_sums = [float(v) for v in q]
     spacing = float(np.diff(q).min()) if q.size > 1 else 20.0
     n = max(1, len(results))
     offsets = (np.arange(n) - (n - 1) / 2) * (0.7 * spacing / n)

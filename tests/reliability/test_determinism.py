@@ -39,27 +39,51 @@ def without_build(d: dict) -> dict:
     return {k: v for k, v in d.items() if k != "_numba"}
 
 
+CACHES_OF_KERNELS = """
+import importlib, json, pkgutil
+import numba
+import tpacc_gym.control, tpacc_gym.core
+kinds = set()
+for package in (tpacc_gym.core, tpacc_gym.control):
+    for info in pkgutil.iter_modules(package.__path__, package.__name__ + "."):
+        module = importlib.import_module(info.name)
+        for obj in vars(module).values():
+            if isinstance(obj, numba.core.registry.CPUDispatcher):
+                kinds.add(type(obj._cache).__name__)
+print(json.dumps(sorted(kinds)))
+"""
+
+
+def kernel_caches(**env) -> list[str]:
+    """The kinds of cache (numba's class names) of every kernel in core/ and control/, in a
+    fresh interpreter with `env` added to the environment (nothing is compiled)."""
+    proc = subprocess.run([sys.executable, "-c", CACHES_OF_KERNELS], capture_output=True,
+                          text=True, env={**os.environ, **env}, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout)
+
+
 def test_same_results_in_subprocesses_with_cold_warm_or_no_numba_cache_and_without_numba(
         tmp_path):
+    """A cold cache (compiling and writing it), the warm cache and numba off give this
+    process's digests. With the cache off (TPACC_GYM_NUMBA_CACHE=0) every kernel has numba's
+    NullCache: it compiles as the cold run does and writes nothing (checked without paying for
+    a second compilation of every kernel)."""
     here = without_build(digests.all_digests())
-    cache, unused = tmp_path / "cache", tmp_path / "unused"
-    with ThreadPoolExecutor(2) as pool:                 # the two compiling runs side by side
+    cache = tmp_path / "cache"
+    with ThreadPoolExecutor(2) as pool:                 # the compiling run beside numba off
         cold = pool.submit(digests_in_subprocess, NUMBA_CACHE_DIR=str(cache))
-        off = pool.submit(digests_in_subprocess, NUMBA_CACHE_DIR=str(unused),
-                          TPACC_GYM_NUMBA_CACHE="0")
-        cold, off = cold.result(), off.result()
-    with ThreadPoolExecutor(2) as pool:
-        warm = pool.submit(digests_in_subprocess, NUMBA_CACHE_DIR=str(cache))
         no_jit = pool.submit(digests_in_subprocess, NUMBA_DISABLE_JIT="1")
-        warm, no_jit = warm.result(), no_jit.result()
+        cold, no_jit = cold.result(), no_jit.result()
+    warm = digests_in_subprocess(NUMBA_CACHE_DIR=str(cache))
     assert cold["_numba"]["cache_misses"] > 0 and cold["_numba"]["cache_hits"] == 0
     assert list(cache.rglob("*.nbi")), "the cold run wrote no cache"
     assert warm["_numba"]["cache_hits"] > 0 and warm["_numba"]["cache_misses"] == 0
-    assert not unused.exists() or not list(unused.rglob("*.nbi")), "cache off wrote a cache"
     assert no_jit["_numba"]["jit"] is False
-    for name, other in (("cold cache", cold), ("warm cache", warm), ("no cache", off),
-                        ("numba off", no_jit)):
+    for name, other in (("cold cache", cold), ("warm cache", warm), ("numba off", no_jit)):
         assert without_build(other) == here, f"{name} differs from this process"
+    assert kernel_caches(TPACC_GYM_NUMBA_CACHE="0") == ["NullCache"]
+    assert kernel_caches() == ["FunctionCache"]
 
 
 def test_a_realisation_is_the_same_alone_or_in_a_batch_of_five():

@@ -233,3 +233,29 @@ def test_a_second_sweep_on_a_folder_in_use_fails_at_once_naming_the_holder(tmp_p
         proc.wait()
     with folder_lock(out, "the test"):                # the lock died with its holder
         assert "the test" in (out / ".lock").read_text()
+
+
+def test_a_ray_sweep_checks_its_folder_before_ray_starts_and_leaves_no_empty_folder(
+        tmp_path, monkeypatch):
+    """A folder in use fails before Ray starts; a backend that fails to start leaves no folder
+    behind when the sweep made it and ran nothing."""
+    from tpacc_gym.experiments import sweep as sweep_module
+    from tpacc_gym.processes import FolderInUse, folder_lock
+
+    started = []
+
+    def failing_session(workers, address=None):
+        started.append(workers)
+        raise ConnectionError("the backend did not start")
+
+    monkeypatch.setattr(sweep_module, "ray_session", failing_session)
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    with folder_lock(busy, "the test"):
+        with pytest.raises(FolderInUse):
+            run_sweep(SPEC, busy, backend="ray", workers=1, progress=False)
+    assert started == []                                  # Ray was never asked to start
+    fresh = tmp_path / "fresh" / "sweep"
+    with pytest.raises(ConnectionError, match="did not start"):
+        run_sweep(SPEC, fresh, backend="ray", workers=1, progress=False)
+    assert started == [1] and not fresh.exists()

@@ -56,3 +56,12 @@ def test_plot_all_writes_pb_curves_png(tmp_path):
     assert (tmp_path / "pb_curves.png").stat().st_size > 1000
     assert (tmp_path / "gain_vs_frequency.png").stat().st_size > 1000
     assert not (tmp_path / "pb_bars.png").exists()
+
+
+def test_q_sums_in_any_order_or_repeated_draw_the_same_sorted_curves():
+    fig = plot_pb_curves(RESULTS, SHARES, (2340.0, 2300.0, 2320.0, 2300.0))
+    ax = fig.axes[0]
+    x, y = ax.containers[0].lines[0].get_data()
+    assert np.all(np.diff(x) > 0) and list(y) == [0.11, 0.64, 0.91]
+    low, high = ax.get_xlim()
+    assert low < 2300 and high > 2340

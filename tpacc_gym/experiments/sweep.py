@@ -12,6 +12,7 @@ import contextlib
 import dataclasses
 import math
 import os
+import shutil
 import socket
 from collections import defaultdict
 from collections.abc import Iterator
@@ -169,9 +170,9 @@ def parse_address(address: str) -> tuple[str, int]:
 
 def check_reachable(address: str, timeout_s: float = 5.0) -> None:
     """Fail fast, in one line, unless a Ray cluster answers at `address` (host:port): a TCP
-    connection within timeout_s, and an answer to HTTP/2's preface (Ray's servers speak gRPC).
-    Without this check ray.init retries an unreachable or wrong address for minutes, printing
-    its warnings."""
+    connection within timeout_s, and an answer to HTTP/2's preface (Ray's servers speak gRPC;
+    with RAY_USE_TLS set, the TCP connection only). Without this check ray.init retries an
+    unreachable or wrong address for minutes, printing its warnings."""
     host, port = parse_address(address)
     advice = "start one with `ray start --head` or drop --address to run locally"
     try:
@@ -179,6 +180,9 @@ def check_reachable(address: str, timeout_s: float = 5.0) -> None:
     except OSError as exc:
         raise ConnectionError(f"no Ray cluster reachable at {address!r} ({exc}); {advice}"
                               ) from exc
+    if os.environ.get("RAY_USE_TLS", "0").lower() in ("1", "true"):
+        sock.close()                          # a TLS server does not answer a plain preface
+        return
     answer = b""
     with sock:
         try:
@@ -263,22 +267,39 @@ def run_sweep(spec: SweepSpec, out, *, backend: str = "local", workers: int | No
     trusted = tuple(trusted_code)
     check_policies(spec, trusted)
     out = Path(out)
-    with contextlib.ExitStack() as backend_up:
-        if backend == "ray":                  # no folder for a sweep whose backend fails
-            backend_up.enter_context(ray_session(workers, address))
-        out.mkdir(parents=True, exist_ok=True)
+    if backend == "ray" and address:
+        require("ray", "ray", "the ray backend of sweeps")
+        check_reachable(address)              # before anything is written
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
         with folder_lock(out, f"tpacc-gym sweep of {len(spec.curves)} curve(s)"):
             return _run(spec, out, backend, workers, address, progress, trusted)
+    except BaseException:
+        if created and not storage.read_journal(out):      # nothing done: leave no folder
+            shutil.rmtree(out, ignore_errors=True)
+        raise
 
 
 def _run(spec: SweepSpec, out: Path, backend: str, workers: int, address: str | None,
          progress: bool | None, trusted: tuple[str, ...]) -> SweepResult:
-    """`run_sweep`'s work, in a folder it holds the lock of."""
+    """`run_sweep`'s work, in a folder it holds the lock of: the folder's checks first, then
+    the backend (Ray starts only for a sweep that can run)."""
     storage.prepare(out, spec)
     done_rows = storage.read_journal(out, spec)
     done = {(r["curve"], r["flow_index"], r["run"]) for r in done_rows}
     tasks = plan(spec, done, trusted)
     todo = sum(len(t.runs) for t in tasks)
+    with contextlib.ExitStack() as backend_up:
+        if backend == "ray" and tasks:
+            backend_up.enter_context(ray_session(workers, address))
+        _run_tasks(tasks, todo, out, backend, workers, address, progress)
+    return finish(spec, out, ran=todo)
+
+
+def _run_tasks(tasks: list[Task], todo: int, out: Path, backend: str, workers: int,
+               address: str | None, progress: bool | None) -> None:
+    """Run `tasks` (`todo` realisations) on the backend, appending their rows to the journal."""
     bar = progress_bar(todo, progress, "sweep", "run", smoothing=0.1)
     journal = storage.Journal(out)
     try:
@@ -292,7 +313,6 @@ def _run(spec: SweepSpec, out: Path, backend: str, workers: int, address: str | 
         journal.close()
         if bar is not None:
             bar.close()
-    return finish(spec, out, ran=todo)
 
 
 def finish(spec: SweepSpec, out: Path, ran: int = 0) -> SweepResult:
