@@ -35,7 +35,10 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 
 # The longest tests (25-260 s each, `--durations` of a full run on 2 cores), run first: with a
 # worker per core, one of them started last would leave the other core idle for minutes at the
-# end of the run (pytest-xdist hands out tests in collection order). The order changes no result.
+# end of the run. pytest-xdist hands out tests in collection order, by default in chunks of a
+# quarter of each worker's share (so every long test went to the first worker); `pytest_configure`
+# makes the chunks 2 tests, so each long test goes to the next free worker. The order and the
+# chunks change no result.
 RUN_FIRST = (
     "reliability/test_determinism.py::test_same_results_in_subprocesses_with_cold_warm_or_no_",
     "training/test_study.py::test_a_study_killed_with_its_process_group_resumes_without_",
@@ -129,6 +132,10 @@ def fuzz_settings(request):
 
 
 def pytest_configure(config):
+    """pytest-xdist's --maxschedchunk 2 unless given (see RUN_FIRST); the fuzz report's
+    provenance."""
+    if getattr(config.option, "maxschedchunk", "absent") is None:
+        config.option.maxschedchunk = 2
     if config.getoption("--fuzz-report") is not None:
         from tpacc_gym.provenance import git_commit, machine_info
 
