@@ -16,7 +16,7 @@ from tpacc_gym.simulation import (
     simulate,
 )
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "ACCParams",

@@ -153,6 +153,7 @@ def test_parity_with_automated_vehicles(model):
     assert steps > 10_000 and capped > 0           # ACC and TPACC are capped too, and counted
     if model == "external":
         assert last["capped"] > 0
+        assert ref.traffic[TRAFFIC_FIELDS.index("av_floored")] > 0   # the S1 floor ran too
 
 
 def test_a_realisation_reset_mid_batch_runs_like_a_fresh_one():

@@ -17,7 +17,9 @@ from tpacc_gym.core.state import VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_HUMAN, VTYPE_T
 from tpacc_gym.core.step import leader_speed_drop
 from tpacc_gym.experiments.spec import _plain, scenario_seed
 
-VARIANTS = [("b_max", "b1"), ("a", "b1"), ("b_max", "lane"), ("a", "lane")]
+# the defaults first
+VARIANTS = [("a_floor", "b1"), ("b_max", "b1"), ("a", "b1"), ("a_floor", "lane"),
+            ("b_max", "lane"), ("a", "lane")]
 SHORT = RoadParams(length=3000.0, x_on=2000.0, merge_length=300.0, ramp_length=500.0)
 
 
@@ -30,7 +32,7 @@ def scenario(drop: str, merge: str, **kw) -> Scenario:
 
 def test_bad_choices_name_the_field_and_the_choices():
     with pytest.raises(ValueError,
-                       match=r"KKParams.av_leader_drop = 'x' is not one of \['b_max', 'a'\]"):
+                       match=r"KKParams.av_leader_drop = 'x' is not one of \['a_floor', 'b_max', 'a'\]"):
         KKParams(av_leader_drop="x")
     with pytest.raises(ValueError, match=r"RoadParams.av_merge_adaptation = 'B1'"):
         RoadParams(av_merge_adaptation="B1")
@@ -38,22 +40,27 @@ def test_bad_choices_name_the_field_and_the_choices():
 
 def test_leader_drop_by_type_under_both_choices():
     """Hand values: a = 50 cm/s², b_max = 300 cm/s² for ACC, TPACC and external."""
-    for drop, expected in (("b_max", (50, 300, 300, 300)), ("a", (50, 50, 50, 50))):
+    for drop, expected in (("b_max", (50, 300, 300, 300)), ("a", (50, 50, 50, 50)),
+                           ("a_floor", (50, 50, 50, 50))):
         kp = Scenario(kk=KKParams(av_leader_drop=drop)).kernel_params()
         got = tuple(leader_speed_drop(t, kp)
                     for t in (VTYPE_HUMAN, VTYPE_ACC, VTYPE_TPACC, VTYPE_EXTERNAL))
         assert got == expected, drop
 
 
-def test_defaults_leave_the_identity_of_stored_sweeps_alone():
-    """A scenario at the default switches has the JSON (and seed) it had before they existed;
-    a switched one differs."""
-    sc = Scenario(q_in=2000, q_on=320)
-    plain = _plain(sc)
+def test_legacy_values_leave_the_identity_of_stored_sweeps_alone():
+    """A scenario at the switches' legacy values (S1 "b_max", S2 "b1": what every sweep stored
+    before the switches existed ran under) has the JSON and seed it had then; any other value,
+    the new default S1 "a_floor" included, is in the identity, so no stored sweep of the old
+    model is ever taken for one of the new."""
+    legacy = Scenario(q_in=2000, q_on=320, kk=KKParams(av_leader_drop="b_max"))
+    plain = _plain(legacy)
     assert "av_leader_drop" not in plain["kk"] and "av_merge_adaptation" not in plain["road"]
-    switched = Scenario(q_in=2000, q_on=320, kk=KKParams(av_leader_drop="a"))
-    assert _plain(switched)["kk"]["av_leader_drop"] == "a"
-    assert scenario_seed(0, sc) != scenario_seed(0, switched)
+    for drop in ("a_floor", "a"):
+        switched = Scenario(q_in=2000, q_on=320, kk=KKParams(av_leader_drop=drop))
+        assert _plain(switched)["kk"]["av_leader_drop"] == drop
+        assert scenario_seed(0, legacy) != scenario_seed(0, switched)
+    assert Scenario(q_in=2000, q_on=320).kk.av_leader_drop == "a_floor"        # the default
 
 
 @pytest.mark.parametrize("drop, merge", VARIANTS[1:])
@@ -87,8 +94,8 @@ def test_human_only_traffic_is_the_same_under_every_variant():
 @pytest.mark.parametrize("switch", ["drop", "merge"])
 def test_each_switch_changes_mixed_traffic(switch):
     """With automated vehicles each switch changes the run (same noise)."""
-    base = _final(scenario("b_max", "b1", av_share=0.5))
-    other = _final(scenario("a", "b1", av_share=0.5) if switch == "drop"
-                   else scenario("b_max", "lane", av_share=0.5))
+    base = _final(scenario("a_floor", "b1", av_share=0.5))
+    other = _final(scenario("b_max", "b1", av_share=0.5) if switch == "drop"
+                   else scenario("a_floor", "lane", av_share=0.5))
     assert not (np.array_equal(base["main"], other["main"])
                 and np.array_equal(base["ramp"], other["ramp"]))

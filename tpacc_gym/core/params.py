@@ -50,11 +50,14 @@ def check_choice(owner: str, name: str, value, choices: tuple[str, ...]) -> None
         raise ValueError(f"{owner}.{name} = {value!r} is not one of {list(choices)}")
 
 
-def switch(default: str):
+def switch(default: str, legacy: str | None = None):
     """A model switch (a named choice of the implementation, docs/model.md 8): a dataclass field
-    left out of a sweep's identity while at its default (`experiments.spec`), so the scenarios
-    and seeds of sweeps stored before the switch existed stay what they were."""
-    return dataclasses.field(default=default, metadata={"identity": "if_changed"})
+    left out of a sweep's identity while it has its legacy value, the one every sweep stored
+    before the switch existed ran under (`experiments.spec`), so their scenarios and seeds stay
+    what they were. legacy: that value when the default has changed since (None: the default)."""
+    legacy = default if legacy is None else legacy
+    return dataclasses.field(default=default, metadata={"identity": "if_changed",
+                                                        "legacy": legacy})
 
 
 def check_number(owner: str, name: str, value, low: float, high: float, *,
@@ -86,8 +89,8 @@ def check_group(owner: str, name: str, value, cls) -> None:
         )
 
 
-# Choices of the two model switches (docs/model.md 8).
-AV_LEADER_DROPS = ("b_max", "a")
+# Choices of the two model switches (docs/model.md 8), the default first.
+AV_LEADER_DROPS = ("a_floor", "b_max", "a")
 AV_MERGE_ADAPTATIONS = ("b1", "lane")
 
 
@@ -114,9 +117,11 @@ class KKParams:
     a_accel: float = 0.5      # m/s², a^(a) (A17)
     a_decel: float = 0.5      # m/s², a^(b) (A17)
     a_zero: float = 0.1       # m/s², a^(0) = 0.2 a (A18)
-    # (A11) behind an automated or external leader: its speed may drop by "b_max" (its type's
-    # b_max, at least a) or by "a" (aτ, (A11) as written) in a step (docs/model.md 8, switch S1)
-    av_leader_drop: str = switch("b_max")
+    # (A11) behind an automated or external leader (docs/model.md 8.1, switch S1): "a_floor"
+    # (A11) as written (aτ), and an automated vehicle never brakes by choice below what its
+    # follower can absorb; "b_max" its type's b_max (at least a), the default before 0.2; "a"
+    # aτ alone (not collision-free against a leader braking hard by choice)
+    av_leader_drop: str = switch("a_floor", legacy="b_max")
 
     def __post_init__(self):
         own = "KKParams"
@@ -279,6 +284,7 @@ class KernelParams(NamedTuple):
     ext_a_max: int        # cm/s², externally controlled (docs/model.md 4.3)
     ext_b_max: int
     av_drop_b_max: int    # 1: (A11) anticipates b_max behind automated leaders (S1 "b_max")
+    av_floor: int         # 1: automated vehicles keep their follower safe (S1 "a_floor")
     av_merge_b1: int      # 1: automated vehicles in the merging region use (B1) (S2 "b1")
 
 
@@ -315,5 +321,6 @@ def kernel_params(kk: KKParams, road: RoadParams, q_in: float, q_on: float, n_wa
         tp_a_max=to_grid(tpacc.a_max), tp_b_max=to_grid(tpacc.b_max),
         ext_a_max=to_grid(external.a_max), ext_b_max=to_grid(external.b_max),
         av_drop_b_max=int(kk.av_leader_drop == "b_max"),
+        av_floor=int(kk.av_leader_drop == "a_floor"),
         av_merge_b1=int(road.av_merge_adaptation == "b1"),
     )

@@ -146,13 +146,14 @@ class SpeedInputs:
     lane), and the leader vehicle in the lane (None for the first one: no leader or the obstacle).
     """
 
-    __slots__ = ("v_s", "g", "v_l", "leader")
+    __slots__ = ("v_s", "g", "v_l", "leader", "floor")
 
     def __init__(self, v_s: int, g: int, v_l: int, leader: Vehicle | None):
         self.v_s = v_s
         self.g = g
         self.v_l = v_l
         self.leader = leader
+        self.floor = 0           # S1 "a_floor": lowest next speed that spares the follower
 
 
 class ReferenceSimulation:
@@ -178,7 +179,7 @@ class ReferenceSimulation:
         self.merges = 0
         self.capped = 0          # safety interventions: external requests capped by v_s (A7)
         # Observation-period counts of core.step.TRAFFIC_FIELDS (t >= n_warm), in that order.
-        self.traffic = [0] * 7 + [-1, -1, 0, 0]
+        self.traffic = [0] * 7 + [-1, -1, 0, 0, 0, 0]
         self.next_id = 0
 
     # ---------------------------------------------------------------------------------------
@@ -472,7 +473,24 @@ class ReferenceSimulation:
                     g_law = INF
                     v_law = v_free
             out.append(SpeedInputs(v_s, g_law, v_law, leader))
+        if p.av_floor:
+            self._follower_floors(vehicles, out, gaps, v_free)
         return out
+
+    def _follower_floors(self, vehicles: list[Vehicle], inputs: list[SpeedInputs],
+                         gaps: list[int], v_free: int) -> None:
+        """S1 "a_floor" (docs/model.md 8.1): for each vehicle with a follower, the lowest next
+        speed that keeps the follower off it, max(0, follower's largest next speed − its gap).
+        The follower's largest next speed is min(v_free, v_f + its acceleration limit, v_s,f):
+        aτ for a human (A1), a_max of its type for an automated one (C2), and its own (A7)
+        v_s,f, which anticipates aτ behind any leader under this switch."""
+        p = self.p
+        limit = {VTYPE_HUMAN: p.a, VTYPE_ACC: p.acc_a_max, VTYPE_TPACC: p.tp_a_max,
+                 VTYPE_EXTERNAL: p.ext_a_max}
+        for i in range(len(vehicles) - 1):
+            follower = vehicles[i + 1]
+            top = min(v_free, follower.v + limit[follower.vtype], inputs[i + 1].v_s)
+            inputs[i].floor = max(0, top - gaps[i + 1])
 
     def _speed_phase(self) -> list[tuple[Vehicle, int, int]]:
         """New speed and S of every vehicle (main first, then ramp; downstream to upstream),
@@ -511,12 +529,17 @@ class ReferenceSimulation:
         v_c = v + a_cm                                                              # (C2) τ = 1
         if veh.vtype == VTYPE_EXTERNAL and inp.v_s < min(v_free, v_c):
             self.capped += 1              # safety intervention: v_s binds below the request
-        v_new = max(0, min(v_free, v_c, inp.v_s))                                   # (C3)
+        v_law = max(0, min(v_free, v_c, inp.v_s))                                   # (C3)
+        # S1 "a_floor": no braking by choice below what the follower can absorb (floor ≤ v_s)
+        v_new = max(v_law, inp.floor)
         if self.t >= self.p.n_warm:       # every automated vehicle, as the fast path counts
             self.traffic[0] += 1
             if inp.v_s < min(v_free, v_c):
                 self.traffic[1] += 1
-                self.traffic[2] += max(0, min(v_free, v_c)) - v_new
+                self.traffic[2] += max(0, min(v_free, v_c)) - v_law
+            if inp.floor > v_law:
+                self.traffic[11] += 1
+                self.traffic[12] += inp.floor - v_law
         return v_new
 
     def _p0(self, v: int) -> float:

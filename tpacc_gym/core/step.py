@@ -44,9 +44,13 @@ class NoiseBuffers(NamedTuple):
 # by the warm-up (after the first observation step's entrances).
 TRAFFIC_FIELDS = ("av_steps", "av_capped", "av_override_cms", "queue_sum_main",
                   "queue_sum_ramp", "queue_max_main", "queue_max_ramp", "queue_start_main",
-                  "queue_start_ramp", "queue_initial_main", "queue_initial_ramp")
+                  "queue_start_ramp", "queue_initial_main", "queue_initial_ramp",
+                  "av_floored", "av_floor_lift_cms")
 T_AV_STEPS, T_AV_CAPPED, T_AV_OVERRIDE = 0, 1, 2
 T_QSUM, T_QMAX, T_QSTART, T_QINIT = 3, 5, 7, 9          # + lane (MAIN 0, RAMP 1)
+# AV-steps in which the follower floor of S1 "a_floor" raised the next speed, and the summed
+# raise (cm/s) (docs/model.md 8.1)
+T_AV_FLOORED, T_AV_FLOOR_LIFT = 11, 12
 
 
 class Recorders(NamedTuple):
@@ -128,6 +132,35 @@ def leader_speed_drop(vtype_l, kp):
 
 
 @kernel
+def follower_accel_limit(vtype, kp):
+    """Largest speed gain (cm/s per step) of a vehicle of type vtype: aτ for a human (A1),
+    a_max τ of its type otherwise (C2)."""
+    if vtype == VTYPE_HUMAN:
+        return kp.a
+    if vtype == VTYPE_ACC:
+        return kp.acc_a_max
+    if vtype == VTYPE_TPACC:
+        return kp.tp_a_max
+    return kp.ext_a_max
+
+
+@kernel
+def follower_floor(st, b, lane, i, kp, v_free, gap, v_safe):
+    """S1 "a_floor": the lowest next speed (cm/s) of vehicle i that keeps its follower i + 1
+    off it, ⌊follower's largest next speed − its gap⌋⁺ (docs/model.md 8.1). The follower's
+    largest next speed is min(v_free, v_f + its acceleration limit, v_s,f), with its (A7) v_s,f
+    formed exactly as `speed_inputs` forms it (aτ behind vehicle i). 0 without a follower."""
+    if i + 1 >= st.count[b, lane]:
+        return 0
+    j = st.head[b, lane] + i
+    v_a = anticipated_leader_speed(v_safe[lane, i], st.v[b, lane, j], gap[lane, i], kp.a)
+    v_s_f = min(v_safe[lane, i + 1], gap[lane, i + 1] + v_a)                   # (A7), (A11)
+    v_f = st.v[b, lane, j + 1]
+    top = min(v_free, v_f + follower_accel_limit(st.vtype[b, lane, j + 1], kp), v_s_f)
+    return max(0, top - gap[lane, i + 1])
+
+
+@kernel
 def speed_inputs(st, b, lane, i, kp, g, v_safe_self, g_l, v_safe_l):
     """What vehicle i's speed update refers to: (g, v_ℓ, v_s) in cm and cm/s.
 
@@ -178,14 +211,19 @@ def lane_new_speeds(st, b, lane, kp, noise, rec, gap, v_safe, v_new, s_new):
             continue
         a, a_max, b_max = law_acceleration(vtype, g, v, v_l, st.a_ext[b, lane, j], kp)
         a_grid = grid_acceleration(a, a_max, b_max)                           # (C2)
-        v_new[lane, i] = automated_new_speed(v, a_grid, v_s, v_free)         # (C3)
+        v_law = automated_new_speed(v, a_grid, v_s, v_free)                   # (C3)
+        floor = follower_floor(st, b, lane, i, kp, v_free, gap, v_safe) if kp.av_floor else 0
+        v_new[lane, i] = max(v_law, floor)                 # S1 "a_floor": floor ≤ v_s, v_free
         s_new[lane, i] = 0
         v_want = min(v_free, v + a_grid)
         if observed:
             rec.traffic[b, T_AV_STEPS] += 1
             if v_s < v_want:
                 rec.traffic[b, T_AV_CAPPED] += 1
-                rec.traffic[b, T_AV_OVERRIDE] += max(0, v_want) - v_new[lane, i]
+                rec.traffic[b, T_AV_OVERRIDE] += max(0, v_want) - v_law
+            if floor > v_law:
+                rec.traffic[b, T_AV_FLOORED] += 1
+                rec.traffic[b, T_AV_FLOOR_LIFT] += floor - v_law
         if vtype == VTYPE_EXTERNAL and v_s < v_want:
             st.capped[b] += 1                                                # safety intervention
 

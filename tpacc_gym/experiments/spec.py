@@ -114,12 +114,13 @@ class SweepSpec:
 
 def _plain(obj):
     """Dataclasses as dicts, tuples as lists. A field with metadata identity="if_changed" (one
-    added after sweeps were stored) is left out while it has its default, so the JSON, and with
-    it a sweep's identity and its scenarios' seeds, is what it was before the field existed."""
+    added after sweeps were stored) is left out while it has its legacy value (the value those
+    sweeps ran under, `core.params.switch`), so the JSON, and with it a sweep's identity and its
+    scenarios' seeds, is what it was before the field existed."""
     if dataclasses.is_dataclass(obj):
         return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
                 if not (f.metadata.get("identity") == "if_changed"
-                        and getattr(obj, f.name) == f.default)}
+                        and getattr(obj, f.name) == f.metadata["legacy"])}
     if isinstance(obj, tuple | list):
         return [_plain(v) for v in obj]
     return obj
