@@ -31,8 +31,8 @@ def scenario(drop: str, merge: str, **kw) -> Scenario:
 
 
 def test_bad_choices_name_the_field_and_the_choices():
-    with pytest.raises(ValueError,
-                       match=r"KKParams.av_leader_drop = 'x' is not one of \['a_floor', 'b_max', 'a'\]"):
+    with pytest.raises(ValueError, match=r"KKParams.av_leader_drop = 'x' is not one of "
+                                         r"\['a_floor', 'b_max', 'a'\]"):
         KKParams(av_leader_drop="x")
     with pytest.raises(ValueError, match=r"RoadParams.av_merge_adaptation = 'B1'"):
         RoadParams(av_merge_adaptation="B1")
