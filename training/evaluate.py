@@ -28,6 +28,7 @@ from pathlib import Path
 if __package__ in (None, ""):                     # run as a script: make `training` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tpacc_gym.experiments.spec import model_identity  # noqa: E402
 from tpacc_gym.extras import MissingExtra, require  # noqa: E402
 from tpacc_gym.files import damaged, read_json, write_atomic, write_json_atomic  # noqa: E402
 from tpacc_gym.progress import HelpFormatter, progress_bar  # noqa: E402
@@ -110,7 +111,8 @@ RESULTS_VERSION = 2
 
 
 def _settings_key(s: Settings) -> dict:
-    d = {**dataclasses.asdict(s), "results_version": RESULTS_VERSION}
+    d = {**dataclasses.asdict(s), "results_version": RESULTS_VERSION,
+         "model": model_identity()}                     # the physics they were measured in
     for k in ("workers", "backend"):                    # how, not what
         d.pop(k)
     return json.loads(json.dumps(d))

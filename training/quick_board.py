@@ -17,6 +17,7 @@ import time
 
 import tpacc_gym as tg
 from tpacc_gym.core.params import check_number
+from tpacc_gym.experiments.spec import model_identity
 from tpacc_gym.metrics.string_stability import string_stability
 from tpacc_gym.metrics.verdict import Scores, verdict
 from training.eval_runs import Agent, Settings, make_agent, run_bottleneck
@@ -66,8 +67,9 @@ class QuickBoard:
             check_number("QuickBoard", "q_ons", q, 0.0, 3600.0)
 
     def key(self) -> dict:
-        """The settings as JSON (what a cached reference must match)."""
-        return json_safe(dataclasses.asdict(self))
+        """The settings and the default physics as JSON (what a cached reference must
+        match)."""
+        return json_safe({**dataclasses.asdict(self), "model": model_identity()})
 
 
 def json_safe(x):

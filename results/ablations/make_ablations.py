@@ -2,16 +2,18 @@
 human-only traffic, 20 % TPACC and 20 % ACC (K2 = 0.6) at Fig. 4's points (q_on = 320 veh/h,
 q_in = 1950-2100 veh/h) and of 2 % TPACC and 2 % ACC (τ_d = 1.3 s) at Fig. 3's points
 (q_in = 2000 veh/h, q_on = 200-380 veh/h), for every combination of
-  S1 KKParams.av_leader_drop        "b_max" (default) | "a"
-  S2 RoadParams.av_merge_adaptation "b1" (default)    | "lane"
+  S1 KKParams.av_leader_drop        "a_floor" (default) | "b_max" (default before 0.2) | "a"
+  S2 RoadParams.av_merge_adaptation "b1" (default)      | "lane"
 Human-only traffic does not depend on either switch (tests/core/test_switches.py), so it runs
 once. q_P is given under both breakdown conventions (metrics.breakdown, at_window_end).
+The "b_max" and "a" variants of a mix are one sweep (sweep_<mix>, stored before "a_floor"
+existed); the "a_floor" variants are another (sweep_<mix>_floor).
 
     python results/ablations/make_ablations.py              # full (resumes the sweep)
     python results/ablations/make_ablations.py --plot-only  # tables and figure from the data
 
-Writes into --out (default: this folder): sweep_<mix>/ (one resumable sweep per mix: tpacc20,
-human, acc20, tpacc2, acc2; --mixes picks some), ablations.csv (one row per point of the
+Writes into --out (default: this folder): sweep_<name>/ (one resumable sweep per name: tpacc20,
+tpacc20_floor, human, acc20, ...; --mixes picks some), ablations.csv (one row per point of the
 finished sweeps), table.md (q_P per variant and curve), ablations.png, meta.json.
 """
 
@@ -29,7 +31,10 @@ from tpacc_gym.metrics.probability import fit_logistic
 HERE = Path(__file__).resolve().parent
 FIG4_Q_ON, FIG4_Q_IN = 320.0, (1950.0, 2000.0, 2050.0, 2100.0)
 FIG3_Q_IN, FIG3_Q_ON = 2000.0, tuple(float(q) for q in range(200, 381, 20))
-VARIANTS = (("b_max", "b1"), ("a", "b1"), ("b_max", "lane"), ("a", "lane"))
+# The variants of each sweep group: "" the first four (sweep_<mix>), "_floor" the S1 default's.
+GROUPS = {"": (("b_max", "b1"), ("a", "b1"), ("b_max", "lane"), ("a", "lane")),
+          "_floor": (("a_floor", "b1"), ("a_floor", "lane"))}
+VARIANTS = GROUPS["_floor"] + GROUPS[""]            # table order: the defaults first
 # (key, label, share, av_model, ACC params, which figure's points)
 MIXES = (("tpacc20", "20 % TPACC", 0.2, "tpacc", "fig4"),
          ("acc20", "20 % ACC", 0.2, "acc", "fig4"),
@@ -37,7 +42,8 @@ MIXES = (("tpacc20", "20 % TPACC", 0.2, "tpacc", "fig4"),
          ("acc2", "2 % ACC", 0.02, "acc", "fig3"))
 ACC = tg.ACCParams(k2=0.6, tau_d=1.3)
 # Sweeps in the order they matter most: the 20 % TPACC point under test first.
-MIX_ORDER = ("tpacc20", "human", "acc20", "tpacc2", "acc2")
+MIX_ORDER = ("tpacc20_floor", "tpacc20", "human", "acc20_floor", "tpacc2_floor", "acc2_floor",
+             "acc20", "tpacc2", "acc2")
 
 
 def variant_key(drop: str, merge: str) -> str:
@@ -53,17 +59,18 @@ def scenario(points: str, drop: str, merge: str, share: float = 0.0,
                        av_share=share, av_model=model, acc=ACC, **fixed)
 
 
-def curves(mix: str) -> tuple[Curve, ...]:
-    """The curves of one mix ("human": human-only at both figures' points, once) under every
-    variant of the switches."""
+def curves(name: str) -> tuple[Curve, ...]:
+    """The curves of one sweep ("human": human-only at both figures' points, once; "<mix>" and
+    "<mix>_floor": the mix under the variants of its group, GROUPS)."""
     axis = {"fig4": ("q_in", FIG4_Q_IN), "fig3": ("q_on", FIG3_Q_ON)}
-    if mix == "human":
+    if name == "human":
         return tuple(Curve(f"human-{pts}", scenario(pts, "b_max", "b1"), *axis[pts])
                      for pts in ("fig4", "fig3"))
+    mix, group = name.removesuffix("_floor"), "_floor" if name.endswith("_floor") else ""
     _, _, share, model, pts = next(m for m in MIXES if m[0] == mix)
     return tuple(Curve(f"{mix}|{variant_key(drop, merge)}",
                        scenario(pts, drop, merge, share, model), *axis[pts])
-                 for drop, merge in VARIANTS)
+                 for drop, merge in GROUPS[group])
 
 
 def spec(mix: str, runs: int, duration: int) -> SweepSpec:

@@ -23,7 +23,9 @@ from tpacc_gym.core.params import ACCParams, ExternalParams, KKParams, RoadParam
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.envs.vector_env import TPACCOnRampVectorEnv
 
-ATTACKS = ("throttle", "brake", "alternate", "random", "nan")
+ATTACKS = ("throttle", "brake", "alternate", "random", "nan", "brake_check")
+# A brake-checker brakes at its limit whenever a follower is within this gap (cm), else floors it.
+BRAKE_CHECK_GAP_CM = 1000
 
 
 def edge(low: float, high: float) -> st.SearchStrategy[float]:
@@ -42,6 +44,7 @@ def kk_params(draw) -> KKParams:
     """Human-driver parameters anywhere in their validated ranges, ends included."""
     a = draw(limit)
     return KKParams(
+        av_leader_drop=draw(st.sampled_from(["a_floor", "b_max"])),   # both collision-free
         d=draw(edge(1.0, 50.0)), v_free=draw(edge(1.0, 60.0)),
         a=a, b=draw(limit), k=draw(st.integers(0, 20)),
         p1=draw(unit), p0_low=draw(unit), p0_high=draw(unit), p2_low=draw(unit),
@@ -94,6 +97,19 @@ def attack_values(attack: str, n: int, t: int, rng: np.random.Generator, low: fl
     return values
 
 
+def brake_check_values(sim, where: np.ndarray, low: float, high: float) -> np.ndarray:
+    """Requests of brake-checking external vehicles: `low` (full braking) for each vehicle with
+    a follower closer than BRAKE_CHECK_GAP_CM in its lane, `high` for the others. The attack that
+    (A11) as written cannot survive (docs/model.md 8.1)."""
+    st, d = sim.state, sim.kp.d
+    out = np.full(where.shape[0], high)
+    for k, (b, lane, slot, _) in enumerate(where):
+        last = st.head[b, lane] + st.count[b, lane] - 1
+        if slot < last and st.x[b, lane, slot] - st.x[b, lane, slot + 1] - d < BRAKE_CHECK_GAP_CM:
+            out[k] = low
+    return out
+
+
 def state_copy(sim) -> list[np.ndarray]:
     return [a.copy() for a in sim.state]
 
@@ -108,38 +124,86 @@ def assert_invariants(sim, where: str) -> None:
     assert not counts.any(), f"{where}: {describe(counts)}"
 
 
+def drive(sim, scenario, plan, rng) -> tuple[int, int, int]:
+    """Run `plan` [(attack, steps)] on the external vehicles, checking every invariant after
+    every step and that a non-finite request is refused without a trace. Returns (steps,
+    vehicle-steps, refused requests)."""
+    ext = scenario.external
+    steps = vehicle_steps = expected = 0
+    for attack, n in plan:
+        for _ in range(n):
+            obs, where = sim.external_observations()
+            if attack == "brake_check":
+                a = brake_check_values(sim, where, -2 * ext.b_max, 2 * ext.a_max)
+            else:
+                a = attack_values(attack, obs.shape[0], steps, rng, -2 * ext.b_max,
+                                  2 * ext.a_max)
+            if not np.isfinite(a).all():
+                before = state_copy(sim)
+                with pytest.raises(ValueError, match="finite"):
+                    sim.set_external_accelerations(a)
+                assert_same_state(sim, before)
+                expected += 1
+                a = np.nan_to_num(a, nan=0.0, posinf=ext.a_max, neginf=-ext.b_max)
+            if obs.shape[0]:
+                sim.set_external_accelerations(a)
+            sim.advance(1)
+            steps += 1
+            vehicle_steps += int(sim.vehicles().sum())
+            assert_invariants(sim, f"step {steps} ({attack})")
+    return steps, vehicle_steps, expected
+
+
+def attack_plans(max_steps: int = 80):
+    return st.lists(st.tuples(st.sampled_from(ATTACKS), st.integers(1, max_steps)),
+                    min_size=1, max_size=12)
+
+
 def test_fuzz_core(fuzz_settings, fuzz_tally):
     """ControlledSimulator: extreme scenarios, two realisations, adversarial external requests."""
 
     @fuzz_settings
-    @given(scenario=extreme_scenarios(), seed=st.integers(0, 2**32 - 1),
-           plan=st.lists(st.tuples(st.sampled_from(ATTACKS), st.integers(1, 80)), min_size=1,
-                         max_size=12))
+    @given(scenario=extreme_scenarios(), seed=st.integers(0, 2**32 - 1), plan=attack_plans())
     def run(scenario, seed, plan):
         sim = ControlledSimulator(scenario, [realisation_rng(seed, 0), realisation_rng(seed, 1)],
-                             duration=3600)
-        rng = np.random.default_rng(seed)
-        ext = scenario.external
-        steps = vehicle_steps = expected = 0
-        for attack, n in plan:
-            for _ in range(n):
-                obs, _ = sim.external_observations()
-                a = attack_values(attack, obs.shape[0], steps, rng, -2 * ext.b_max,
-                                  2 * ext.a_max)
-                if not np.isfinite(a).all():
-                    before = state_copy(sim)
-                    with pytest.raises(ValueError, match="finite"):
-                        sim.set_external_accelerations(a)
-                    assert_same_state(sim, before)
-                    expected += 1
-                    a = np.nan_to_num(a, nan=0.0, posinf=ext.a_max, neginf=-ext.b_max)
-                if obs.shape[0]:
-                    sim.set_external_accelerations(a)
-                sim.advance(1)
-                steps += 1
-                vehicle_steps += int(sim.vehicles().sum())
-                assert_invariants(sim, f"step {steps} ({attack})")
+                                  duration=3600)
+        steps, vehicle_steps, expected = drive(sim, scenario, plan, np.random.default_rng(seed))
         fuzz_tally.add("core", cases=1, steps=steps, vehicle_steps=vehicle_steps,
+                       expected_errors=expected)
+
+    run()
+
+
+@st.composite
+def bottleneck_scenarios(draw) -> Scenario:
+    """The paper's bottleneck (L_m 300 m, L_r 500 m) on a 3-km road, at and beyond its flows,
+    under the default S1: native ACC/TPACC of the board's parameter ranges, or external
+    vehicles driven by the attacks."""
+    return Scenario(
+        q_in=draw(edge(1500.0, 2600.0)), q_on=draw(edge(0.0, 1000.0)),
+        av_share=draw(st.sampled_from([0.02, 0.2, 0.5, 1.0])),
+        av_model=draw(st.sampled_from(["acc", "tpacc", "external"])),
+        acc=ACCParams(k2=draw(edge(0.3, 1.2)), tau_d=draw(edge(1.0, 4.0))),
+        tpacc=TPACCParams(k_dv=draw(edge(0.3, 1.2)), k2=draw(edge(0.3, 1.2)),
+                          tau_g=draw(edge(1.0, 2.0))),
+        road=RoadParams(length=3000.0, x_on=2000.0), warmup=draw(st.sampled_from([0.0, 120.0])))
+
+
+def test_collision_search_at_the_bottleneck(fuzz_settings, fuzz_tally):
+    """The follower floor (S1 "a_floor", docs/model.md 8.1) against the attacks that break (A11)
+    as written: brake-checking, full braking, alternating extremes, on a busy bottleneck; no
+    collision or other violation after any step."""
+
+    @fuzz_settings
+    @given(scenario=bottleneck_scenarios(), seed=st.integers(0, 2**32 - 1),
+           plan=attack_plans(200))
+    def run(scenario, seed, plan):
+        sim = ControlledSimulator(scenario, [realisation_rng(seed, 0), realisation_rng(seed, 1)],
+                                  duration=3600)
+        if scenario.warmup_steps:
+            sim.advance(scenario.warmup_steps)
+        steps, vehicle_steps, expected = drive(sim, scenario, plan, np.random.default_rng(seed))
+        fuzz_tally.add("bottleneck", cases=1, steps=steps, vehicle_steps=vehicle_steps,
                        expected_errors=expected)
 
     run()

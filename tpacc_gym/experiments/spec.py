@@ -120,10 +120,17 @@ def _plain(obj):
     if dataclasses.is_dataclass(obj):
         return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
                 if not (f.metadata.get("identity") == "if_changed"
-                        and getattr(obj, f.name) == f.metadata["legacy"])}
+                        and getattr(obj, f.name) == f.metadata.get("legacy", f.default))}
     if isinstance(obj, tuple | list):
         return [_plain(v) for v in obj]
     return obj
+
+
+def model_identity() -> dict:
+    """The default physics as JSON, the human-driver and road groups as a sweep's identity
+    writes them (so {} entries for values every stored result ran under): what a cache of
+    results measured under the defaults must match (S1's default changed in 0.2)."""
+    return {"kk": _plain(KKParams()), "road": _plain(RoadParams())}
 
 
 def scenario_from_dict(data: dict) -> Scenario:
