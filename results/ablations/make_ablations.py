@@ -26,11 +26,12 @@ import tpacc_gym as tg
 from tpacc_gym.experiments import Curve, SweepSpec, run_sweep
 from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.experiments.report import curve_points, full_breakdown_counts, read_table
-from tpacc_gym.metrics.probability import fit_logistic
+from tpacc_gym.metrics.probability import fit_logistic, wilson_interval
 
 HERE = Path(__file__).resolve().parent
 FIG4_Q_ON, FIG4_Q_IN = 320.0, (1950.0, 2000.0, 2050.0, 2100.0)
 FIG3_Q_IN, FIG3_Q_ON = 2000.0, tuple(float(q) for q in range(200, 381, 20))
+DISPUTED_Q_IN = 2050.0        # the point an independent implementation disputed (20 % TPACC)
 # The variants of each sweep group: "" the first four (sweep_<mix>), "_floor" the S1 default's.
 GROUPS = {"": (("b_max", "b1"), ("a", "b1"), ("b_max", "lane"), ("a", "lane")),
           "_floor": (("a_floor", "b1"), ("a_floor", "lane"))}
@@ -148,14 +149,34 @@ def table(out: Path) -> str:
                      + " |")
     lines += ["", "* the maximum-likelihood fit does not exist (separated data); q_P is the "
               "stand-in of `fit_logistic`.", "",
-              "P(B) of 20 % TPACC at q_in = 2050, q_on = 320 veh/h:", "",
-              "| variant | P(B) | 95 % Wilson interval | breakdowns / runs |", "|---|---|---|---|"]
+              "P(B) of 20 % TPACC at q_in = 2050, q_on = 320 veh/h, under `count` and under "
+              "`require_full`:", "",
+              "| variant | P(B) `count` | 95 % Wilson interval | P(B) `require_full` | "
+              "95 % Wilson interval | breakdowns / runs (count, full) |",
+              "|---|---|---|---|---|---|"]
+    full = _full_at(sweeps, DISPUTED_Q_IN)
     for r in rows:
-        if r["mix"] in ("tpacc20", "human-fig4") and float(r["q_in"]) == 2050.0:
+        if r["mix"] in ("tpacc20", "human-fig4") and float(r["q_in"]) == DISPUTED_Q_IN:
+            curve = r["mix"] if r["variant"] == "any" else f"{r['mix']}|{r['variant']}"
+            n_full = full[curve]
+            low, high = wilson_interval(n_full, int(r["runs"]))
             lines.append(f"| {r['mix']} {r['variant']} | {float(r['p']):.3f} | "
                          f"[{float(r['low']):.3f}, {float(r['high']):.3f}] | "
-                         f"{r['breakdowns']} / {r['runs']} |")
+                         f"{n_full / int(r['runs']):.3f} | [{low:.3f}, {high:.3f}] | "
+                         f"{r['breakdowns']}, {n_full} / {r['runs']} |")
     return "\n".join(lines) + "\n"
+
+
+def _full_at(sweeps: list[Path], q_in: float) -> dict[str, int]:
+    """Breakdowns under `require_full` at the Fig. 4 point q_in (q_on 320), per curve."""
+    out = {}
+    for sweep in sweeps:
+        for curve in sorted({r["curve"] for r in read_table(sweep / "summary.csv")}):
+            if not curve.startswith(("tpacc20", "human-fig4")):
+                continue
+            q_sum, full, _ = full_breakdown_counts(sweep, curve)
+            out[curve] = int(full[q_sum == q_in + FIG4_Q_ON][0])
+    return out
 
 
 def plot(out: Path) -> None:
