@@ -114,13 +114,12 @@ def table(data: dict) -> str:
     for choice in CHOICES:
         d = data["choices"][choice]
         binds, cut, seen = (np.array(d[k], float) for k in ("binds", "cut_cms", "seen"))
-        floored = d["av_floored"] / d["av_steps"] if d["av_steps"] else float("nan")
         for kind, leader in enumerate(LEADERS):
             n = binds[kind].sum()
             rate = 1000.0 * n / seen[kind].sum()
             mean_cut = cut[kind].sum() / n / 100.0 if n else float("nan")
             share = binds[kind][near].sum() / n if n else float("nan")
-            fl = f"{100 * floored:.3f} %" if kind == 0 else ""
+            fl = f"{d['av_floored']:,} of {d['av_steps']:,}" if kind == 0 else ""
             lines.append(f"| {choice} | {leader} | {rate:.2f} | {mean_cut:.2f} | {share:.2f} | "
                          f"{fl} |")
     return "\n".join(lines) + "\n"
