@@ -145,19 +145,19 @@ def follower_accel_limit(vtype, kp):
 
 
 @kernel
-def follower_floor(st, b, lane, i, kp, v_free, gap, v_safe):
-    """S1 "a_floor": the lowest next speed (cm/s) of vehicle i that keeps its follower i + 1
-    off it, ⌊follower's largest next speed − its gap⌋⁺ (docs/model.md 8.1). The follower's
-    largest next speed is min(v_free, v_f + its acceleration limit, v_s,f), with its (A7) v_s,f
-    formed exactly as `speed_inputs` forms it (aτ behind vehicle i). 0 without a follower."""
-    if i + 1 >= st.count[b, lane]:
-        return 0
-    j = st.head[b, lane] + i
-    v_a = anticipated_leader_speed(v_safe[lane, i], st.v[b, lane, j], gap[lane, i], kp.a)
-    v_s_f = min(v_safe[lane, i + 1], gap[lane, i + 1] + v_a)                   # (A7), (A11)
-    v_f = st.v[b, lane, j + 1]
-    top = min(v_free, v_f + follower_accel_limit(st.vtype[b, lane, j + 1], kp), v_s_f)
-    return max(0, top - gap[lane, i + 1])
+def follower_floor(v_safe_i, v_i, g_i, v_safe_f, g_f, v_f, a_f, v_free, a):
+    """S1 "a_floor": the lowest next speed (cm/s) of vehicle i that keeps its follower f off it,
+    ⌊f's largest next speed − g_f⌋⁺ (docs/model.md 8.1). f's largest next speed is
+    min(v_free, v_f + a_f, v_s,f), a_f its acceleration limit (`follower_accel_limit`), and its
+    (A7) v_s,f = min(v_safe_f, g_f + v_i^(a)) is formed exactly as `speed_inputs` forms it, with
+    aτ behind vehicle i (v_safe_i, v_i, g_i: i's own safe speed, speed and gap). Scalars
+    only, cm and cm/s: the same rule taking the state and scratch arrays made a whole step six
+    times slower (20 % TPACC, 32 realisations, measured), scalars keep it as cheap as the
+    rest of the update."""
+    v_a = anticipated_leader_speed(v_safe_i, v_i, g_i, a)
+    v_s_f = min(v_safe_f, g_f + v_a)                                            # (A7), (A11)
+    top = min(v_free, v_f + a_f, v_s_f)
+    return max(0, top - g_f)
 
 
 @kernel
@@ -212,7 +212,12 @@ def lane_new_speeds(st, b, lane, kp, noise, rec, gap, v_safe, v_new, s_new):
         a, a_max, b_max = law_acceleration(vtype, g, v, v_l, st.a_ext[b, lane, j], kp)
         a_grid = grid_acceleration(a, a_max, b_max)                           # (C2)
         v_law = automated_new_speed(v, a_grid, v_s, v_free)                   # (C3)
-        floor = follower_floor(st, b, lane, i, kp, v_free, gap, v_safe) if kp.av_floor else 0
+        floor = 0
+        if kp.av_floor == 1 and i + 1 < st.count[b, lane]:                 # S1 "a_floor"
+            floor = follower_floor(v_safe[lane, i], v, gap[lane, i], v_safe[lane, i + 1],
+                                   gap[lane, i + 1], st.v[b, lane, j + 1],
+                                   follower_accel_limit(st.vtype[b, lane, j + 1], kp),
+                                   v_free, kp.a)
         v_new[lane, i] = max(v_law, floor)                 # S1 "a_floor": floor ≤ v_s, v_free
         s_new[lane, i] = 0
         v_want = min(v_free, v + a_grid)
