@@ -18,7 +18,7 @@ HANG_BACK_TAU_D_S = 4.0
 # The parameters chosen by `training.classical_search` (results/classical_tuning): TPACC's
 # K_dv, tau_G, tau_p (K1 0.3, K2 0.6 as the paper's) and ACC's K2, tau_d (K1 0.3).
 TPACC_TUNED = {"k_dv": 0.9, "tau_g": 1.4, "tau_p": 1.3}
-ACC_TUNED = {"k2": 0.6, "tau_d": 1.3}          # the paper's: no admissible candidate is better
+ACC_TUNED = {"k2": 0.6, "tau_d": 1.3}          # the paper's: no candidate is measurably better
 
 # name -> factory. ACC: K1 = 0.3 s⁻², τ_d = 1.3 s unless said (Figs. 1-4); TPACC: K1 = 0.3,
 # K2 = K_Δv as in Figs. 1-2 (the paper's default K2 = 0.6 with K_Δv = 0.6).

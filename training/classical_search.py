@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import math
 import sys
 import time
 from pathlib import Path
@@ -123,21 +124,48 @@ def search(out: Path, runs: int, progress=None, duration: int = 1800) -> dict:
     return choose(done)
 
 
+# How far a candidate's mean P(B) must lie below another's to count as better: this many
+# standard errors of the difference (binomial, the points' own runs). Closer is a tie.
+TIE_SIGMAS = 2.0
+
+
+def mean_pb_se(a: dict, b: dict) -> float:
+    """Standard error of mean_pb(a) − mean_pb(b): the points are independent binomial
+    estimates, a's and b's on their own realisations (p(1 − p)/runs each, over n points)."""
+    var = sum(p["p"] * (1 - p["p"]) / p["runs"] for m in (a, b) for p in m["points"])
+    return math.sqrt(var) / len(a["points"])
+
+
+def changed(row: dict, paper: dict) -> int:
+    """How many of the paper's parameters a candidate changes."""
+    return sum(row["params"][k] != v for k, v in paper.items())
+
+
 def choose(done: dict) -> dict:
-    """{family: chosen row} and each row's admissibility, from search.json's content."""
+    """{family: chosen row} and each row's admissibility, from search.json's content.
+
+    The choice is the admissible candidate with the lowest mean P(B), except that candidates
+    within TIE_SIGMAS standard errors of it (`mean_pb_se`) are ties, and of tied candidates the
+    one closest to the paper's parameters is taken (fewest changed, then the lower mean P(B),
+    then the grid's order). So the paper's parameters stay unless a change is a measured
+    improvement, and a choice never rests on a single realisation's noise."""
     rows = done["rows"]
     choice = {}
     for family, (_, _, paper, _) in FAMILIES.items():
         ref = rows[label(family, paper)]
-        best = None
+        fit = []
         for row in rows.values():
             if row["family"] != family:
                 continue
             row["admissible"], row["why_not"] = admissible(row, ref)
             row["mean_pb"] = mean_pb(row)
-            if row["admissible"] and (best is None or row["mean_pb"] < best["mean_pb"]):
-                best = row
-        choice[family] = best
+            if row["admissible"]:
+                fit.append(row)
+        best = min(fit, key=lambda r: r["mean_pb"], default=None)
+        tied = [r for r in fit if r["mean_pb"] - best["mean_pb"]
+                <= TIE_SIGMAS * mean_pb_se(r, best)] if best else []
+        choice[family] = min(tied, key=lambda r: (changed(r, paper), r["mean_pb"]),
+                             default=None)
     return choice
 
 

@@ -44,6 +44,23 @@ def test_the_choice_is_the_admissible_candidate_with_the_lowest_mean_pb():
     assert "(chosen)" in text and text.count("\n") == len(rows) + 2
 
 
+def test_a_change_within_the_noise_is_a_tie_and_ties_go_to_the_paper():
+    """Mean P(B) 0.50 against 0.48 on 2 points × 50 runs: the difference's standard error is
+    √(4 · 0.25/50)/2 ≈ 0.071, so 0.02 is a tie and the paper's parameters stay; 0.30 is a real
+    improvement; of two tied improvements the one that changes fewer parameters is taken."""
+    paper = {"k_dv": 0.6, "tau_g": 1.4, "tau_p": 1.3}
+    rows = [row("tpacc", paper, [0.5, 0.5]),
+            row("tpacc", {**paper, "tau_p": 1.0}, [0.48, 0.48]),
+            row("acc", {"k2": 0.6, "tau_d": 1.3}, [0.9, 0.9])]
+    done = {"rows": {r["agent"]: r for r in rows}}
+    assert cs.choose(done)["tpacc"]["params"] == paper
+    better = row("tpacc", {**paper, "k_dv": 0.9}, [0.2, 0.2])
+    both = row("tpacc", {**paper, "k_dv": 0.9, "tau_p": 1.0}, [0.18, 0.18])
+    for r in (better, both):
+        done["rows"][r["agent"]] = r
+    assert cs.choose(done)["tpacc"]["params"] == {**paper, "k_dv": 0.9}
+
+
 def test_a_search_measures_only_what_is_missing(tmp_path, monkeypatch):
     fams = {"tpacc": (*cs.FAMILIES["tpacc"][:3], {"k_dv": (0.6, 0.9), "tau_g": (1.4,),
                                                   "tau_p": (1.3,)}),
