@@ -120,12 +120,14 @@ def consistency(out: Path) -> str:
             lines.append(f"| 4 | P(B) at 20 %, q_sum {r['q_sum']:g}, {slug} | {r['p']:.2f} "
                          f"[{r['low']:.2f}, {r['high']:.2f}] | {p:.2f} (Fig. 4's fit, q_in "
                          f"varied) | {'yes' if inside else 'NO'} |")
+    fits3 = {r["curve"]: r for r in _rows(RESULTS / "fig3_breakdown_2pct/sweep/fits.csv")}
     lines += ["", "Fig. 3's points at these flows are the very same realisations (same "
               "scenario, same seed derivation), so the counts must be equal. Fig. 4 varies "
               "q_in at fixed q_on = 320 veh/h, other scenarios with the same q_sum, so its "
               "logistic fit is compared with the interval. The human-only row is compared with "
               "Fig. 3 only: its Fig. 4 curve (q_in varied) is another split of the same q_sum "
-              "and has another q_P (2313.7 vs 2316.4 veh/h)."]
+              f"and has another q_P ({float(fits4['human']['q_p']):.1f} vs "
+              f"{float(fits3['human']['q_p']):.1f} veh/h)."]
     text = "\n".join(lines) + "\n"
     (out / "consistency.md").write_text(text)
     return text
