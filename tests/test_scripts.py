@@ -66,7 +66,7 @@ def test_fig3_and_fig4_scripts(tmp_path):
 
 
 def test_ablations_script(tmp_path):
-    """Every variant of the two switches, 1 run per flow, 5 min: the tables name all four
+    """Every variant of the two switches, 1 run per flow, 5 min: the tables name all six
     variants and every mix, and the q_P cells give both breakdown conventions."""
     run = subprocess.run([sys.executable, str(ROOT / "results" / "ablations" /
                                               "make_ablations.py"),
@@ -74,15 +74,35 @@ def test_ablations_script(tmp_path):
                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr
     for f in ("table.md", "ablations.csv", "ablations.png", "meta.json",
-              "sweep_tpacc20/summary.csv", "sweep_human/summary.csv"):
+              "sweep_tpacc20/summary.csv", "sweep_tpacc20_floor/summary.csv",
+              "sweep_human/summary.csv"):
         assert (tmp_path / f).stat().st_size > 0, f
     table = (tmp_path / "table.md").read_text()
-    for variant in ("S1 b_max, S2 b1", "S1 a, S2 b1", "S1 b_max, S2 lane", "S1 a, S2 lane"):
+    for variant in ("S1 a_floor, S2 b1", "S1 a_floor, S2 lane", "S1 b_max, S2 b1",
+                    "S1 a, S2 b1", "S1 b_max, S2 lane", "S1 a, S2 lane"):
         assert variant in table
     for mix in ("20 % TPACC", "20 % ACC", "2 % TPACC", "2 % ACC", "human only"):
         assert f"| {mix}" in table
     rows = (tmp_path / "ablations.csv").read_text().splitlines()
-    assert len(rows) == 1 + (4 + 10) + 4 * (2 * 4 + 2 * 10)   # header, human once, 4 variants
+    assert len(rows) == 1 + (4 + 10) + 6 * (2 * 4 + 2 * 10)   # header, human once, 6 variants
+    assert "require_full" in table and "| tpacc20 a_floor/b1 |" in table    # the q_in 2050 point
+
+
+@pytest.mark.parametrize("script, table", [
+    ("measure_anticipation.py", "anticipation.md"), ("check_collisions.py", "collisions.md")])
+def test_s1_mechanism_scripts(tmp_path, script, table):
+    """The two scripts behind docs/model.md 8.1, one realisation, 1 min of observation: a row
+    per S1 choice, their data, the command in their meta file."""
+    run = subprocess.run([sys.executable, str(ROOT / "results" / "ablations" / script),
+                          "--runs", "1", "--duration", "60", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    text = (tmp_path / table).read_text()
+    for choice in ("a_floor", "b_max", "a"):
+        assert choice in text
+    meta = json.loads(next(tmp_path.glob("meta_*.json")).read_text())
+    assert meta["command"].endswith("--runs 1 --duration 60")
+    assert (tmp_path / table.replace(".md", ".json")).stat().st_size > 0
 
 
 def test_bench_sweep_json():

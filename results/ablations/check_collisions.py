@@ -73,10 +73,10 @@ def brake_check(sim: ControlledSimulator, obs: np.ndarray, where: np.ndarray,
     return accel
 
 
-def run(scenario: tg.Scenario, runs: int, bar) -> dict:
-    """Counts of one configuration under one S1 choice."""
+def run(scenario: tg.Scenario, runs: int, bar, duration: int = 1800) -> dict:
+    """Counts of one configuration under one S1 choice, T_ob = duration s."""
     sim = ControlledSimulator(scenario, [realisation_rng(31, i) for i in range(runs)],
-                              duration=1800)
+                              duration=duration)
     external = scenario.av_model == "external"
     collisions = vehicle_steps = 0
     t = 0
@@ -99,15 +99,15 @@ def run(scenario: tg.Scenario, runs: int, bar) -> dict:
             "av_floored": int(traffic[:, T_AV_FLOORED].sum())}
 
 
-def measure(runs: int) -> dict:
+def measure(runs: int, duration: int = 1800) -> dict:
     configs = configurations()
-    total = len(CHOICES) * len(configs) * (800 + 1800)
+    total = len(CHOICES) * len(configs) * (800 + duration)
     bar = progress_bar(total, None, "collisions", "step")
-    data = {"runs": runs, "seed": 31, "choices": {}}
+    data = {"runs": runs, "seed": 31, "duration": duration, "choices": {}}
     for choice in CHOICES:
         kk = tg.KKParams(av_leader_drop=choice)
         data["choices"][choice] = {
-            name: run(dataclasses.replace(sc, kk=kk), runs, bar)
+            name: run(dataclasses.replace(sc, kk=kk), runs, bar, duration)
             for name, sc in configs}
     if bar is not None:
         bar.close()
@@ -116,7 +116,8 @@ def measure(runs: int) -> dict:
 
 def table(data: dict) -> str:
     """Markdown: per choice and configuration, collisions and floors."""
-    lines = [f"{data['runs']} realisations × (800 s warm-up + 30 min) per configuration and "
+    lines = [f"{data['runs']} realisations × (800 s warm-up + "
+             f"{data.get('duration', 1800) / 60:g} min) per configuration and "
              f"choice, seed {data['seed']}, q_in 2000 veh/h. Collisions: vehicle-slots with a "
              "gap < 0 at a check (native: every 20 steps; brake-checkers: every step).", "",
              "| configuration | " + " | ".join(f"S1 {c}: collisions, floored AV-steps"
@@ -137,16 +138,18 @@ def table(data: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = result_parser(__doc__, HERE, runs=(int, 16, "realisations per configuration"))
+    parser = result_parser(__doc__, HERE, runs=(int, 16, "realisations per configuration"),
+                           duration=(int, 1800, "T_ob, s (after the 800-s warm-up)"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "collisions.json"
     t0 = time.perf_counter()
     if not args.plot_only:
-        write_json_atomic(path, measure(args.runs), indent=1)
+        write_json_atomic(path, measure(args.runs, args.duration), indent=1)
         write_json_atomic(args.out / "meta_collisions.json", {
             "command": "python results/ablations/check_collisions.py"
-                       + (f" --runs {args.runs}" if args.runs != 16 else ""),
+                       + (f" --runs {args.runs}" if args.runs != 16 else "")
+                       + (f" --duration {args.duration}" if args.duration != 1800 else ""),
             "runtime_s": round(time.perf_counter() - t0, 1), "commit": git_commit(),
             "machine": machine_info()}, indent=2)
     text = table(json.loads(path.read_text()))

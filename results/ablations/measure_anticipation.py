@@ -80,10 +80,11 @@ def tally_step(st, kp, binds, cut, seen):
             g_l, safe_l = g, v_safe
 
 
-def measure(choice: str, runs: int, seed: int, bar) -> dict:
-    """Counts of one S1 choice over `runs` realisations (common random numbers across choices)."""
+def measure(choice: str, runs: int, seed: int, bar, duration: int = 1800) -> dict:
+    """Counts of one S1 choice over `runs` realisations of T_ob = duration s (common random
+    numbers across choices)."""
     sc = scenario(choice)
-    sim = BatchSimulator(sc, [realisation_rng(seed, i) for i in range(runs)], duration=1800)
+    sim = BatchSimulator(sc, [realisation_rng(seed, i) for i in range(runs)], duration=duration)
     binds = np.zeros((2, N_BINS), np.int64)
     cut = np.zeros((2, N_BINS), np.int64)
     seen = np.zeros((2, N_BINS), np.int64)
@@ -105,7 +106,8 @@ def table(data: dict) -> str:
     """Markdown: per choice, binding events behind automated / human leaders (per 1000 human
     vehicle-steps in x_on − 3 km .. x_on + 3 km), their mean cut, the share inside x_on − 1 km ..
     x_on + 0.8 km, and the floor's share of AV-steps."""
-    lines = [f"20 % TPACC, q_in 2050, q_on 320 veh/h, {data['runs']} realisations × 30 min, "
+    lines = [f"20 % TPACC, q_in 2050, q_on 320 veh/h, {data['runs']} realisations × "
+             f"{data.get('duration', 1800) / 60:g} min, "
              f"seed {data['seed']} (the same noise under each choice):", "",
              "| S1 | leader | binds per 1000 human veh-steps | mean cut (m/s) | share in "
              "[x_on − 1 km, x_on + 0.8 km] | AV-steps floored |", "|---|---|---|---|---|---|"]
@@ -150,23 +152,27 @@ def plot(data: dict, path: Path) -> None:
 
 def main(argv=None) -> int:
     parser = result_parser(__doc__, HERE, runs=(int, 100, "realisations per choice"),
-                           seed=(int, 2050, "base seed"))
+                           seed=(int, 2050, "base seed"),
+                           duration=(int, 1800, "T_ob, s (after the 800-s warm-up)"))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "anticipation.json"
     t0 = time.perf_counter()
     if not args.plot_only:
-        steps = len(CHOICES) * (800 + 1800)
+        steps = len(CHOICES) * (800 + args.duration)
         bar = progress_bar(steps, None, "anticipation", "step")
-        data = {"runs": args.runs, "seed": args.seed, "bin_m": BIN_M, "x_from_m": X_FROM_M,
-                "choices": {c: measure(c, args.runs, args.seed, bar) for c in CHOICES}}
+        data = {"runs": args.runs, "seed": args.seed, "duration": args.duration, "bin_m": BIN_M,
+                "x_from_m": X_FROM_M,
+                "choices": {c: measure(c, args.runs, args.seed, bar, args.duration)
+                            for c in CHOICES}}
         if bar is not None:
             bar.close()
         write_json_atomic(path, data, indent=1)
         write_json_atomic(args.out / "meta_anticipation.json", {
             "command": "python results/ablations/measure_anticipation.py"
                        + (f" --runs {args.runs}" if args.runs != 100 else "")
-                       + (f" --seed {args.seed}" if args.seed != 2050 else ""),
+                       + (f" --seed {args.seed}" if args.seed != 2050 else "")
+                       + (f" --duration {args.duration}" if args.duration != 1800 else ""),
             "runtime_s": round(time.perf_counter() - t0, 1), "commit": git_commit(),
             "machine": machine_info()}, indent=2)
     data = json.loads(path.read_text())

@@ -25,7 +25,7 @@ def test_served_traffic_by_hand():
     vsum = np.array([[[30 * 2500, 0], [34 * 2000, 0]], [[0, 0], [0, 0]]])
     traffic = np.zeros((2, len(TRAFFIC_FIELDS)), np.int64)
     # steps, capped, override cm/s, queue sums, maxima, first queues, queues left by the warm-up
-    traffic[0] = [200, 10, 1500, 120, 30, 7, 2, 40, 15, 3, 0]
+    traffic[0] = [200, 10, 1500, 120, 30, 7, 2, 40, 15, 3, 0, 0, 0]    # no follower floor
     traffic[1, 7:9] = -1
     s = served_traffic(count, vsum, traffic, 0, 1, due=150, demand_down=2311.0)
     assert s["flow_detector_veh_h"].tolist() == [64 * 30.0, 0.0]      # 64 vehicles in 2 min

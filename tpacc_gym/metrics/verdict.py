@@ -14,9 +14,9 @@ The rule (README "How agents are ranked"), applied in this order:
    whatever A would win, the safety layer, not the policy, would be doing the car-following.
    Against a B without automated vehicles (human only) only the ceiling applies. The relative
    part is there because the safe speed is part of every automated vehicle's law (C3) and laws
-   differ in how often they touch it: the paper's TPACC (K_dv 0.6) is capped on 5.2 % of its
-   steps, ACC (K2 0.6) on 3.5 %, by design; a controller that leaves its car-following to the
-   cap (`floor-it`) on 20.9 %.
+   differ in how often they touch it: the paper's TPACC (K_dv 0.6) is capped on 5.1 % of its
+   steps, ACC (K2 0.6) on 3.6 %, by design; a controller that leaves its car-following to the
+   cap (`floor-it`) on 21.0 % (results/leaderboard).
 4. `beats` if at one point at least A's P(B) is better (the same test), else `ties`. A point
    where B is throttled gives A no credit: B's P(B) there is not comparable.
 
