@@ -91,6 +91,8 @@ def check_group(owner: str, name: str, value, cls) -> None:
 
 # Choices of the two model switches (docs/model.md 8), the default first.
 AV_LEADER_DROPS = ("a_floor", "b_max", "a")
+S1_A, S1_B_MAX, S1_FLOOR = 0, 1, 2                 # KernelParams.av_s1
+S1_CODES = {"a": S1_A, "b_max": S1_B_MAX, "a_floor": S1_FLOOR}
 AV_MERGE_ADAPTATIONS = ("b1", "lane")
 
 
@@ -283,8 +285,10 @@ class KernelParams(NamedTuple):
     tp_b_max: int
     ext_a_max: int        # cm/s², externally controlled (docs/model.md 4.3)
     ext_b_max: int
-    av_drop_b_max: int    # 1: (A11) anticipates b_max behind automated leaders (S1 "b_max")
-    av_floor: int         # 1: automated vehicles keep their follower safe (S1 "a_floor")
+    # S1 (docs/model.md 8.1): S1_A "a", S1_B_MAX "b_max" ((A11) anticipates b_max behind
+    # automated leaders), S1_FLOOR "a_floor" (automated vehicles keep their follower safe).
+    # One field for the three: a field more in this struct slows every step by ~6 %.
+    av_s1: int
     av_merge_b1: int      # 1: automated vehicles in the merging region use (B1) (S2 "b1")
 
 
@@ -320,7 +324,6 @@ def kernel_params(kk: KKParams, road: RoadParams, q_in: float, q_on: float, n_wa
         tp_tau_p=float(tpacc.tau_p), tp_tau_g=float(tpacc.tau_g),
         tp_a_max=to_grid(tpacc.a_max), tp_b_max=to_grid(tpacc.b_max),
         ext_a_max=to_grid(external.a_max), ext_b_max=to_grid(external.b_max),
-        av_drop_b_max=int(kk.av_leader_drop == "b_max"),
-        av_floor=int(kk.av_leader_drop == "a_floor"),
+        av_s1=S1_CODES[kk.av_leader_drop],
         av_merge_b1=int(road.av_merge_adaptation == "b1"),
     )

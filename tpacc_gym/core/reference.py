@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from tpacc_gym.core.params import S1_B_MAX, S1_FLOOR
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import (
     HISTORY_STEPS,
@@ -443,7 +444,7 @@ class ReferenceSimulation:
                 # human; max(a, b_max of its type) behind an automated leader (docs/model.md,
                 # "Followers of automated vehicles"). The obstacle is a standing "human".
                 drop = p.a
-                if i > 0 and p.av_drop_b_max:        # switch S1 "b_max" (docs/model.md 8)
+                if i > 0 and p.av_s1 == S1_B_MAX:    # switch S1 "b_max" (docs/model.md 8)
                     lead_type = vehicles[i - 1].vtype
                     if lead_type == 1:
                         drop = max(p.a, p.acc_b_max)
@@ -473,7 +474,7 @@ class ReferenceSimulation:
                     g_law = INF
                     v_law = v_free
             out.append(SpeedInputs(v_s, g_law, v_law, leader))
-        if p.av_floor:
+        if p.av_s1 == S1_FLOOR:                  # switch S1 "a_floor"
             self._follower_floors(vehicles, out, gaps, v_free)
         return out
 

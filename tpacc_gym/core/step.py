@@ -16,6 +16,7 @@ from tpacc_gym.core._jit import kernel
 from tpacc_gym.core.acc_tpacc import automated_new_speed, grid_acceleration, law_acceleration
 from tpacc_gym.core.kk import INF, anticipated_leader_speed, kk_new_speed, safe_speed
 from tpacc_gym.core.onramp import adaptation_target, apply_merges
+from tpacc_gym.core.params import S1_B_MAX, S1_FLOOR
 from tpacc_gym.core.road import remove_exited, try_enter, vehicles_due
 from tpacc_gym.core.state import (
     MAIN,
@@ -122,7 +123,7 @@ def leader_speed_drop(vtype_l, kp):
     """Speed drop (cm/s per step) that (A11) anticipates for a leader of type vtype_l: aτ for a
     human (docs/model.md), max(aτ, b_max τ) for an automated or external leader, which can
     brake at b_max (docs/model.md, "Followers of automated vehicles")."""
-    if vtype_l == VTYPE_HUMAN or kp.av_drop_b_max == 0:        # switch S1 "a": aτ for all
+    if vtype_l == VTYPE_HUMAN or kp.av_s1 != S1_B_MAX:      # S1 "a", "a_floor": aτ for all
         return kp.a
     if vtype_l == VTYPE_ACC:
         return max(kp.a, kp.acc_b_max)
@@ -213,7 +214,7 @@ def lane_new_speeds(st, b, lane, kp, noise, rec, gap, v_safe, v_new, s_new):
         a_grid = grid_acceleration(a, a_max, b_max)                           # (C2)
         v_law = automated_new_speed(v, a_grid, v_s, v_free)                   # (C3)
         floor = 0
-        if kp.av_floor == 1 and i + 1 < st.count[b, lane]:                 # S1 "a_floor"
+        if kp.av_s1 == S1_FLOOR and i + 1 < st.count[b, lane]:               # S1 "a_floor"
             floor = follower_floor(v_safe[lane, i], v, gap[lane, i], v_safe[lane, i + 1],
                                    gap[lane, i + 1], st.v[b, lane, j + 1],
                                    follower_accel_limit(st.vtype[b, lane, j + 1], kp),
