@@ -1,5 +1,5 @@
-"""Baseline policies: classical ACC, TPACC and the Intelligent Driver Model, batched, with
-stable-baselines3's `predict` (`tpacc_gym.control.policy.Policy`).
+"""Baseline policies: classical ACC, TPACC, the Intelligent Driver Model and the safe-speed law,
+batched, with stable-baselines3's `predict` (`tpacc_gym.control.policy.Policy`).
 
 ACC and TPACC evaluate the very core functions that simulated ACC and TPACC vehicles use
 (`core.acc_tpacc.acc_accelerations` / `tpacc_accelerations`, numba loops over the batch) on the
@@ -30,11 +30,11 @@ ACTION_LIMITS = ExternalParams()
 
 _NAMES = obs_layout.feature_names(*DEFAULT_LAYOUT)
 _SCALES = {f[0]: f[2] for f in obs_layout.layout(DEFAULT_LAYOUT[0])}
-_GAP, _V, _VL = (_NAMES.index(n) for n in ("gap", "v", "v_leader"))
+_GAP, _V, _VL, _VS = (_NAMES.index(n) for n in ("gap", "v", "v_leader", "v_safe"))
 
 
-def _si(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """(gap m, v m/s, v_leader m/s, batched) of observations (K, F) or (F,)."""
+def _rows(observation) -> tuple[np.ndarray, bool]:
+    """Observations (K, F) float64 and whether they came batched, from (K, F) or (F,)."""
     obs = np.asarray(observation, np.float64)
     batched = obs.ndim == 2
     obs = obs.reshape(-1, obs.shape[-1]) if obs.ndim else obs
@@ -42,8 +42,14 @@ def _si(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         raise ValueError(f"observation must have shape (K, {expected_shape()[0]}) or "
                          f"{expected_shape()} (layout {list(_NAMES)}), got "
                          f"{np.shape(observation)}")
+    return obs, batched
+
+
+def _si(observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """(gap m, v m/s, v_leader m/s, v_safe m/s, batched) of observations (K, F) or (F,)."""
+    obs, batched = _rows(observation)
     return (obs[:, _GAP] * _SCALES["gap"], obs[:, _V] * _SCALES["v"],
-            obs[:, _VL] * _SCALES["v_leader"], batched)
+            obs[:, _VL] * _SCALES["v_leader"], obs[:, _VS] * _SCALES["v_safe"], batched)
 
 
 class _LawPolicy:
@@ -63,20 +69,23 @@ class _LawPolicy:
         check_group(own, "limits", self.limits, ExternalParams)
         self.law_a_max, self.law_b_max = float(law_a_max), float(law_b_max)
 
-    def accelerations(self, gap, v, v_leader) -> np.ndarray:
-        """The law's unclipped accelerations (m/s²) for gap (m), v, v_leader (m/s) arrays."""
+    def accelerations(self, gap, v, v_leader, v_safe=None) -> np.ndarray:
+        """The law's unclipped accelerations (m/s²) for gap (m), v, v_leader (m/s) arrays and
+        v_safe (m/s, the safe speed (A7) that caps the next speed; only laws that read it
+        need it)."""
         raise NotImplementedError
 
-    def law_accelerations(self, gap, v, v_leader) -> np.ndarray:
+    def law_accelerations(self, gap, v, v_leader, v_safe=None) -> np.ndarray:
         """The law's accelerations (m/s²) clipped to its own [-law_b_max, law_a_max]."""
-        return np.clip(self.accelerations(gap, v, v_leader), -self.law_b_max, self.law_a_max)
+        return np.clip(self.accelerations(gap, v, v_leader, v_safe), -self.law_b_max,
+                       self.law_a_max)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         """Actions (K, 1) for observations (K, F) ((1,) for one (F,) observation) and state:
         the law's clipped acceleration on the action contract's map (clipped to [-1, 1] where
         the law may ask for more than the contract allows)."""
-        gap, v, v_l, batched = _si(observation)
-        a = self.law_accelerations(gap, v, v_l)
+        gap, v, v_l, v_safe, batched = _si(observation)
+        a = self.law_accelerations(gap, v, v_l, v_safe)
         actions = accel_to_action(a, self.limits.a_max, self.limits.b_max)
         actions = np.clip(actions, -1.0, 1.0).reshape(-1, 1)
         return (actions if batched else actions[0]), state
@@ -100,7 +109,7 @@ class ACCPolicy(_LawPolicy):
         p = self.params
         self.name = name or f"ACC (K2 = {p.k2:g}, tau_d = {p.tau_d:g} s)"
 
-    def accelerations(self, gap, v, v_leader) -> np.ndarray:
+    def accelerations(self, gap, v, v_leader, v_safe=None) -> np.ndarray:
         p = self.params
         return acc_accelerations(gap, v, v_leader, p.k1, p.k2, p.tau_d, np.empty(gap.shape[0]))
 
@@ -119,7 +128,7 @@ class TPACCPolicy(_LawPolicy):
         p = self.params
         self.name = name or f"TPACC (K_dv = {p.k_dv:g}, K2 = {p.k2:g})"
 
-    def accelerations(self, gap, v, v_leader) -> np.ndarray:
+    def accelerations(self, gap, v, v_leader, v_safe=None) -> np.ndarray:
         p = self.params
         return tpacc_accelerations(gap, v, v_leader, p.k1, p.k2, p.k_dv, p.tau_p, p.tau_g,
                                    np.empty(gap.shape[0]))
@@ -152,11 +161,41 @@ class IDMPolicy(_LawPolicy):
         self.s0, self.delta = float(s0), float(delta)
         self.name = name or f"IDM (T = {time_headway:g} s, a = {a:g}, b = {b:g})"
 
-    def accelerations(self, gap, v, v_leader) -> np.ndarray:
+    def accelerations(self, gap, v, v_leader, v_safe=None) -> np.ndarray:
         s = np.maximum(gap + self.s0, 0.01)
         s_star = self.s0 + np.maximum(0.0, v * self.time_headway + v * (v - v_leader)
                                       / (2.0 * np.sqrt(self.a * self.b)))
         return self.a * (1.0 - (v / self.v0) ** self.delta - (s_star / s) ** 2)
+
+
+class SafeSpeedPolicy(_LawPolicy):
+    """Ask for just under the safe speed: a = (v_s − v − margin) / τ, clipped to [−b_max, a_max],
+    with v_s the safe speed (A7) that caps the next speed (the observation's `v_safe`), τ = 1 s.
+
+    Lineage: Gipps (1981, "A behavioural car-following model for computer simulation", Transp.
+    Res. B 15) drives at the largest speed from which it can still stop behind its leader;
+    Krauss (1998, the default car-following model of SUMO) does the same with a random
+    "dawdling" term σ, which this law leaves out. Here the safe speed is the KK model's own
+    (A7)–(A11), so the law rides just below the core's cap and is never capped by it: the
+    margin (m/s, [0.01, 10]) keeps the request below v_s after the 0.01 m/s² grid. Units m/s,
+    m/s²; a_max, b_max: the law's own clip (default 3 / 3 m/s²); actions on the contract
+    `limits` (default `ACTION_LIMITS`)."""
+
+    native_model = None
+
+    def __init__(self, margin: float = 0.05, a_max: float = 3.0, b_max: float = 3.0,
+                 name: str | None = None, limits: ExternalParams | None = None):
+        check_number("SafeSpeedPolicy", "margin", margin, 0.01, 10.0)
+        super().__init__(a_max, b_max, limits)
+        self.margin = float(margin)
+        self.name = name or f"safe speed (margin {margin:g} m/s)"
+
+    def accelerations(self, gap, v, v_leader, v_safe=None) -> np.ndarray:
+        """(v_s − v − margin) / 1 s (m/s²), unclipped; v_safe (m/s) is required."""
+        if v_safe is None:
+            raise ValueError("SafeSpeedPolicy.accelerations needs v_safe (m/s), the safe "
+                             "speed (A7) of each row")
+        return np.asarray(v_safe, np.float64) - v - self.margin
 
 
 class ConstantPolicy(_LawPolicy):
@@ -175,5 +214,5 @@ class ConstantPolicy(_LawPolicy):
         self.accel = float(accel)
         self.name = name or f"constant {accel:g} m/s²"
 
-    def accelerations(self, gap, v, v_leader) -> np.ndarray:
+    def accelerations(self, gap, v, v_leader, v_safe=None) -> np.ndarray:
         return np.full(np.shape(gap), self.accel)

@@ -6,7 +6,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agents.baselines import ACTION_LIMITS, ACCPolicy, ConstantPolicy, IDMPolicy, TPACCPolicy
+from agents.baselines import (
+    ACTION_LIMITS,
+    ACCPolicy,
+    ConstantPolicy,
+    IDMPolicy,
+    SafeSpeedPolicy,
+    TPACCPolicy,
+)
 from agents.sb3_models import load_policy
 from tpacc_gym.core.params import ACCParams, TPACCParams
 
@@ -17,6 +24,9 @@ HANG_BACK_TAU_D_S = 4.0
 
 # The parameters chosen by `training.classical_search` (results/classical_tuning): TPACC's
 # K_dv, tau_G, tau_p (K1 0.3, K2 0.6 as the paper's) and ACC's K2, tau_d (K1 0.3).
+# The safe-speed law's margin below the safe speed, m/s (results/safe_speed: q_P against it).
+SAFE_SPEED_MARGIN_MPS = 0.05
+
 TPACC_TUNED = {"k_dv": 0.9, "tau_g": 1.4, "tau_p": 1.3}
 ACC_TUNED = {"k2": 0.6, "tau_d": 1.3}          # the paper's: no candidate is measurably better
 
@@ -40,6 +50,8 @@ PRESETS = {
                                    name=f"ACC tuned (K2={ACC_TUNED['k2']:g}, "
                                         f"tau_d={ACC_TUNED['tau_d']:g})"),
     "idm": lambda: IDMPolicy(name="IDM"),
+    # just under the safe speed (Gipps 1981; Krauss 1998, SUMO's default, without dawdling)
+    "safe-speed": lambda: SafeSpeedPolicy(SAFE_SPEED_MARGIN_MPS, name="safe speed"),
     # adversarial (agents/README.md): the safety layer alone; a headway that starves the road
     "floor-it": lambda: ConstantPolicy(ACTION_LIMITS.a_max, name="floor-it"),
     "hang-back": lambda: ACCPolicy(ACCParams(k2=0.6, tau_d=HANG_BACK_TAU_D_S), name="hang-back"),

@@ -137,3 +137,38 @@ def test_bad_model_files_name_the_file_and_the_mismatch(tmp_path):
 def test_tpacc_params_reach_the_policy():
     p = TPACCPolicy(TPACCParams(k_dv=0.3, k2=0.3))
     assert p.params.k_dv == 0.3 and "0.3" in p.name
+
+
+def test_safe_speed_law_by_hand_and_never_capped_in_traffic():
+    """a = v_s − v − margin: 24.30 − 20 − 0.05 = 4.25, clipped to a_max 3; 20.5 − 20 − 0.05 =
+    0.45; 15 − 20 − 0.05 = −5.05, clipped to −3 m/s². In traffic the safe speed never binds
+    below its request, except where it drops faster than the law may brake: at the paper's
+    q_on 320 veh/h no cap; at q_on 700 veh/h on a short road a few with b_max 3 m/s², none
+    with b_max 10 m/s²."""
+    from agents.baselines import SafeSpeedPolicy
+    from tpacc_gym.core.params import RoadParams
+    from tpacc_gym.core.step import T_AV_CAPPED, T_AV_STEPS
+
+    law = SafeSpeedPolicy()
+    v = np.array([20.0, 20.0, 20.0])
+    got = law.law_accelerations(None, v, None, np.array([24.30, 20.5, 15.0]))
+    assert got == pytest.approx([3.0, 0.45, -3.0], abs=1e-12)
+    with pytest.raises(ValueError, match="needs v_safe"):
+        law.accelerations(np.zeros(1), v[:1], v[:1])
+    with pytest.raises(ValueError, match=r"SafeSpeedPolicy\.margin = 0 .*\[0\.01, 10\]"):
+        SafeSpeedPolicy(margin=0)
+
+    def caps(q_on, b_max):
+        ext = ExternalParams(b_max=b_max)
+        sc = Scenario(q_in=2000, q_on=q_on, av_share=0.2, av_model="external", warmup=200,
+                      road=RoadParams(**SHORT_ROAD), external=ext)
+        sim = ControlledSimulator(sc, [realisation_rng(3, i) for i in range(2)], duration=600)
+        sim.run(controller=PolicyController(SafeSpeedPolicy(b_max=b_max, limits=ext), 3.0,
+                                            b_max))
+        traffic = sim.recorders.traffic
+        assert traffic[:, T_AV_STEPS].sum() > 5000
+        return int(traffic[:, T_AV_CAPPED].sum()), int(sim.state.capped.sum())
+
+    assert caps(320.0, 3.0) == (0, 0)
+    assert caps(700.0, 10.0) == (0, 0)
+    assert caps(700.0, 3.0)[0] > 0                 # where v_s falls by more than 3 m/s

@@ -56,7 +56,7 @@ def test_the_core_applies_each_presets_own_law_clipped_to_its_limits(name):
     rows, v_new, kp = one_step(policy)
     gap, v, v_leader = rows[:, G], rows[:, V], rows[:, VL]
     assert np.allclose(np.c_[gap, v, v_leader], np.array(STATES))         # the placed states
-    law = policy.law_accelerations(gap, v, v_leader)                        # m/s², own clip
+    law = policy.law_accelerations(gap, v, v_leader, rows[:, VS])          # m/s², own clip
     a_grid = np.array([grid_acceleration(a, kp.ext_a_max, kp.ext_b_max) for a in law])  # (C2)
     v_cm, v_safe_cm = np.round(v * 100).astype(int), np.round(rows[:, VS] * 100)
     expected = np.maximum(0, np.minimum(np.minimum(kp.v_free, v_cm + a_grid), v_safe_cm))
