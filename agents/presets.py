@@ -58,6 +58,16 @@ PRESETS = {
 }
 
 
+def safe_speed_of(margin: str) -> SafeSpeedPolicy:
+    """The safe-speed law with another margin (m/s, given as text): a factory for sweeps that
+    name it as trusted code, "agents.presets:safe_speed_of:0.5" (results/safe_speed)."""
+    try:
+        value = float(margin)
+    except ValueError:
+        raise ValueError(f"safe_speed_of: margin {margin!r} is not a number (m/s)") from None
+    return SafeSpeedPolicy(value, name=f"safe speed (margin {value:g} m/s)")
+
+
 def make_policy(spec: str):
     """The policy named by a preset (`PRESETS`), stored in an SB3 model file (.zip) or an
     exported MLP actor (.npz, `agents.mlp`)."""

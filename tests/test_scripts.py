@@ -53,7 +53,8 @@ def test_fig3_and_fig4_scripts(tmp_path):
           "fig3_single_vehicle_fragments.png", "single_vehicle.json", "meta.json",
           "sweep/summary.csv")),
         ("fig4", "fig4_breakdown_20pct/make_fig4.py", [],
-         ("table.md", "fig4_pb_curves.png", "meta.json", "sweep/fits.csv")),
+         ("table.md", "fig4_pb_curves.png", "meta.json", "sweep/fits.csv",
+          "sweep_beyond/fits.csv")),
     ):
         out = tmp_path / name
         run = subprocess.run([sys.executable, str(ROOT / "results" / script), "--runs", "2",
@@ -63,6 +64,8 @@ def test_fig3_and_fig4_scripts(tmp_path):
         for f in files:
             assert (out / f).stat().st_size > 0, (name, f)
         assert "| curve | q_P" in (out / "table.md").read_text()
+    fig4 = (tmp_path / "fig4" / "table.md").read_text()
+    assert "| 20 % safe-speed law (beyond the paper) |" in fig4
 
 
 def test_ablations_script(tmp_path):
@@ -103,6 +106,23 @@ def test_s1_mechanism_scripts(tmp_path, script, table):
     meta = json.loads(next(tmp_path.glob("meta_*.json")).read_text())
     assert meta["command"].endswith("--runs 1 --duration 60")
     assert (tmp_path / table.replace(".md", ".json")).stat().st_size > 0
+
+
+def test_safe_speed_script(tmp_path):
+    """The margin study of the safe-speed law, 1 run per flow, 2 min: a row per margin and
+    share, the figure, the command in meta.json."""
+    run = subprocess.run([sys.executable, str(ROOT / "results" / "safe_speed" /
+                                              "make_safe_speed.py"),
+                          "--runs", "1", "--duration", "120", "--workers", "1",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr
+    table = (tmp_path / "table.md").read_text()
+    for share in ("20%", "2%"):
+        for margin in ("0.05", "0.5", "1", "2"):
+            assert f"| {share} safe speed, margin {margin} m/s |" in table
+    assert (tmp_path / "safe_speed_pb.png").stat().st_size > 0
+    assert json.loads((tmp_path / "meta.json").read_text())["command"].endswith(
+        "--runs 1 --duration 120 --workers 1")
 
 
 def test_bench_sweep_json():

@@ -1,8 +1,10 @@
 """Seed paper Fig. 4: breakdown probability with 20 % automated vehicles at q_on = 320 veh/h,
 q_in varied: human only, 20 % TPACC, 20 % ACC (K1 = 0.3, K2 = K_Δv = 0.6, τ_d = τ_p = 1.3 s,
-τ_G = 1.4 s, as in Fig. 2), 100 runs of 30 min per flow.
+τ_G = 1.4 s, as in Fig. 2), 100 runs of 30 min per flow. Beyond the paper, in a sweep of its
+own (sweep_beyond/): 20 % automated vehicles driven by the safe-speed law (`agents` preset
+`safe-speed`, docs/model.md 4.8) on the same flows.
 
-    python results/fig4_breakdown_20pct/make_fig4.py            # full (resumes the sweep)
+    python results/fig4_breakdown_20pct/make_fig4.py            # full (resumes the sweeps)
     python results/fig4_breakdown_20pct/make_fig4.py --plot-only
 """
 
@@ -28,21 +30,40 @@ CURVES = {
 }
 
 
+# Beyond the paper: the safe-speed law on the same flows (a sweep of its own, so the paper's
+# curves keep their sweep and seeds)
+BEYOND = {"safe-speed": ("20 % safe-speed law (beyond the paper)",
+                         tg.Scenario(q_on=Q_ON, av_share=SHARE, av_model="external"), Q_IN)}
+
+
 def spec(runs: int, duration: int) -> SweepSpec:
     return SweepSpec(curves=tuple(Curve(k, sc, "q_in", flows)
                                   for k, (_, sc, flows) in CURVES.items()),
                      runs=runs, duration=duration)
 
 
+def beyond_spec(runs: int, duration: int) -> SweepSpec:
+    return SweepSpec(curves=tuple(Curve(k, sc, "q_in", flows, policy=k)
+                                  for k, (_, sc, flows) in BEYOND.items()),
+                     runs=runs, duration=duration)
+
+
 def make(args) -> None:
     run_sweep(spec(args.runs, args.duration), args.out / "sweep", workers=args.workers)
+    run_sweep(beyond_spec(args.runs, args.duration), args.out / "sweep_beyond",
+              workers=args.workers)
 
 
 def report(args) -> str:
     labels = {k: v[0] for k, v in CURVES.items()}
+    beyond = {k: v[0] for k, v in BEYOND.items()}
     table = q_p_table(args.out / "sweep", labels)
+    rows = read_table(args.out / "sweep" / "summary.csv")
+    if (args.out / "sweep_beyond" / "summary.csv").exists():
+        table += "\nBeyond the paper:\n\n" + q_p_table(args.out / "sweep_beyond", beyond)
+        rows = rows + read_table(args.out / "sweep_beyond" / "summary.csv")
     (args.out / "table.md").write_text(table)
-    ax = plot_breakdown_curves(read_table(args.out / "sweep" / "summary.csv"), labels=labels,
+    ax = plot_breakdown_curves(rows, labels={**labels, **beyond},
                                title="20 % automated, q_on = 320 veh/h, T_ob = 30 min")
     save_figure(ax.figure, args.out / "fig4_pb_curves.png")
     return table

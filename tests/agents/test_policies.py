@@ -172,3 +172,13 @@ def test_safe_speed_law_by_hand_and_never_capped_in_traffic():
     assert caps(320.0, 3.0) == (0, 0)
     assert caps(700.0, 10.0) == (0, 0)
     assert caps(700.0, 3.0)[0] > 0                 # where v_s falls by more than 3 m/s
+
+
+def test_safe_speed_of_builds_the_law_with_a_margin_and_names_bad_text():
+    from agents.presets import safe_speed_of
+
+    assert safe_speed_of("0.5").margin == 0.5
+    with pytest.raises(ValueError, match=r"safe_speed_of: margin 'x' is not a number"):
+        safe_speed_of("x")
+    with pytest.raises(ValueError, match=r"SafeSpeedPolicy\.margin = 20\.0 .*\[0\.01, 10\]"):
+        safe_speed_of("20")
