@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,10 +28,9 @@ from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.invariants import COLLISION, count_violations
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.step import T_AV_FLOORED, T_AV_STEPS
-from tpacc_gym.experiments.artefacts import result_parser
+from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.files import write_json_atomic
 from tpacc_gym.progress import progress_bar
-from tpacc_gym.provenance import git_commit, machine_info
 
 HERE = Path(__file__).resolve().parent
 CHOICES = ("a_floor", "b_max", "a")
@@ -137,25 +135,21 @@ def table(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def make(args) -> None:
+    write_json_atomic(args.out / "collisions.json", measure(args.runs, args.duration), indent=1)
+
+
+def report(args) -> str:
+    text = table(json.loads((args.out / "collisions.json").read_text()))
+    (args.out / "collisions.md").write_text(text)
+    return text
+
+
 def main(argv=None) -> int:
     parser = result_parser(__doc__, HERE, runs=(int, 16, "realisations per configuration"),
                            duration=(int, 1800, "T_ob, s (after the 800-s warm-up)"))
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "collisions.json"
-    t0 = time.perf_counter()
-    if not args.plot_only:
-        write_json_atomic(path, measure(args.runs, args.duration), indent=1)
-        write_json_atomic(args.out / "meta_collisions.json", {
-            "command": "python results/ablations/check_collisions.py"
-                       + (f" --runs {args.runs}" if args.runs != 16 else "")
-                       + (f" --duration {args.duration}" if args.duration != 1800 else ""),
-            "runtime_s": round(time.perf_counter() - t0, 1), "commit": git_commit(),
-            "machine": machine_info()}, indent=2)
-    text = table(json.loads(path.read_text()))
-    (args.out / "collisions.md").write_text(text)
-    print(text)
-    return 0
+    return run_script(parser, argv, "results/ablations/check_collisions.py", make, report,
+                      meta_file="meta_collisions.json")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ anticipation.png (binding events per km and hour along the road) and meta.json
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +36,9 @@ from tpacc_gym.core.step import (
     gap_and_safe_speed,
     leader_speed_drop,
 )
-from tpacc_gym.experiments.artefacts import result_parser
+from tpacc_gym.experiments.artefacts import result_parser, run_script
 from tpacc_gym.files import write_json_atomic
 from tpacc_gym.progress import progress_bar
-from tpacc_gym.provenance import git_commit, machine_info
 
 HERE = Path(__file__).resolve().parent
 CHOICES = ("a_floor", "b_max", "a")
@@ -150,37 +148,32 @@ def plot(data: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
+def make(args) -> None:
+    """anticipation.json: every choice on the same realisations."""
+    bar = progress_bar(len(CHOICES) * (800 + args.duration), None, "anticipation", "step")
+    data = {"runs": args.runs, "seed": args.seed, "duration": args.duration, "bin_m": BIN_M,
+            "x_from_m": X_FROM_M,
+            "choices": {c: measure(c, args.runs, args.seed, bar, args.duration)
+                        for c in CHOICES}}
+    if bar is not None:
+        bar.close()
+    write_json_atomic(args.out / "anticipation.json", data, indent=1)
+
+
+def report(args) -> str:
+    data = json.loads((args.out / "anticipation.json").read_text())
+    text = table(data)
+    (args.out / "anticipation.md").write_text(text)
+    plot(data, args.out / "anticipation.png")
+    return text
+
+
 def main(argv=None) -> int:
     parser = result_parser(__doc__, HERE, runs=(int, 100, "realisations per choice"),
                            seed=(int, 2050, "base seed"),
                            duration=(int, 1800, "T_ob, s (after the 800-s warm-up)"))
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "anticipation.json"
-    t0 = time.perf_counter()
-    if not args.plot_only:
-        steps = len(CHOICES) * (800 + args.duration)
-        bar = progress_bar(steps, None, "anticipation", "step")
-        data = {"runs": args.runs, "seed": args.seed, "duration": args.duration, "bin_m": BIN_M,
-                "x_from_m": X_FROM_M,
-                "choices": {c: measure(c, args.runs, args.seed, bar, args.duration)
-                            for c in CHOICES}}
-        if bar is not None:
-            bar.close()
-        write_json_atomic(path, data, indent=1)
-        write_json_atomic(args.out / "meta_anticipation.json", {
-            "command": "python results/ablations/measure_anticipation.py"
-                       + (f" --runs {args.runs}" if args.runs != 100 else "")
-                       + (f" --seed {args.seed}" if args.seed != 2050 else "")
-                       + (f" --duration {args.duration}" if args.duration != 1800 else ""),
-            "runtime_s": round(time.perf_counter() - t0, 1), "commit": git_commit(),
-            "machine": machine_info()}, indent=2)
-    data = json.loads(path.read_text())
-    text = table(data)
-    (args.out / "anticipation.md").write_text(text)
-    plot(data, args.out / "anticipation.png")
-    print(text)
-    return 0
+    return run_script(parser, argv, "results/ablations/measure_anticipation.py", make, report,
+                      meta_file="meta_anticipation.json")
 
 
 if __name__ == "__main__":

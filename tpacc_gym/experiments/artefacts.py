@@ -24,9 +24,9 @@ def result_parser(doc: str, here: Path, **options) -> argparse.ArgumentParser:
 
 
 def write_meta(parser: argparse.ArgumentParser, args: argparse.Namespace, script: str,
-               t0: float, **extra) -> None:
-    """meta.json: the command that reproduces the run (non-default options only), its runtime
-    (s since t0), the commit and the machine."""
+               t0: float, meta_file: str = "meta.json", **extra) -> None:
+    """meta_file (default meta.json, in args.out): the command that reproduces the run
+    (non-default options only), its runtime (s since t0), the commit and the machine."""
     skip = {"out", "plot_only", "help"}
     flags = "".join(f" --{a.dest.replace('_', '-')} {getattr(args, a.dest)}"
                     for a in parser._actions
@@ -34,18 +34,19 @@ def write_meta(parser: argparse.ArgumentParser, args: argparse.Namespace, script
     meta = {"command": f"python {script}{flags}",
             "runtime_s": round(time.perf_counter() - t0, 1), **extra,
             "commit": git_commit(), "machine": machine_info()}
-    write_json_atomic(args.out / "meta.json", meta, indent=2)
+    write_json_atomic(args.out / meta_file, meta, indent=2)
 
 
-def run_script(parser: argparse.ArgumentParser, argv, script: str, make, report) -> int:
-    """Parse, then (unless --plot-only) `make(args)` the data and write meta.json (`make` may
-    return extra meta fields), then `report(args)` from the data files and print what it
-    returns."""
+def run_script(parser: argparse.ArgumentParser, argv, script: str, make, report,
+               meta_file: str = "meta.json") -> int:
+    """Parse, then (unless --plot-only) `make(args)` the data and write meta_file (`make` may
+    return extra meta fields; another name where several scripts share a folder), then
+    `report(args)` from the data files and print what it returns."""
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if not args.plot_only:
-        write_meta(parser, args, script, t0, **(make(args) or {}))
+        write_meta(parser, args, script, t0, meta_file, **(make(args) or {}))
     print(report(args))
     return 0
 
