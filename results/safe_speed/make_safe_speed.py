@@ -24,8 +24,11 @@ from tpacc_gym.plots import plot_breakdown_curves, save_figure
 HERE = Path(__file__).resolve().parent
 FACTORY = "agents.presets:safe_speed_of"          # trusted: the project's own law
 MARGINS = (0.05, 0.5, 1.0, 2.0)                   # m/s
-# 20 %: q_sum 2245 .. 2470 veh/h at q_on 320; 2 %: q_sum 2220 .. 2400 veh/h at q_in 2000
-Q_IN_20 = tuple(float(q) for q in range(1925, 2151, 25))
+# 20 % (q_on 320, q_in varied), a grid per margin that brackets its transition (a probe of 20
+# runs: margin 1 m/s breaks down in none at q_sum 2120 veh/h, margin 2 m/s in 90 % at 1970);
+# 2 %: q_sum 2220 .. 2400 veh/h at q_in 2000
+Q_IN_20 = {0.05: range(1925, 2151, 25), 0.5: range(1925, 2151, 25),
+           1.0: range(1800, 2026, 25), 2.0: range(1500, 1726, 25)}
 Q_ON_2 = tuple(float(q) for q in range(220, 401, 20))
 
 
@@ -34,8 +37,8 @@ def curves() -> tuple[Curve, ...]:
     for m in MARGINS:
         policy = f"{FACTORY}:{m:g}"
         out.append(Curve(f"20%|{m:g}", tg.Scenario(q_on=320.0, av_share=0.2,
-                                                    av_model="external"), "q_in", Q_IN_20,
-                         policy=policy))
+                                                    av_model="external"), "q_in",
+                         tuple(float(q) for q in Q_IN_20[m]), policy=policy))
         out.append(Curve(f"2%|{m:g}", tg.Scenario(q_in=2000.0, av_share=0.02,
                                                    av_model="external"), "q_on", Q_ON_2,
                          policy=policy))
@@ -58,11 +61,12 @@ def report(args) -> str:
     rows = read_table(args.out / "sweep" / "summary.csv")
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(14, 5.5), layout="constrained")
+    fig = Figure(figsize=(12, 6.5), layout="constrained")
     for ax, share in zip(fig.subplots(1, 2, sharey=True), ("20%", "2%"), strict=True):
         names = {k: v.split(", ")[1] for k, v in labels().items() if k.startswith(share + "|")}
         plot_breakdown_curves([r for r in rows if r["curve"] in names], labels=names, ax=ax,
-                              title=f"safe-speed law at {share} share", legend="below")
+                              title=f"safe-speed law at {share} share", legend="below",
+                              legend_kw={"ncols": 2, "fontsize": "x-small"})
     save_figure(fig, args.out / "safe_speed_pb.png")
     return table
 
