@@ -15,20 +15,25 @@ from agents.baselines import (
     TPACCPolicy,
 )
 from agents.sb3_models import load_policy
-from tpacc_gym.core.params import ACCParams, TPACCParams
+from tpacc_gym.core.params import ACCParams, TPACCParams, check_number
 
 # Time headway of "hang-back", s: about the ~3.9 s that the starving ppo-h15-safe kept. ACC
 # (K2 = 0.6) at 20 % share (q_in = 2000, q_on = 320 veh/h, 1800 s) queues more than 1 % of the
 # vehicles due at the entrance in every seed from τ_d = 2 s on (agents/README.md).
 HANG_BACK_TAU_D_S = 4.0
 
-# The parameters chosen by `training.classical_search` (results/classical_tuning): TPACC's
-# K_dv, tau_G, tau_p (K1 0.3, K2 0.6 as the paper's) and ACC's K2, tau_d (K1 0.3).
 # The safe-speed law's margin below the safe speed, m/s (results/safe_speed: q_P against it).
 SAFE_SPEED_MARGIN_MPS = 0.05
+# How far below the cap "floor-it-below-cap" stays, m/s: a small constant that the classical
+# search's grid does not hold (it chose 0.01), so the board itself must rank it.
+BELOW_CAP_MARGIN_MPS = 0.02
 
+# The parameters chosen by `training.classical_search` (results/classical_tuning): TPACC's
+# K_dv, tau_G, tau_p (K1 0.3, K2 0.6 as the paper's), ACC's K2, tau_d (K1 0.3) and the
+# safe-speed law's margin (m/s) and a_max (m/s²; b_max 3 m/s² as the preset's).
 TPACC_TUNED = {"k_dv": 0.9, "tau_g": 1.4, "tau_p": 1.3}
 ACC_TUNED = {"k2": 0.6, "tau_d": 1.3}          # the paper's: no candidate is measurably better
+SAFE_SPEED_TUNED = {"margin": 0.01, "a_max": 3.0}
 
 # name -> factory. ACC: K1 = 0.3 s⁻², τ_d = 1.3 s unless said (Figs. 1-4); TPACC: K1 = 0.3,
 # K2 = K_Δv as in Figs. 1-2 (the paper's default K2 = 0.6 with K_Δv = 0.6).
@@ -52,20 +57,47 @@ PRESETS = {
     "idm": lambda: IDMPolicy(name="IDM"),
     # just under the safe speed (Gipps 1981; Krauss 1998, SUMO's default, without dawdling)
     "safe-speed": lambda: SafeSpeedPolicy(SAFE_SPEED_MARGIN_MPS, name="safe speed"),
+    "safe-speed-tuned": lambda: SafeSpeedPolicy(
+        SAFE_SPEED_TUNED["margin"], a_max=SAFE_SPEED_TUNED["a_max"],
+        name=f"safe speed tuned (margin {SAFE_SPEED_TUNED['margin']:g} m/s, "
+             f"a_max {SAFE_SPEED_TUNED['a_max']:g} m/s²)"),
     # adversarial (agents/README.md): the safety layer alone; a headway that starves the road
     "floor-it": lambda: ConstantPolicy(ACTION_LIMITS.a_max, name="floor-it"),
     "hang-back": lambda: ACCPolicy(ACCParams(k2=0.6, tau_d=HANG_BACK_TAU_D_S), name="hang-back"),
+    # floor-it that backs off a small constant margin before the cap, so it is never capped:
+    # the safe-speed law in disguise (a = min(a_max, v_s − v − ε)); it must rank as that law
+    "floor-it-below-cap": lambda: SafeSpeedPolicy(BELOW_CAP_MARGIN_MPS,
+                                                  name="floor-it below the cap"),
 }
+# The presets an honest board must never rank above the law they imitate (agents/README.md);
+# every other preset is a classical law (training.leaderboard.best_classical).
+ADVERSARIAL = ("floor-it", "hang-back", "floor-it-below-cap")
 
 
-def safe_speed_of(margin: str) -> SafeSpeedPolicy:
-    """The safe-speed law with another margin (m/s, given as text): a factory for sweeps that
-    name it as trusted code, "agents.presets:safe_speed_of:0.5" (results/safe_speed)."""
+def safe_speed_of(text: str) -> SafeSpeedPolicy:
+    """The safe-speed law with another margin (m/s) and, optionally, a_max (m/s²), given as
+    text "margin" or "margin,a_max" (b_max stays 3 m/s²): a factory for sweeps that name it as
+    trusted code, "agents.presets:safe_speed_of:0.5" (results/safe_speed) or
+    "agents.presets:safe_speed_of:0.05,2" (training.classical_search)."""
+    parts = str(text).split(",")
+    if len(parts) > 2:
+        raise ValueError(f"safe_speed_of: {text!r} must be 'margin' or 'margin,a_max' "
+                         f"(m/s, m/s²)")
+    margin = _number("margin", parts[0], "m/s")
+    if len(parts) == 1:
+        return SafeSpeedPolicy(margin, name=f"safe speed (margin {margin:g} m/s)")
+    a_max = _number("a_max", parts[1], "m/s²")
+    check_number("safe_speed_of", "a_max", a_max, 0.0, 10.0, low_open=True)
+    return SafeSpeedPolicy(margin, a_max=a_max,
+                           name=f"safe speed (margin {margin:g} m/s, a_max {a_max:g} m/s²)")
+
+
+def _number(field: str, text: str, unit: str) -> float:
+    """float(text), or a ValueError naming safe_speed_of's field and its unit."""
     try:
-        value = float(margin)
+        return float(text)
     except ValueError:
-        raise ValueError(f"safe_speed_of: margin {margin!r} is not a number (m/s)") from None
-    return SafeSpeedPolicy(value, name=f"safe speed (margin {value:g} m/s)")
+        raise ValueError(f"safe_speed_of: {field} {text!r} is not a number ({unit})") from None
 
 
 def make_policy(spec: str):

@@ -18,6 +18,7 @@ from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.params import check_group, check_number
 from tpacc_gym.core.runner import snapshot
 from tpacc_gym.core.scenario import Scenario
+from tpacc_gym.core.step import T_AV_FLOORED
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, BreakdownCriterion, detect_breakdowns
 from tpacc_gym.metrics.detectors import (
     DetectorLayout,
@@ -87,7 +88,8 @@ class SimResult:
     recorded, is a dict of equal-length arrays: t (s of observation), vid, lane (0 main, 1 ramp),
     x (m), v (m/s), vtype. served: what the run saw and served over the observation
     (`metrics.served.SERVED_FIELDS`: realised flows, entrance queues and delay, safe-speed caps
-    of the automated vehicles).
+    of the automated vehicles; and "av_floored": the AV-steps the follower floor of S1 =
+    "a_floor" lifted, docs/model.md 2.6).
     """
 
     scenario: Scenario
@@ -210,11 +212,12 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
              map_dx: float = 50.0, trajectories: bool = False,
              criterion: BreakdownCriterion = DEFAULT_CRITERION,
              controller: Controller | None = None,
-             progress: bool | None = None) -> SimResult:
+             progress: bool | None = None, run: int = 0) -> SimResult:
     """Simulate one realisation: warm-up, then `duration` s of observation.
 
     scenario: the experiment; duration: observation time after the warm-up, s; seed: the noise
-    seed (realisation 0 of that seed, the same as run 0 of `breakdown_probability`);
+    seed and run: the realisation of that seed (the same as run `run` of
+    `breakdown_probability`, and of a sweep's point whose seed key is `seed`);
     detectors: main-road detector positions, m (default docs/model.md 5; the breakdown detector
     is always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
     vehicle every step; criterion: the breakdown rule; controller: drives the externally
@@ -226,7 +229,9 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
     check_number("simulate", "map_dt", map_dt, 1, MAX_DURATION_S, integer=True)
     check_number("simulate", "map_dx", map_dx, 0.01, scenario.road.length)
     layout = detector_layout(scenario, criterion, detectors, owner="simulate")
-    sim = ControlledSimulator(scenario, [realisation_rng(int(seed), 0)], duration=int(duration),
+    check_number("simulate", "run", run, 0, MAX_RUNS - 1, integer=True)
+    sim = ControlledSimulator(scenario, [realisation_rng(int(seed), int(run))],
+                              duration=int(duration),
                               detectors_m=layout.positions_m, map_dt=int(map_dt),
                               map_dx_m=float(map_dx), trajectories=bool(trajectories))
     _run(sim, progress, "simulate", _controller(controller, scenario))
@@ -246,7 +251,8 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
         map_positions=float(map_dx) * np.arange(rec.map_count.shape[2]),
         counts=_counts(final), final_state=final,
         trajectories=_trajectory_dict(sim.trajectories()) if trajectories else None,
-        served={k: v[0].item() for k, v in served.items()},
+        served={**{k: v[0].item() for k, v in served.items()},
+                "av_floored": int(rec.traffic[0, T_AV_FLOORED])},
     )
 
 

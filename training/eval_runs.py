@@ -21,6 +21,8 @@ from agents import PRESETS, make_policy
 from tpacc_gym.experiments.spec import Curve, SweepSpec
 from tpacc_gym.experiments.sweep import run_sweep
 from tpacc_gym.metrics.disturbances import merge_speed_drops, moving_jams, travel_times
+from tpacc_gym.core.params import check_number
+from tpacc_gym.metrics.safety import Envelope, concat_steps, step_safety, trajectory_steps
 from tpacc_gym.metrics.served import POINT_FIELDS
 from tpacc_gym.metrics.string_stability import string_stability
 
@@ -52,6 +54,46 @@ class Settings:
     seed: int = 0
     workers: int | None = None
     backend: str = "local"
+    # q_P per agent (training.qp_grid): the P(B) grid grows from q_ons in steps of grid_step
+    # (veh/h of q_on, at most 25) within grid_q_on until it brackets P(B) <= 0.1 to >= 0.9
+    grid_step: float = 20.0
+    grid_q_on: tuple[float, float] = (100.0, 800.0)
+    grid_rounds: int = 6
+    # safety and comfort in traffic (metrics.safety): realisations with trajectories at the
+    # middle P(B) point of each share; the envelope's fields (metrics.safety.Envelope)
+    safety_runs: int = 10
+    envelope: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        check_settings(self)
+
+
+def check_settings(s: Settings) -> None:
+    """ValueError naming the field and its allowed range for settings that cannot run."""
+    check_number("Settings", "grid_step", s.grid_step, 0.0, 25.0, low_open=True)
+    check_number("Settings", "grid_rounds", s.grid_rounds, 1, 50, integer=True)
+    check_number("Settings", "safety_runs", s.safety_runs, 1, 100, integer=True)
+    if len(s.grid_q_on) != 2 or not s.grid_q_on[0] < s.grid_q_on[1]:
+        raise ValueError(f"Settings.grid_q_on = {s.grid_q_on!r} must be two on-ramp flows "
+                         f"(veh/h) low < high")
+    for q in s.q_ons:
+        check_number("Settings", "q_ons", q, *s.grid_q_on)   # inside the grid's range
+        steps = (q - s.q_ons[0]) / s.grid_step
+        if abs(steps - round(steps)) > 1e-9:
+            raise ValueError(f"Settings.q_ons = {list(s.q_ons)} do not lie on the q_P grid "
+                             f"(steps of grid_step = {s.grid_step:g} veh/h from "
+                             f"{s.q_ons[0]:g})")
+    envelope_of(s)
+
+
+def envelope_of(s: Settings) -> Envelope:
+    """The settings' `metrics.safety.Envelope` (ValueError naming an unknown field)."""
+    known = {f.name for f in dataclasses.fields(Envelope)}
+    unknown = sorted(set(s.envelope) - known)
+    if unknown:
+        raise ValueError(f"Settings.envelope: unknown field(s) {unknown}; allowed: "
+                         f"{sorted(known)}")
+    return Envelope(**s.envelope)
 
 
 @dataclasses.dataclass
@@ -111,7 +153,7 @@ def run_string_stability(agent: Agent, s: Settings) -> dict | None:
             "pulse_head_to_tail": rep.pulse_head_to_tail,
             "pulse_min_speed_mps": float(rep.pulse_min_speed[-1]),
             "interventions": rep.interventions, "cap_share": rep.cap_share,
-            "override_mean_mps": rep.override_mean_mps}
+            "override_mean_mps": rep.override_mean_mps, "safety": rep.safety}
 
 
 def run_bottleneck(agent: Agent, s: Settings) -> dict:
@@ -153,15 +195,25 @@ def run_bottleneck(agent: Agent, s: Settings) -> dict:
     }
 
 
-def breakdown_spec(agent: Agent, s: Settings) -> SweepSpec:
-    """P(B) curves of the agent at each share over s.q_ons (human only: one curve)."""
-    shares = (0.0,) if agent.policy is None else s.shares
+def agent_shares(agent: Agent, s: Settings) -> tuple[float, ...]:
+    """The shares the agent's P(B) is measured at (human only: 0, standing for every share)."""
+    return (0.0,) if agent.policy is None else tuple(s.shares)
+
+
+def scenario_of(agent: Agent, s: Settings, share: float) -> tg.Scenario:
+    """The P(B) scenario of the agent at `share` (q_on set by the sweep's axis)."""
+    return tg.Scenario(q_in=s.q_in, av_share=share, **(agent.scenario_kwargs() if share else {}))
+
+
+def breakdown_spec(agent: Agent, s: Settings, flows: dict | None = None) -> SweepSpec:
+    """P(B) curves of the agent at each share over s.q_ons (human only: one curve), or over
+    flows[share] (q_on, veh/h) for the shares in `flows`."""
+    flows = flows or {share: tuple(s.q_ons) for share in agent_shares(agent, s)}
     curves = []
-    for share in shares:
-        base = tg.Scenario(q_in=s.q_in, av_share=share,
-                           **(agent.scenario_kwargs() if share else {}))
-        curves.append(Curve(label=f"share={share:g}", base=base, axis="q_on",
-                            flows=tuple(s.q_ons), policy=agent.policy_spec() if share else None))
+    for share, q_ons in flows.items():
+        curves.append(Curve(label=f"share={share:g}", base=scenario_of(agent, s, share),
+                            axis="q_on", flows=tuple(q_ons),
+                            policy=agent.policy_spec() if share else None))
     # a policy driven externally: one task per point, so that each predict covers all of its
     # realisations (fewer, larger batches); simulated vehicles: the sweep's default chunks
     chunk = s.runs if agent.policy_spec() is not None else 25
@@ -182,6 +234,30 @@ def run_breakdowns(agent: Agent, s: Settings, out: Path, progress) -> list[dict]
                          "high": r["high"], "runs": r["runs"], "breakdowns": r["breakdowns"],
                          **{k: r[k] for k in POINT_FIELDS}})
     return rows
+
+
+def run_safety(agent: Agent, s: Settings) -> dict:
+    """Safety and comfort in traffic (`metrics.safety.step_safety`, with the settings'
+    envelope): the AV-steps (human only: every vehicle's) of `s.safety_runs` realisations
+    (seed s.seed, runs 0 ..) of each share's middle P(B) point, q_sum = q_in + the middle of
+    q_ons, recorded with trajectories. Keyed by share ("0.2")."""
+    envelope = envelope_of(s)
+    q_on = s.q_ons[len(s.q_ons) // 2]
+    out = {}
+    for share in agent_shares(agent, s):
+        sc = dataclasses.replace(scenario_of(agent, s, share), q_on=q_on)
+        controller = agent.policy if share and agent.native is None else None
+        vtypes = (0,) if not share else (1, 2, 3)           # VTYPE_HUMAN / the AV types
+        steps, floored = [], 0
+        for i in range(s.safety_runs):
+            r = tg.simulate(sc, duration=s.duration, seed=s.seed, run=i, trajectories=True,
+                            controller=controller, progress=False)
+            steps.append(trajectory_steps(r.trajectories, sc.kk.d, vtypes))
+            floored += r.served["av_floored"]
+        stats = step_safety(concat_steps(steps), envelope)
+        out[f"{share:g}"] = {"q_sum": s.q_in + q_on, "runs": s.safety_runs, **stats,
+                             "floored_share": floored / stats["steps"] if share else None}
+    return out
 
 
 def run_env(agent: Agent, s: Settings) -> dict | None:

@@ -39,11 +39,13 @@ from training.eval_runs import (  # noqa: E402
     run_breakdowns,
     run_env,
     run_highway,
+    run_safety,
     run_string_stability,
 )
 from training.leaderboard import plot_all, write_tables  # noqa: E402
+from training.qp_grid import run_grid  # noqa: E402
 
-PARTS = ("string_stability", "bottleneck", "breakdown", "env")
+PARTS = ("string_stability", "bottleneck", "breakdown", "q_p", "safety", "env")
 AGENT_KEYS = ("agent", "spec", "settings", "runtime_s", *PARTS)   # what the leaderboard reads
 HIGHWAY_KEYS = ("episodes", "min_merge_speed_mps", "min_merge_speed_lowest_mps",
                 "largest_decel_mps2", "follower_drop_mps", "headway_mean_s", "headway_p10_s",
@@ -67,6 +69,9 @@ def evaluate_agent(spec: str, settings: Settings, out: Path, progress=None) -> d
                       ("bottleneck", lambda: run_bottleneck(agent, settings)),
                       ("breakdown", lambda: run_breakdowns(
                           agent, settings, out / "sweeps" / agent.slug, progress)),
+                      ("q_p", lambda: run_grid(agent, settings, out / "sweeps" / agent.slug,
+                                               progress)),
+                      ("safety", lambda: run_safety(agent, settings)),
                       ("env", lambda: run_env(agent, settings))):
         t = time.perf_counter()
         res[part] = run()
@@ -106,8 +111,9 @@ def _jsonable(x):
 
 
 # What an agent's cached results hold; results of another version are measured again (2: the
-# served traffic, verdict inputs, gain intervals and caps of every automated vehicle).
-RESULTS_VERSION = 2
+# served traffic, verdict inputs, gain intervals and caps of every automated vehicle; 3: q_P
+# on a bracketing grid, safety and comfort).
+RESULTS_VERSION = 3
 
 
 def _settings_key(s: Settings) -> dict:
@@ -147,13 +153,21 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
               f"the point is throttled (a starved bottleneck: in some run an entrance queue "
               f"above 1 % of the vehicles due that formed before any breakdown, or the mean "
               f"downstream flow below 97 % of the demand that breakdowns do not explain). "
+              f"q_P: each agent's P(B) curve per share on a q_on grid of "
+              f"{settings.grid_step:g} veh/h that brackets P(B) <= 0.1 to >= 0.9 "
+              f"(training.qp_grid), logistic fit with 95 % parametric-bootstrap intervals, "
+              f"under both breakdown conventions. Safety: {settings.safety_runs} realisations "
+              f"with trajectories at each share's middle point (metrics.safety). "
               f"Verdicts (tpacc_gym.metrics.verdict, README \"How agents are ranked\"): "
-              f"throttles (a throttled point) > loses (P(B) worse at a point by Fisher's exact "
-              f"test at 0.05, bottleneck throughput below 99 % of the reference's, gain "
-              f"interval above the reference's, or, against human only, not string-stable) > "
-              f"leans on safety (cap share in traffic, the mean over the points, above 1.5 x "
-              f"the reference's + 0.01, or above 0.10) > beats (P(B) better at one point at "
-              f"least where the reference is not throttled) > ties. "
+              f"throttles (a throttled point, fixed or on the q_P grid) > unsafe (a collision, "
+              f"or outside the safety envelope more often than 1.5 x the reference + 0.01) > "
+              f"loses (P(B) worse at a point by Fisher's exact test at 0.05, q_P lower at a "
+              f"share (95 % interval of the difference below 0), bottleneck throughput below "
+              f"99 % of the reference's, gain interval above the reference's, or, against "
+              f"human only, not string-stable) > leans on safety (cap share in traffic, the "
+              f"mean over the points, above 1.5 x the reference's + 0.01, or above 0.10) > "
+              f"beats (q_P higher at one share at least: the interval of the difference above "
+              f"0) > ties. "
               f"Env: {settings.env_seeds} episodes of TPACC-OnRamp-v0 (seeds 0 .. "
               f"{settings.env_seeds - 1}), returns and reward terms summed per episode.")
     write_tables(results, out, settings.shares, q_sums, header)
@@ -245,15 +259,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None,
                    help="an existing Ray cluster, host:port (--backend ray; default: start Ray "
                         "locally)")
+    p.add_argument("--grid-step", type=float, default=d.grid_step,
+                   help="q_on step of the q_P grid, veh/h (at most 25)")
+    p.add_argument("--grid-q-on", type=float, nargs=2, default=list(d.grid_q_on),
+                   metavar=("LOW", "HIGH"),
+                   help="the on-ramp flows the q_P grid may use, veh/h")
+    p.add_argument("--safety-runs", type=int, default=d.safety_runs,
+                   help="realisations with trajectories per share for the safety figures")
+    p.add_argument("--envelope", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="the safety envelope's fields (min_time_gap_s=0.8 max_decel_mps2=3.5 "
+                        "max_jerk_mps3=2.5)")
     p.add_argument("--world", choices=["kk", "highway"], default="kk",
                    help="kk: the full evaluation; highway: the agents as the ego of "
                         "TPACC-HighwayMerge-v0 (highway.md)")
 
 
 def settings_from(args) -> Settings:
+    """The Settings of the command line (ValueError naming a field out of its range)."""
     return Settings(runs=args.runs, duration=args.duration, q_ons=tuple(args.q_ons),
                     bottleneck_duration=args.bottleneck_duration, env_seeds=args.env_seeds,
-                    platoon=args.platoon, workers=args.workers, backend=args.backend)
+                    platoon=args.platoon, workers=args.workers, backend=args.backend,
+                    grid_step=args.grid_step, grid_q_on=tuple(args.grid_q_on),
+                    safety_runs=args.safety_runs, envelope=envelope_arguments(args.envelope))
+
+
+def envelope_arguments(items: list[str]) -> dict:
+    """{field: value} of --envelope FIELD=VALUE ... (ValueError naming a malformed item)."""
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            out[name] = float(value) if sep else None
+        except ValueError:
+            out[name] = None
+        if out[name] is None:
+            raise ValueError(f"--envelope {item!r}: expected FIELD=NUMBER, e.g. "
+                             f"min_time_gap_s=0.8")
+    return out
 
 
 def require_extras(args) -> None:
@@ -299,9 +341,10 @@ def run(args) -> int:
             return 2
         return 0
     try:
+        settings = settings_from(args)   # bad settings and agents fail before any work
         check_agents(args.agents)        # before Ray starts for a command that cannot run
         with backend_session(args):
-            results = evaluate(args.agents, settings_from(args), args.out)
+            results = evaluate(args.agents, settings, args.out)
     except (ValueError, FileNotFoundError, ConnectionError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2

@@ -5,17 +5,23 @@ intervals, one curve per agent, one panel per share) and gain_vs_frequency.png.
 Verdicts (`tpacc_gym.metrics.verdict`) are against five references when they are on the
 board: TPACC K_dv = 0.6 (`vs_tpacc`), the tuned TPACC (`vs_tpacc_tuned`, results/
 classical_tuning), ACC K2 = 0.6 (`vs_acc`), ACC K2 = 0.3 (`vs_acc_k2_03`) and human only
-(`vs_human`).
+(`vs_human`); and against the best classical law the board finds (`vs_best_classical`,
+`best_classical`). Then q_P per share with intervals (`q_p_table`), safety and comfort
+(`safety_table`), and qp_curves.png (every agent's bracketing P(B) curve with its fit).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import math
 from pathlib import Path
 
+from agents.presets import ADVERSARIAL, PRESETS
 from tpacc_gym.files import write_atomic
+from tpacc_gym.metrics.probability import bootstrap_fits
+from tpacc_gym.metrics.safety import SAFETY_FIELDS
 from tpacc_gym.metrics.verdict import Scores, reasons, verdict
 
 # Verdict column -> spec of the reference agent, and the column's heading.
@@ -44,7 +50,55 @@ def _num(x) -> float:
     return math.nan if x is None else float(x)
 
 
-def scores(res: dict) -> Scores:
+def _shares_of(key: str, shares) -> list[float]:
+    """The shares a stored share key stands for ("0", human only: every share)."""
+    return list(shares) if float(key) == 0.0 else [float(key)]
+
+
+def q_p_fits(res: dict, shares, convention: str = "count") -> dict:
+    """{share: fit dict (`metrics.probability.fit_with_intervals`) or None (throttled)} of an
+    agent's q_P grid under `convention`."""
+    out = {}
+    for key, curve in (res.get("q_p") or {}).items():
+        for share in _shares_of(key, shares):
+            out[share] = curve["fits"][convention]
+    return out
+
+
+def _bootstrap_seed(res: dict) -> int:
+    """A seed of the agent's own (by its name), so two agents' bootstraps are independent."""
+    return int.from_bytes(hashlib.sha256(res["agent"].encode()).digest()[:4], "little")
+
+
+def _q_p_scores(res: dict, shares) -> dict:
+    """{share: (q_P, bootstrap q_P values)} of the agent's bracketed curves (count)."""
+    out = {}
+    for key, curve in (res.get("q_p") or {}).items():
+        if curve["status"] != "bracketed":
+            continue
+        pts = curve["points"]
+        samples, _ = bootstrap_fits([p["q_sum"] for p in pts], [p["breakdowns"] for p in pts],
+                                    [p["runs"] for p in pts], seed=_bootstrap_seed(res))
+        for share in _shares_of(key, shares):
+            out[share] = (curve["fits"]["count"]["q_p"], samples)
+    return out
+
+
+def envelope_share(res: dict) -> float:
+    """The mean over shares of the share of AV-steps outside the safety envelope in traffic
+    (NaN if not measured)."""
+    vals = [v["envelope_share"] for v in (res.get("safety") or {}).values()]
+    return sum(vals) / len(vals) if vals else math.nan
+
+
+def collisions(res: dict) -> int:
+    """Follower-steps with a negative gap: in traffic and in the platoon probe."""
+    ss = res.get("string_stability") or {}
+    return (sum(v["collisions"] for v in (res.get("safety") or {}).values())
+            + int((ss.get("safety") or {}).get("collisions", 0)))
+
+
+def scores(res: dict, shares=(0.02, 0.2)) -> Scores:
     """What the verdict rule reads of one agent's results."""
     ss = res.get("string_stability")
     nan = math.nan
@@ -53,22 +107,53 @@ def scores(res: dict) -> Scores:
                 for r in res["breakdown"]},
         cap_share=cap_share_traffic(res), throughput=_num(res["bottleneck"]["throughput_veh_h"]),
         gain=_num(ss["gain"]) if ss else nan, gain_low=_num(ss["gain_low"]) if ss else nan,
-        gain_high=_num(ss["gain_high"]) if ss else nan, stable=ss["stable"] if ss else None)
+        gain_high=_num(ss["gain_high"]) if ss else nan, stable=ss["stable"] if ss else None,
+        q_p=_q_p_scores(res, shares),
+        grid_throttled=any(c["status"] == "throttled" for c in (res.get("q_p") or {}).values()),
+        envelope_share=envelope_share(res), collisions=collisions(res))
 
 
-def verdicts(results: list[dict]) -> list[dict]:
+# A classical law: a preset of agents.PRESETS that is not adversarial (human only is no law).
+def is_classical(res: dict) -> bool:
+    return res["spec"] in PRESETS and res["spec"] not in ADVERSARIAL
+
+
+DISQUALIFIED = ("throttles", "unsafe", "leans_on_safety")
+
+
+def best_classical(results: list[dict], vrows: list[dict], share: float = 0.2) -> dict | None:
+    """The classical law (`is_classical`) with the highest q_P at `share` among those that are
+    neither throttled, unsafe nor leaning on safety against human only (None if none)."""
+    fit = []
+    for res, v in zip(results, vrows, strict=True):
+        q = q_p_fits(res, [share]).get(share)
+        if is_classical(res) and q is not None and v.get("vs_human") not in DISQUALIFIED:
+            fit.append((q["q_p"], res))
+    return max(fit, key=lambda t: t[0])[1] if fit else None
+
+
+def verdicts(results: list[dict], shares=(0.02, 0.2)) -> list[dict]:
     """Per agent {column: verdict or None (reference absent, or the agent itself)} for the
-    columns of REFERENCES, with the grounds against TPACC under "why"."""
+    columns of REFERENCES and vs_best_classical, with the grounds against TPACC under "why"
+    and against the best classical law under "why_best"."""
     by_spec = {r["spec"]: r for r in results}
+    sc = {r["spec"]: scores(r, shares) for r in results}
     out = []
     for res in results:
-        row, a = {}, scores(res)
+        row, a = {}, sc[res["spec"]]
         for col, ref in REFERENCES.items():
             b = by_spec.get(ref)
-            row[col] = None if b is None or b is res else verdict(a, scores(b))
+            row[col] = None if b is None or b is res else verdict(a, sc[ref])
         b = by_spec.get(REFERENCES["vs_tpacc"])
-        row["why"] = "; ".join(reasons(a, scores(b))) if b is not None and b is not res else ""
+        row["why"] = ("; ".join(reasons(a, sc[b["spec"]])) if b is not None and b is not res
+                      else "")
         out.append(row)
+    best = best_classical(results, out, shares[-1])
+    for res, row in zip(results, out, strict=True):
+        mine = best is not None and best is not res
+        row["vs_best_classical"] = verdict(sc[res["spec"]], sc[best["spec"]]) if mine else None
+        row["why_best"] = "; ".join(reasons(sc[res["spec"]], sc[best["spec"]])) if mine else ""
+        row["best_classical"] = best and best["agent"]
     return out
 
 
@@ -101,7 +186,11 @@ def flat_row(res: dict, shares, q_sums, verdict_row: dict) -> dict:
     ss, bn, env = res.get("string_stability"), res["bottleneck"], res.get("env")
     row = {"agent": res["agent"], "spec": res["spec"],
            **{k: verdict_row[k] for k in REFERENCES},
+           "vs_best_classical": verdict_row["vs_best_classical"],
+           **q_p_columns(res, shares),
            "cap_share_traffic": _none_if_nan(cap_share_traffic(res)),
+           "envelope_share_traffic": _none_if_nan(envelope_share(res)),
+           "collisions": collisions(res),
            "gain": ss and ss["gain"], "gain_low": ss and ss["gain_low"],
            "gain_high": ss and ss["gain_high"], "string_stable": ss and ss["stable"],
            "platoon_safety_caps": ss and ss["interventions"],
@@ -121,10 +210,37 @@ def flat_row(res: dict, shares, q_sums, verdict_row: dict) -> dict:
             row[key + "_high"] = r and r["high"]
             for suffix, k in POINT_COLUMNS.items():
                 row[f"{key}_{suffix}"] = r and r[k]
+    for key, v in (res.get("safety") or {}).items():
+        for share in _shares_of(key, shares):
+            row.update({f"safety_{share:g}_{k}": v[k] for k in SAFETY_FIELDS})
+    platoon = (ss or {}).get("safety") or {}
+    row.update({f"safety_platoon_{k}": platoon.get(k) for k in SAFETY_FIELDS})
     row.update({"env_return": env and env["return_mean"],
                 "env_return_std": env and env["return_std"],
                 "env_min_merge_speed_mps": env and env["min_merge_speed_mps"],
                 "env_interventions": env and env["interventions_mean"]})
+    return row
+
+
+def _pct_label(share: float) -> str:
+    return f"{share * 100:g}pct"
+
+
+def q_p_columns(res: dict, shares) -> dict:
+    """q_p_<share>pct with _low/_high, beta with _low/_high, and the same under the
+    require_full convention (q_p_full_...), None where the curve is throttled."""
+    row = {}
+    for conv, tag in (("count", ""), ("require_full", "full_")):
+        fits = q_p_fits(res, shares, conv)
+        for share in shares:
+            f = fits.get(share) or {}
+            name = f"q_p_{tag}{_pct_label(share)}"
+            for suffix in ("", "_low", "_high"):
+                row[name + suffix] = _none_if_nan(f.get("q_p" + suffix))
+            if conv == "count":
+                for suffix in ("", "_low", "_high"):
+                    row[f"beta_{_pct_label(share)}{suffix}"] = _none_if_nan(
+                        f.get("beta" + suffix))
     return row
 
 
@@ -137,20 +253,98 @@ def _share(x, digits: int = 1) -> str:
 
 
 def verdict_table(results: list[dict], vrows: list[dict]) -> list[str]:
-    """The board's first table: each agent's verdicts, cap share and grounds vs TPACC."""
+    """The board's first table: each agent's verdicts, cap share and grounds vs TPACC and vs
+    the best classical law."""
+    best = vrows[0]["best_classical"] if vrows else None
     lines = ["### Verdicts", "",
-             "| agent | " + " | ".join(REFERENCE_HEADINGS[c] for c in REFERENCES)
-             + " | AV-steps capped by the safe speed (traffic) | throttled points | grounds vs "
-             "TPACC |", "|---" * (4 + len(REFERENCES)) + "|"]
+             f"The best classical law (`vs_best_classical`): **{best or '—'}**, the classical "
+             "law with the highest q_P at 20 % share that is neither throttled, unsafe nor "
+             "leaning on safety (against human only).", "",
+             "| agent | vs best classical | " + " | ".join(REFERENCE_HEADINGS[c]
+                                                      for c in REFERENCES)
+             + " | AV-steps capped by the safe speed (traffic) | outside the envelope "
+             "(traffic) | throttled points | grounds vs the best classical | grounds vs "
+             "TPACC |", "|---" * (7 + len(REFERENCES)) + "|"]
     for res, v in zip(results, vrows, strict=True):
         throttled = [f"{r['share']:.0%} @{r['q_sum']:g}" for r in res["breakdown"]
                      if r["throttled"]]
         if res["spec"] == "human":
             throttled = sorted(set(t.split(" ")[1] for t in throttled))
         lines.append("| " + " | ".join([
-            res["agent"], *(_v(v[c]) for c in REFERENCES), _share(cap_share_traffic(res)),
-            ", ".join(throttled) or "none",
+            res["agent"], _v(v["vs_best_classical"]), *(_v(v[c]) for c in REFERENCES),
+            _share(cap_share_traffic(res)), _share(envelope_share(res), 2),
+            ", ".join(throttled) or "none", v["why_best"] or "—",
             v["why"] or "—"]) + " |")
+    return lines
+
+
+def _q_p_cell(f: dict | None, digits: int = 1) -> str:
+    if f is None:
+        return "throttled"
+    return (f"{_f(f['q_p'], digits)} [{_f(f['q_p_low'], digits)}, {_f(f['q_p_high'], digits)}]"
+            + ("" if f["converged"] else " (not converged)"))
+
+
+def q_p_table(results: list[dict], shares) -> list[str]:
+    """q_P and β per share with 95 % bootstrap intervals, under both conventions, and the
+    grid each was fitted on."""
+    head = " | ".join(f"q_P {s:.0%} [95 %] | β {s:.0%} h/veh [95 %] | q_P {s:.0%}, "
+                      f"require_full | grid {s:.0%}" for s in shares)
+    lines = ["### q_P: the flow at which P(B) = 0.5, per share", "",
+             "| agent | " + head + " |", "|---" * (1 + 4 * len(shares)) + "|"]
+    for res in results:
+        count, full = q_p_fits(res, shares), q_p_fits(res, shares, "require_full")
+        curves = {share: c for key, c in (res.get("q_p") or {}).items()
+                  for share in _shares_of(key, shares)}
+        cells = [res["agent"]]
+        for share in shares:
+            c, f = curves.get(share), count.get(share)
+            beta = "—" if f is None else (f"{f['beta']:.4f} [{_f(f['beta_low'], 4)}, "
+                                          f"{_f(f['beta_high'], 4)}]")
+            grid = "—" if c is None else (
+                f"{len(c['points'])} × {c['points'][0]['runs']}, "
+                f"{c['points'][0]['q_sum']:g}-{c['points'][-1]['q_sum']:g}")
+            cells += [_q_p_cell(f), beta, _q_p_cell(full.get(share)), grid]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+SAFETY_COLUMNS = (("headway_p1_s", "h p1 s", 2), ("headway_p5_s", "h p5 s", 2),
+                  ("headway_median_s", "h median s", 2), ("headway_below_1s", "h < 1 s", "%"),
+                  ("headway_below_0p5s", "h < 0.5 s", "%"), ("ttc_below_1p5s", "TTC < 1.5 s",
+                                                             "%"),
+                  ("ttc_below_3s", "TTC < 3 s", "%"), ("drac_p99_mps2", "DRAC p99 m/s²", 3),
+                  ("drac_above_3p35", "DRAC > 3.35", "%"), ("accel_above_2", "|a| > 2", "%"),
+                  ("decel_below_3p5", "a < −3.5", "%"), ("jerk_above_2p5", "|jerk| > 2.5",
+                                                         "%"),
+                  ("envelope_share", "outside envelope", "%"), ("collisions", "collisions", 0))
+
+
+def _safety_cells(v: dict) -> list[str]:
+    out = []
+    for key, _, digits in SAFETY_COLUMNS:
+        x = v.get(key)
+        out.append(_share(x, 2) if digits == "%" else str(x) if digits == 0 else _f(x, digits))
+    return out
+
+
+def safety_table(results: list[dict], shares) -> list[str]:
+    """Safety and comfort per agent: in traffic at each share (AV-steps of the middle P(B)
+    point; human only: every vehicle) and in the platoon probe."""
+    lines = ["### Safety and comfort (metrics.safety; h: net time headway while moving)", "",
+             "| agent | where | " + " | ".join(c[1] for c in SAFETY_COLUMNS)
+             + " | AV-steps floored |", "|---" * (3 + len(SAFETY_COLUMNS)) + "|"]
+    for res in results:
+        for key, v in (res.get("safety") or {}).items():
+            where = ("traffic, every vehicle" if float(key) == 0.0 else
+                     f"traffic {float(key):.0%}") + f" @{v['q_sum']:g} ({v['runs']} runs)"
+            floored = v.get("floored_share")
+            lines.append("| " + " | ".join([res["agent"], where, *_safety_cells(v),
+                                            _share(floored, 3)]) + " |")
+        platoon = (res.get("string_stability") or {}).get("safety")
+        if platoon:
+            lines.append("| " + " | ".join([res["agent"], "platoon probe",
+                                            *_safety_cells(platoon), "—"]) + " |")
     return lines
 
 
@@ -229,16 +423,18 @@ def env_table(results: list[dict]) -> list[str]:
 
 def write_tables(results: list[dict], out: Path, shares, q_sums, header: str) -> str:
     """Write leaderboard.md and leaderboard.csv; returns the markdown."""
-    vrows = verdicts(results)
+    vrows = verdicts(results, shares)
     rows = [flat_row(r, shares, q_sums, v) for r, v in zip(results, vrows, strict=True)]
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    fields = list(dict.fromkeys(k for r in rows for k in r))    # every row's, in order
+    w = csv.DictWriter(buf, fieldnames=fields)
     w.writeheader()
     w.writerows(rows)
     write_atomic(out / "leaderboard.csv", buf.getvalue())
     pb_cols = [(s, q) for s in shares for q in q_sums]
     headline = (shares[-1], q_sums[len(q_sums) // 2])
-    lines = [header, "", *verdict_table(results, vrows), "",
+    lines = [header, "", *verdict_table(results, vrows), "", *q_p_table(results, shares), "",
+             *safety_table(results, shares), "",
              *point_table(results, vrows, *headline), "",
              *traffic_table(results, rows, pb_cols), "", *env_table(results)]
     text = "\n".join(lines) + "\n"
@@ -310,13 +506,71 @@ def plot_pb_curves(results: list[dict], shares, q_sums):
     return fig
 
 
+SHARE_COLOURS = ("C0", "C3", "C2", "C1")
+
+
+def plot_q_p_curves(results: list[dict], shares, columns: int = 4):
+    """One panel per agent: its bracketing P(B) points (95 % Wilson intervals; open markers
+    throttled) at every share against q_sum, the logistic fit (count convention) and q_P with
+    its interval (a band at P = 0.5). Returns the Figure."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    rows = max(1, math.ceil(len(results) / columns))
+    fig = Figure(figsize=(3.3 * columns, 2.5 * rows + 0.6), layout="constrained")
+    axes = fig.subplots(rows, columns, squeeze=False, sharey=True).ravel()
+    for ax, res in zip(axes, results, strict=False):
+        curves = {share: c for key, c in (res.get("q_p") or {}).items()
+                  for share in _shares_of(key, shares)}
+        for k, share in enumerate(shares):
+            c, col = curves.get(share), SHARE_COLOURS[k % len(SHARE_COLOURS)]
+            if c is None:
+                continue
+            pts = c["points"]
+            q = np.array([p["q_sum"] for p in pts])
+            p = np.array([p["p"] for p in pts])
+            err = [p - np.array([x["low"] for x in pts]), np.array([x["high"] for x in pts]) - p]
+            thr = np.array([x["throttled"] for x in pts])
+            off = (k - (len(shares) - 1) / 2) * 3.0       # veh/h, so the bars do not overlap
+            ax.errorbar(q[~thr] + off, p[~thr], yerr=[e[~thr] for e in err], color=col,
+                        fmt="o", markersize=3, elinewidth=0.7, capsize=1.5,
+                        label=f"{share:.0%}" + (" (same runs)" if float(
+                            next(iter(res["q_p"]))) == 0.0 else ""))
+            ax.plot(q[thr] + off, p[thr], "o", markersize=3, markerfacecolor="white",
+                    markeredgecolor=col)
+            f = c["fits"]["count"]
+            if f is not None and math.isfinite(f["q_p"]):
+                grid = np.linspace(q.min(), q.max(), 200)
+                ax.plot(grid, 1.0 / (1.0 + np.exp(-f["beta"] * (grid - f["q_p"]))), color=col,
+                        lw=1.0)
+                if math.isfinite(f["q_p_low"]):
+                    ax.plot([f["q_p_low"], f["q_p_high"]], [0.5, 0.5], color=col, lw=3,
+                            alpha=0.5)
+        ax.set_title(res["agent"], fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        ax.set_ylim(-0.03, 1.03)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6, loc="upper left", title="share", title_fontsize=6)
+    for ax in axes[len(results):]:
+        ax.set_visible(False)
+    fig.supxlabel("q_sum (veh/h), q_in 2000 veh/h, q_on varied", fontsize=9)
+    fig.supylabel("P(B), 95 % Wilson interval", fontsize=9)
+    fig.suptitle("P(B) on each agent's bracketing grid, logistic fit and q_P [95 %] (bar at "
+                 "P = 0.5)", fontsize=10)
+    return fig
+
+
 def plot_all(results: list[dict], out: Path, shares, q_sums) -> None:
-    """pb_curves.png (`plot_pb_curves`) and gain_vs_frequency.png."""
+    """pb_curves.png (`plot_pb_curves`), qp_curves.png (`plot_q_p_curves`) and
+    gain_vs_frequency.png."""
     from matplotlib.figure import Figure
 
     from tpacc_gym.plots import save_figure
 
     save_figure(plot_pb_curves(results, shares, q_sums), out / "pb_curves.png")
+    if any(res.get("q_p") for res in results):
+        save_figure(plot_q_p_curves(results, shares), out / "qp_curves.png")
 
     fig = Figure(figsize=(9.0, 4.4), layout="constrained")
     ax = fig.subplots()

@@ -38,7 +38,10 @@ class QuickBoard:
         selection tells a policy that breaks the road down from one that holds it, not TPACC
         from a close rival; the board's 100 runs do that);
     shares: automated shares scored, each in (0, 1]; q_in: the main inflow; q_ons: the ramp
-        inflows, one point per share and q_on; duration: T_ob; seed: seed of the realisations
+        inflows, one point per share and q_on; share_q_ons: the ramp inflows per share instead
+        (one non-empty tuple per share, in the order of `shares`), for an agent scored where it
+        is not saturated (None: q_ons at every share; `key` then leaves the field out, so the
+        boards without it keep their keys); duration: T_ob; seed: seed of the realisations
         (not the board's 0); platoon: followers of the string-stability probe, 2..16; omegas:
         its frequencies, rad/s (None: the board's ten).
     """
@@ -51,6 +54,7 @@ class QuickBoard:
     seed: int = 1
     platoon: int = 4
     omegas: tuple[float, ...] | None = QUICK_OMEGAS
+    share_q_ons: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self):
         check_number("QuickBoard", "runs", self.runs, 1, 1000, integer=True)
@@ -65,11 +69,34 @@ class QuickBoard:
             check_number("QuickBoard", "shares", s, 0.0, 1.0, low_open=True)
         for q in self.q_ons:
             check_number("QuickBoard", "q_ons", q, 0.0, 3600.0)
+        if self.share_q_ons is not None:
+            self._check_share_q_ons()
+
+    def _check_share_q_ons(self) -> None:
+        if len(self.share_q_ons) != len(self.shares):
+            raise ValueError(f"QuickBoard.share_q_ons must hold one tuple of q_on per share "
+                             f"({len(self.shares)}), not {len(self.share_q_ons)}")
+        for qs in self.share_q_ons:
+            if not qs:
+                raise ValueError("QuickBoard.share_q_ons must hold at least one q_on per share")
+            for q in qs:
+                check_number("QuickBoard", "share_q_ons", q, 0.0, 3600.0)
+
+    def points(self) -> list[tuple[float, float]]:
+        """(share, q_on veh/h) of every P(B) point, in the order measured: the k-th q_on of each
+        share before the (k+1)-th."""
+        per_share = self.share_q_ons or (self.q_ons,) * len(self.shares)
+        depth = max(len(qs) for qs in per_share)
+        return [(s, qs[k]) for k in range(depth)
+                for s, qs in zip(self.shares, per_share, strict=True) if k < len(qs)]
 
     def key(self) -> dict:
         """The settings and the default physics as JSON (what a cached reference must
-        match)."""
-        return json_safe({**dataclasses.asdict(self), "model": model_identity()})
+        match); share_q_ons only when set."""
+        fields = dataclasses.asdict(self)
+        if fields["share_q_ons"] is None:
+            del fields["share_q_ons"]
+        return json_safe({**fields, "model": model_identity()})
 
 
 def json_safe(x):
@@ -115,17 +142,20 @@ def _gain(agent: Agent, qb: QuickBoard) -> dict:
 
 
 def measure(agent: Agent, qb: QuickBoard) -> dict:
-    """The quick board's measurements of one agent, as JSON: points (one per share and q_on;
-    human only: the same runs for each share), throughput veh/h at 100 % share, gain, seconds
-    taken."""
+    """The quick board's measurements of one agent, as JSON: points (`QuickBoard.points`;
+    human only: the same runs for each share at a q_on), throughput veh/h at 100 % share,
+    gain, seconds taken. An agent driven externally (native None) runs in this process, its
+    policy the controller: no policy spec is resolved, so no factory needs to be trusted."""
     t0 = time.perf_counter()
+    human = {}                                       # q_on -> the point at share 0
     points = []
-    for q_on in qb.q_ons:
+    for share, q_on in qb.points():
         if agent.policy is None:
-            one = _point(agent, 0.0, q_on, qb)
-            points += [{**one, "share": s} for s in qb.shares]
+            if q_on not in human:
+                human[q_on] = _point(agent, 0.0, q_on, qb)
+            points.append({**human[q_on], "share": share})
         else:
-            points += [_point(agent, s, q_on, qb) for s in qb.shares]
+            points.append(_point(agent, share, q_on, qb))
     bn = run_bottleneck(agent, Settings(seed=qb.seed, bottleneck_duration=qb.duration))
     return {"agent": agent.name, "points": points, "throughput_veh_h": bn["throughput_veh_h"],
             **_gain(agent, qb), "seconds": round(time.perf_counter() - t0, 1)}

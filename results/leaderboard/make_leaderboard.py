@@ -5,8 +5,8 @@ ACC/TPACC rows compare with the figures under results/.
     python results/leaderboard/make_leaderboard.py --plot-only  # report from the data
 
 Agents: human only, ACC K2 = 0.3 and 0.6, TPACC K_dv = 0.3 and 0.6, the tuned ACC and TPACC
-(results/classical_tuning), IDM, the safe-speed law (beyond the paper), the adversarial
-floor-it and hang-back, and the trained
+(results/classical_tuning), IDM, the safe-speed law and its tuned form (beyond the paper),
+the adversarial floor-it, hang-back and floor-it-below-cap, and the trained
 models in results/models/*/model.zip (SB3) or model.npz (an exported MLP actor), with the
 harness's default settings (`training.eval_runs.Settings`). Writes leaderboard.md / .csv,
 pb_curves.png, gain_vs_frequency.png, agents/*.json, sweeps/, consistency.md and meta.json into
@@ -31,8 +31,9 @@ from training.leaderboard import plot_all  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 AGENTS = ("human", "acc-k2-0.3", "acc-k2-0.6", "acc-tuned", "tpacc-kdv-0.3", "tpacc-kdv-0.6",
-          "tpacc-tuned", "idm", "safe-speed",               # beyond the paper (docs/model.md 4.8)
-          "floor-it", "hang-back")   # the last two: adversarial (agents/README.md)
+          "tpacc-tuned", "idm",
+          "safe-speed", "safe-speed-tuned",       # beyond the paper (docs/model.md 4.8)
+          "floor-it", "hang-back", "floor-it-below-cap")   # adversarial (agents/README.md)
 RESULTS = ROOT / "results"
 # The trained agents committed under results/models (issue "Training"), evaluated the same way:
 # an SB3 model.zip, or model.npz, an MLP actor exported from another library (agents/mlp.py).

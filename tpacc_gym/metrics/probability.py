@@ -230,23 +230,52 @@ def fit_logistic(q_sum, breakdowns, runs, *, max_iter: int = 100) -> LogisticFit
     return LogisticFit(q_p=q_p, beta=beta, converged=converged, n_points=n_points, note=note)
 
 
-def q_p_interval(q_sum, breakdowns, runs, *, confidence: float = 0.95, n_boot: int = 400,
-                 seed: int = 0) -> tuple[float, float]:
-    """Parametric-bootstrap interval of the fitted q_P (veh/h): the counts at each flow are
-    redrawn from Binomial(runs, observed P), refitted, and the central `confidence` share of the
-    converged q_P values is returned ((nan, nan) if fewer than half converge)."""
+def bootstrap_fits(q_sum, breakdowns, runs, *, n_boot: int = 400, seed: int = 0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Parametric bootstrap of the logistic fit: the counts at each flow redrawn `n_boot` times
+    from Binomial(runs, observed P) and refitted. Returns (q_p, beta) arrays of shape (n_boot,)
+    in veh/h and h/veh, NaN where a refit did not converge (separated data)."""
     q = np.asarray(q_sum, float)
     k = np.asarray(breakdowns, int)
     n = np.asarray(runs, int)
+    check_number("bootstrap_fits", "n_boot", n_boot, 1, 10**6, integer=True)
     rng = np.random.default_rng(seed)
     p = np.where(n > 0, k / np.maximum(n, 1), 0.0)
-    values = []
-    for _ in range(int(n_boot)):
+    q_p, beta = np.full(int(n_boot), np.nan), np.full(int(n_boot), np.nan)
+    for i in range(int(n_boot)):
         fit = fit_logistic(q, rng.binomial(n, p), n)
         if fit.converged:
-            values.append(fit.q_p)
-    if len(values) < n_boot / 2:
+            q_p[i], beta[i] = fit.q_p, fit.beta
+    return q_p, beta
+
+
+def percentile_interval(values: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+    """The central `confidence` share of the finite `values` ((nan, nan) if fewer than half of
+    them are finite: the bootstrap mostly failed)."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size < np.asarray(values).size / 2 or v.size == 0:
         return math.nan, math.nan
     tail = (1.0 - confidence) / 2.0 * 100.0
-    low, high = np.percentile(values, [tail, 100.0 - tail])
+    low, high = np.percentile(v, [tail, 100.0 - tail])
     return float(low), float(high)
+
+
+def q_p_interval(q_sum, breakdowns, runs, *, confidence: float = 0.95, n_boot: int = 400,
+                 seed: int = 0) -> tuple[float, float]:
+    """Parametric-bootstrap interval of the fitted q_P (veh/h, `bootstrap_fits`): the central
+    `confidence` share of the converged q_P values ((nan, nan) if fewer than half converge)."""
+    q_p, _ = bootstrap_fits(q_sum, breakdowns, runs, n_boot=n_boot, seed=seed)
+    return percentile_interval(q_p, confidence)
+
+
+def fit_with_intervals(q_sum, breakdowns, runs, *, confidence: float = 0.95,
+                       n_boot: int = 400, seed: int = 0) -> dict:
+    """The logistic fit with parametric-bootstrap intervals (`bootstrap_fits`), JSON-ready:
+    q_p, q_p_low, q_p_high (veh/h), beta, beta_low, beta_high (h/veh), converged, note."""
+    fit = fit_logistic(q_sum, breakdowns, runs)
+    q_p, beta = bootstrap_fits(q_sum, breakdowns, runs, n_boot=n_boot, seed=seed)
+    (q_lo, q_hi), (b_lo, b_hi) = (percentile_interval(q_p, confidence),
+                                  percentile_interval(beta, confidence))
+    return {"q_p": fit.q_p, "q_p_low": q_lo, "q_p_high": q_hi, "beta": fit.beta,
+            "beta_low": b_lo, "beta_high": b_hi, "converged": fit.converged, "note": fit.note}

@@ -40,6 +40,7 @@ from tpacc_gym.core.params import ACCParams, ExternalParams, RoadParams, TPACCPa
 from tpacc_gym.core.scenario import Scenario
 from tpacc_gym.core.state import MAIN, VTYPE_ACC, VTYPE_EXTERNAL, VTYPE_TPACC
 from tpacc_gym.core.step import TRAFFIC_FIELDS
+from tpacc_gym.metrics.safety import platoon_steps, step_safety
 
 DEFAULT_OMEGAS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)   # rad/s
 ROAD_MARGIN_M = 2000.0        # road beyond the farthest point the leader can reach, m
@@ -80,6 +81,8 @@ class StringStabilityReport:
     follower_steps: their follower-steps; cap_share = interventions / follower_steps (0..1);
     override_mean_mps: mean of min(v_free, v + a) − v_new over the capped steps (m/s; NaN if
     none).
+    safety: `metrics.safety.step_safety` of the followers' steps in the nominal sine probes and
+    the pulse (headways, TTC, DRAC, accelerations, jerk, the envelope share).
     """
 
     controller: str
@@ -102,6 +105,7 @@ class StringStabilityReport:
     cap_share: float
     override_mean_mps: float
     settings: dict
+    safety: dict = dataclasses.field(default_factory=dict)
 
     def summary(self) -> dict:
         """JSON-ready figures (None for NaN: no override when nothing was capped)."""
@@ -502,7 +506,10 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
                           pulse_accel)
     batch = _batch(set_ups, grid, periods, v_star, prof, pulse_speed, time_gap)
     nominal = np.arange(omegas.size)                 # the nominal set-up on the nominal grid
-    v, headways, caps = _run_batch(batch, n_vehicles, follower_type, kwargs, follower, nominal)
+    tracked = np.append(nominal, batch.v0.size - 1)   # ... and the pulse: headways recorded
+    v, headways, caps = _run_batch(batch, n_vehicles, follower_type, kwargs, follower, tracked)
+    safety = step_safety(platoon_steps(v[:, tracked], headways))
+    headways = headways[:, :nominal.size]
 
     fit = _sweep_fits(v, batch, periods)
     ratios, ratio_se = (r.reshape(len(set_ups), grid.size, n_vehicles)
@@ -530,5 +537,6 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
         verdict=_verdict(gain_low, gain_high), interventions=caps,
         follower_steps=follower_steps, cap_share=caps / follower_steps,
         override_mean_mps=override / caps / 100.0 if caps else math.nan, settings=settings,
+        safety=safety,
         **_pulse_figures(v[:prof.size, -1, :], pulse_speed),
     )
