@@ -125,6 +125,28 @@ def test_safe_speed_script(tmp_path):
         "--runs 1 --duration 120 --workers 1")
 
 
+def test_safe_speed_time_space_script(tmp_path):
+    """The time-space comparison of TPACC and the safe-speed law, 1 seed of 5 min and one
+    higher on-ramp flow: the data, the table, the figure and meta_time_space.json (the folder's
+    meta.json belongs to make_safe_speed.py); --plot-only redraws from the data."""
+    script = ROOT / "results" / "safe_speed" / "make_time_space.py"
+    args = ["--seeds", "1", "--max-seed", "1", "--duration", "300", "--extra-q-on", "400",
+            "--extra-seeds", "1"]
+    run = subprocess.run([sys.executable, str(script), *args, "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    for name in ("time_space.npz", "time_space.json", "time_space.md", "time_space.png",
+                 "meta_time_space.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert not (tmp_path / "meta.json").exists()
+    assert "| mean speed in the merging region (m/s) |" in (tmp_path / "time_space.md").read_text()
+    assert json.loads((tmp_path / "meta_time_space.json").read_text())["command"].endswith(
+        " ".join(args))
+    replot = subprocess.run([sys.executable, str(script), "--plot-only", "--out", str(tmp_path)],
+                            capture_output=True, text=True, timeout=600)
+    assert replot.returncode == 0, replot.stderr
+
+
 def test_bench_sweep_json():
     out = subprocess.run([sys.executable, "-m", "tpacc_gym.cli.main", "bench", "sweep",
                           "--flows", "2", "--runs", "2", "--duration", "120", "--workers", "1",

@@ -56,6 +56,7 @@ class Settings:
     backend: str = "local"
     # q_P per agent (training.qp_grid): the P(B) grid grows from q_ons in steps of grid_step
     # (veh/h of q_on, at most 25) within grid_q_on until it brackets P(B) <= 0.1 to >= 0.9
+    q_p: bool = True                       # False: no grid (tiny boards that never break down)
     grid_step: float = 20.0
     grid_q_on: tuple[float, float] = (100.0, 800.0)
     grid_rounds: int = 6

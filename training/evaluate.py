@@ -70,7 +70,7 @@ def evaluate_agent(spec: str, settings: Settings, out: Path, progress=None) -> d
                       ("breakdown", lambda: run_breakdowns(
                           agent, settings, out / "sweeps" / agent.slug, progress)),
                       ("q_p", lambda: run_grid(agent, settings, out / "sweeps" / agent.slug,
-                                               progress)),
+                                               progress) if settings.q_p else None),
                       ("safety", lambda: run_safety(agent, settings)),
                       ("env", lambda: run_env(agent, settings))):
         t = time.perf_counter()

@@ -48,6 +48,8 @@ def _steps_to(points: list[dict], target: float, edge: float, step: float, up: b
     """How many grid steps beyond `edge` (q_on) the fit of `points` (their `counts`) puts
     P(B) = target, plus one, within [1, MAX_ADD]; MAX_ADD when the fit cannot say (no
     breakdown yet, or none free)."""
+    if len({p["q_sum"] for p in points}) < 2:
+        return MAX_ADD
     fit = fit_logistic([p["q_sum"] for p in points], [p[counts] for p in points],
                        [p["runs"] for p in points])
     if not fit.converged or fit.beta <= 0:

@@ -13,7 +13,7 @@ from training.evaluate import evaluate
 
 ROOT = Path(__file__).parents[2]
 TINY = Settings(runs=3, duration=120, q_ons=(300.0, 360.0), bottleneck_duration=120,
-                env_seeds=2, platoon=2, workers=1)
+                env_seeds=2, platoon=2, workers=1, q_p=False, safety_runs=1)
 
 
 def test_small_leaderboard_end_to_end_and_cached(tmp_path):
@@ -90,7 +90,8 @@ def test_a_board_never_ranks_floor_it_or_hang_back_above_tpacc(tmp_path):
     import csv
 
     s = Settings(runs=4, duration=1800, shares=(0.2,), q_ons=(320.0,),
-                 bottleneck_duration=600, env_seeds=2, platoon=2, workers=1)
+                 bottleneck_duration=600, env_seeds=2, platoon=2, workers=1, q_p=False,
+                 safety_runs=1)
     evaluate(["human", "tpacc-kdv-0.6", "floor-it", "hang-back"], s, tmp_path, progress=False)
     with open(tmp_path / "leaderboard.csv", newline="") as fh:
         rows = {r["agent"]: r for r in csv.DictReader(fh)}

@@ -161,5 +161,7 @@ def platoon_steps(speeds: np.ndarray, headways: np.ndarray) -> FollowerSteps:
     a[:-1] = np.where(valid[1:], v[1:] - v[:-1], np.nan)
     jerk = np.full(v.shape, np.nan)
     jerk[:-1] = a[1:] - a[:-1]
-    return FollowerSteps(gap=(headways * v)[valid], v=v[valid], v_leader=vl[valid],
+    with np.errstate(invalid="ignore"):                    # NaN headways: left out
+        gap = headways * v
+    return FollowerSteps(gap=gap[valid], v=v[valid], v_leader=vl[valid],
                          accel=a[valid], jerk=jerk[valid])
