@@ -160,8 +160,9 @@ def test_leaderboard_script(tmp_path):
     script = ROOT / "results" / "leaderboard" / "make_leaderboard.py"
     run = subprocess.run([sys.executable, str(script), "--runs", "2", "--duration", "120",
                           "--env-seeds", "2", "--bottleneck-duration", "300",
-                          "--workers", "1", "--models", "ppo-residual-20pct-s0", "--out",
-                          str(tmp_path)], capture_output=True, text=True, timeout=900)
+                          "--workers", "1", "--models", "ppo-residual-20pct-s0", "--q-p", "0",
+                          "--safety-runs", "1", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr
     for f in ("leaderboard.md", "leaderboard.csv", "pb_curves.png", "gain_vs_frequency.png",
               "consistency.md", "meta.json", "agents/idm.json"):

@@ -18,10 +18,10 @@ import numpy as np
 
 import tpacc_gym as tg
 from agents import PRESETS, make_policy
+from tpacc_gym.core.params import check_number
 from tpacc_gym.experiments.spec import Curve, SweepSpec
 from tpacc_gym.experiments.sweep import run_sweep
 from tpacc_gym.metrics.disturbances import merge_speed_drops, moving_jams, travel_times
-from tpacc_gym.core.params import check_number
 from tpacc_gym.metrics.safety import Envelope, concat_steps, step_safety, trajectory_steps
 from tpacc_gym.metrics.served import POINT_FIELDS
 from tpacc_gym.metrics.string_stability import string_stability

@@ -67,7 +67,8 @@ def models(choice: str) -> list[str]:
 
 def make(args) -> dict:
     settings = Settings(runs=args.runs, duration=args.duration, workers=args.workers,
-                        env_seeds=args.env_seeds, bottleneck_duration=args.bottleneck_duration)
+                        env_seeds=args.env_seeds, bottleneck_duration=args.bottleneck_duration,
+                        q_p=bool(args.q_p), safety_runs=args.safety_runs)
     results = evaluate(list(AGENTS) + models(args.models), settings, args.out)
     return {"runtime_per_agent_s": {r["spec"]: r["runtime_s"]["total"] for r in results}}
 
@@ -112,6 +113,19 @@ def consistency(out: Path) -> str:
             lines.append(f"| 3 | breakdowns / 100 at 2 %, q_sum {r['q_sum']:g}, {slug} | "
                          f"{r['breakdowns']} | {ref['breakdowns']} (same realisations) | "
                          f"{'yes' if same else 'NO'} |")
+    fits3 = {r["curve"]: r for r in _rows(RESULTS / "fig3_breakdown_2pct/sweep/fits.csv")}
+    for slug, curve in (("human", "human"), ("tpacc-kdv-0.6", "tpacc"),
+                        ("acc-k2-0.6", "acc_1.3")):
+        grid = (_agent(out, slug).get("q_p") or {})
+        c = grid.get("0" if slug == "human" else "0.02")
+        if not c or c["fits"]["count"] is None:
+            continue
+        f, ref = c["fits"]["count"], float(fits3[curve]["q_p"])
+        inside = f["q_p_low"] <= ref <= f["q_p_high"]
+        lines.append(f"| 3 | q_P at 2 %, {slug} (veh/h) | {f['q_p']:.1f} [{f['q_p_low']:.1f}, "
+                     f"{f['q_p_high']:.1f}] (its own grid, {len(c['points'])} flows) | "
+                     f"{ref:.1f} (Fig. 3's grid, the same realisations where they overlap) | "
+                     f"{'yes' if inside else 'NO'} |")
     fits4 = {r["curve"]: r for r in _rows(RESULTS / "fig4_breakdown_20pct/sweep/fits.csv")}
     for slug, curve in (("tpacc-kdv-0.6", "tpacc"), ("acc-k2-0.6", "acc")):
         for r in _agent(out, slug)["breakdown"]:
@@ -122,7 +136,6 @@ def consistency(out: Path) -> str:
             lines.append(f"| 4 | P(B) at 20 %, q_sum {r['q_sum']:g}, {slug} | {r['p']:.2f} "
                          f"[{r['low']:.2f}, {r['high']:.2f}] | {p:.2f} (Fig. 4's fit, q_in "
                          f"varied) | {'yes' if inside else 'NO'} |")
-    fits3 = {r["curve"]: r for r in _rows(RESULTS / "fig3_breakdown_2pct/sweep/fits.csv")}
     lines += ["", "Fig. 3's points at these flows are the very same realisations (same "
               "scenario, same seed derivation), so the counts must be equal. Fig. 4 varies "
               "q_in at fixed q_on = 320 veh/h, other scenarios with the same q_sum, so its "
@@ -169,6 +182,10 @@ def main(argv=None) -> int:
                            env_seeds=(int, d.env_seeds, "TPACC-OnRamp-v0 episodes per agent"),
                            bottleneck_duration=(int, d.bottleneck_duration,
                                                 "T of the Fig. 2 bottleneck test, s"),
+                           q_p=(int, 1, "1: every agent's q_P on its bracketing grid; 0: "
+                                        "none (smoke runs too short to break down)"),
+                           safety_runs=(int, d.safety_runs,
+                                        "realisations with trajectories per share (safety)"),
                            models=(str, "all", 'trained models: "all", "none" or folder names '
                                                'under results/models, comma-separated'))
     try:

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from tpacc_gym.metrics.verdict import (
@@ -9,6 +10,7 @@ from tpacc_gym.metrics.verdict import (
     VerdictRule,
     compare_point,
     fisher_exact,
+    q_p_difference,
     reasons,
     verdict,
 )
@@ -96,3 +98,48 @@ def test_bad_input():
         verdict(Scores(points={(0.02, 2300.0): (1, 10, False)}), TPACC)
     with pytest.raises(ValueError, match="k1"):
         fisher_exact(11, 10, 0, 10)
+
+
+def _q(q_p, sd=3.0, n=400, seed=0):
+    """A q_P with a normal bootstrap of standard deviation sd (veh/h)."""
+    return (q_p, np.random.default_rng(seed).normal(q_p, sd, n))
+
+
+def _with(scores, **kw):
+    import dataclasses
+
+    return dataclasses.replace(scores, **kw)
+
+
+def test_beats_needs_a_higher_q_p_and_loses_with_a_lower_one():
+    b = _with(TPACC, q_p={0.2: _q(2342.0, seed=1), 0.02: _q(2320.0, seed=2)})
+    # the same fixed points: only q_P can tell them apart
+    assert verdict(_with(TPACC, q_p={0.2: _q(2395.0), 0.02: _q(2322.0, seed=3)}), b) == "beats"
+    assert verdict(_with(TPACC, q_p={0.2: _q(2344.0), 0.02: _q(2321.0, seed=3)}), b) == "ties"
+    assert verdict(_with(TPACC, q_p={0.2: _q(2395.0), 0.02: _q(2300.0, seed=3)}), b) == "loses"
+    # better P(B) at the fixed points is no win once q_P is measured
+    assert verdict(_with(_s([0, 0, 0]), q_p={0.2: _q(2343.0)}), b) == "ties"
+    why = reasons(_with(TPACC, q_p={0.2: _q(2395.0)}), b)
+    assert any(w.startswith("q_P higher at 20% by 53.0 [") for w in why)
+
+
+def test_q_p_difference_interval():
+    d, low, high = q_p_difference(_q(2395.0, sd=3.0, n=4000), _q(2342.0, sd=4.0, n=4000, seed=1),
+                                  0.95)
+    assert d == 53.0 and low == pytest.approx(53 - 1.96 * 5, abs=0.6)
+    assert high == pytest.approx(53 + 1.96 * 5, abs=0.6)
+    nan = np.full(10, np.nan)
+    assert math.isnan(q_p_difference((1.0, nan), (0.0, nan), 0.95)[1])
+
+
+def test_unsafe_comes_after_throttles_and_before_everything_else():
+    good = _with(TPACC, q_p={0.2: _q(2395.0)}, envelope_share=0.006)
+    b = _with(TPACC, q_p={0.2: _q(2342.0, seed=1)}, envelope_share=0.006)
+    assert verdict(good, b) == "beats"
+    assert verdict(_with(good, collisions=1), b) == "unsafe"
+    assert verdict(_with(good, envelope_share=0.0191), b) == "unsafe"    # > 1.5 · 0.006 + 0.01
+    assert verdict(_with(good, envelope_share=0.0189), b) == "beats"
+    assert verdict(_with(good, envelope_share=0.05, grid_throttled=True), b) == "throttles"
+    assert "1 follower-steps in collision" in reasons(_with(good, collisions=1), b)
+    with pytest.raises(ValueError, match="envelope_margin"):
+        VerdictRule(envelope_margin=2.0)

@@ -39,9 +39,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from tpacc_gym.core.params import check_number
-
 import numpy as np
+
+from tpacc_gym.core.params import check_number
 
 VERDICTS = ("beats", "ties", "loses", "throttles", "unsafe", "leans_on_safety")
 
