@@ -249,15 +249,16 @@ def run_safety(agent: Agent, s: Settings) -> dict:
         sc = dataclasses.replace(scenario_of(agent, s, share), q_on=q_on)
         controller = agent.policy if share and agent.native is None else None
         vtypes = (0,) if not share else (1, 2, 3)           # VTYPE_HUMAN / the AV types
-        steps, floored = [], 0
+        steps, floored, av_steps = [], 0, 0
         for i in range(s.safety_runs):
             r = tg.simulate(sc, duration=s.duration, seed=s.seed, run=i, trajectories=True,
                             controller=controller, progress=False)
             steps.append(trajectory_steps(r.trajectories, sc.kk.d, vtypes))
-            floored += r.served["av_floored"]
+            floored, av_steps = floored + r.served["av_floored"], av_steps + r.served["av_steps"]
         stats = step_safety(concat_steps(steps), envelope)
         out[f"{share:g}"] = {"q_sum": s.q_in + q_on, "runs": s.safety_runs, **stats,
-                             "floored_share": floored / stats["steps"] if share else None}
+                             "floored_share": floored / av_steps if share and av_steps
+                             else None}
     return out
 
 

@@ -112,8 +112,8 @@ def _jsonable(x):
 
 # What an agent's cached results hold; results of another version are measured again (2: the
 # served traffic, verdict inputs, gain intervals and caps of every automated vehicle; 3: q_P
-# on a bracketing grid, safety and comfort).
-RESULTS_VERSION = 3
+# on a bracketing grid, safety and comfort; 4: platoon safety over each probe's own steps).
+RESULTS_VERSION = 4
 
 
 def _settings_key(s: Settings) -> dict:
@@ -264,6 +264,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid-q-on", type=float, nargs=2, default=list(d.grid_q_on),
                    metavar=("LOW", "HIGH"),
                    help="the on-ramp flows the q_P grid may use, veh/h")
+    p.add_argument("--grid-rounds", type=int, default=d.grid_rounds,
+                   help="rounds the q_P grid may grow in before it is an error")
     p.add_argument("--safety-runs", type=int, default=d.safety_runs,
                    help="realisations with trajectories per share for the safety figures")
     p.add_argument("--envelope", nargs="+", default=[], metavar="FIELD=VALUE",
@@ -280,6 +282,7 @@ def settings_from(args) -> Settings:
                     bottleneck_duration=args.bottleneck_duration, env_seeds=args.env_seeds,
                     platoon=args.platoon, workers=args.workers, backend=args.backend,
                     grid_step=args.grid_step, grid_q_on=tuple(args.grid_q_on),
+                    grid_rounds=args.grid_rounds,
                     safety_runs=args.safety_runs, envelope=envelope_arguments(args.envelope))
 
 

@@ -76,7 +76,7 @@ def _q_p_scores(res: dict, shares) -> dict:
     for key, curve in (res.get("q_p") or {}).items():
         if curve["status"] != "bracketed":
             continue
-        pts = curve["points"]
+        pts = [p for p in curve["points"] if not p["throttled"]]    # as the fit (qp_grid)
         samples, _ = bootstrap_fits([p["q_sum"] for p in pts], [p["breakdowns"] for p in pts],
                                     [p["runs"] for p in pts], seed=_bootstrap_seed(res))
         for share in _shares_of(key, shares):
@@ -127,9 +127,20 @@ def best_classical(results: list[dict], vrows: list[dict], share: float = 0.2) -
     fit = []
     for res, v in zip(results, vrows, strict=True):
         q = q_p_fits(res, [share]).get(share)
-        if is_classical(res) and q is not None and v.get("vs_human") not in DISQUALIFIED:
+        if (is_classical(res) and q is not None and q["converged"]
+                and v.get("vs_human") not in DISQUALIFIED and not _flagged(scores(res))):
             fit.append((q["q_p"], res))
     return max(fit, key=lambda t: t[0])[1] if fit else None
+
+
+def _flagged(sc: Scores) -> bool:
+    """Throttled, collided or above the cap ceiling: disqualified whatever the reference
+    (also when human only is not on the board)."""
+    from tpacc_gym.metrics.verdict import DEFAULT_RULE
+
+    throttled = sc.grid_throttled or any(p[2] for p in sc.points.values())
+    leans = not math.isnan(sc.cap_share) and sc.cap_share > DEFAULT_RULE.cap_ceiling
+    return throttled or bool(sc.collisions) or leans
 
 
 def verdicts(results: list[dict], shares=(0.02, 0.2)) -> list[dict]:
@@ -554,7 +565,7 @@ def plot_q_p_curves(results: list[dict], shares, columns: int = 4):
             ax.legend(fontsize=6, loc="upper left", title="share", title_fontsize=6)
     for ax in axes[len(results):]:
         ax.set_visible(False)
-    fig.supxlabel("q_sum (veh/h), q_in 2000 veh/h, q_on varied", fontsize=9)
+    fig.supxlabel("q_sum (veh/h): q_in fixed, q_on varied", fontsize=9)
     fig.supylabel("P(B), 95 % Wilson interval", fontsize=9)
     fig.suptitle("P(B) on each agent's bracketing grid, logistic fit and q_P [95 %] (bar at "
                  "P = 0.5)", fontsize=10)

@@ -19,8 +19,13 @@ their 95 % parametric-bootstrap intervals (`metrics.probability.fit_with_interva
   fit. A throttled point the grid adds is left out of the bracket and the fit (its P(B) is
   lowered by the queue, which would pull q_P up); if it lies below the fitted q_P the status
   is "throttled" too, else it is kept, flagged, in `points` (status "bracketed").
-- A grid that would leave `Settings.grid_q_on`, or is still open after `grid_rounds` rounds, is
-  an error naming the field: a row that never breaks down is not a result.
+- A grid whose open end stands at the limit of `Settings.grid_q_on`, or is still open after
+  `grid_rounds` rounds, is an error naming the field: a row that never breaks down is not a
+  result. (Points the grid would add beyond the limit are left out.)
+- A grid that stops open at a throttled end is "throttled" (the starved entrance, not the
+  road, set the upper end).
+- The rounds' folders hold the sweeps of one `grid_step`: a rerun with another step is refused
+  by the sweep ("holds a different sweep"); delete out/sweeps/<agent>.grid to measure again.
 """
 
 from __future__ import annotations
@@ -69,25 +74,41 @@ def more_flows(points: list[dict], s: Settings, where: str) -> list[float]:
         return []
     edges = [p for p in points if not p["throttled"]]
     lo, hi = edges[0], edges[-1]
-    if hi is not points[-1]:                        # throttled points on top: grow past them
-        hi = {**hi, "q_on": points[-1]["q_on"]}
     add = []
-    if lo["p"] > BRACKET[0]:
+    if _open_below(edges) and not points[0]["throttled"]:
         n = _steps_to(edges, TARGETS[0], lo["q_on"], s.grid_step, up=False)
-        add += [lo["q_on"] - k * s.grid_step for k in range(n, 0, -1)]
-    if min(hi["p"], hi["breakdowns_full"] / hi["runs"]) < BRACKET[1]:
+        add += _inside([points[0]["q_on"] - k * s.grid_step for k in range(n, 0, -1)], s,
+                       where, lo)
+    if _open_above(edges) and not points[-1]["throttled"]:   # throttled on top: it stops
         counts = "breakdowns" if hi["p"] < BRACKET[1] else "breakdowns_full"
         n = _steps_to(edges, TARGETS[1], hi["q_on"], s.grid_step, up=True, counts=counts)
-        add += [hi["q_on"] + k * s.grid_step for k in range(1, n + 1)]
-    outside = [q for q in add if not s.grid_q_on[0] <= q <= s.grid_q_on[1]]
-    if outside:
-        edge = lo if outside[0] < lo["q_on"] else hi
+        add += _inside([points[-1]["q_on"] + k * s.grid_step for k in range(1, n + 1)], s,
+                       where, hi)
+    return sorted(round(q, 6) for q in add)
+
+
+def _open_below(edges: list[dict]) -> bool:
+    """The lowest point not throttled has P(B) above the bracket."""
+    return edges[0]["p"] > BRACKET[0]
+
+
+def _open_above(edges: list[dict]) -> bool:
+    """The highest point not throttled has P(B) below the bracket (either convention)."""
+    top = edges[-1]
+    return min(top["p"], top["breakdowns_full"] / top["runs"]) < BRACKET[1]
+
+
+def _inside(flows: list[float], s: Settings, where: str, edge: dict) -> list[float]:
+    """The flows within Settings.grid_q_on; ValueError naming it when none is (the grid
+    stands at its limit and is still open)."""
+    kept = [q for q in flows if s.grid_q_on[0] <= q <= s.grid_q_on[1]]
+    if not kept:
         raise ValueError(
             f"the q_P grid of {where} cannot bracket its transition within Settings.grid_q_on "
             f"= [{s.grid_q_on[0]:g}, {s.grid_q_on[1]:g}] veh/h: P(B) = {edge['p']:.2f} at "
             f"q_on = {edge['q_on']:g} (it must reach <= {BRACKET[0]:g} below and >= "
             f"{BRACKET[1]:g} above); widen grid_q_on (--grid-q-on)")
-    return sorted(round(q, 6) for q in add)
+    return kept
 
 
 def _points(result, folder: Path, curve: str, q_in: float) -> list[dict]:
@@ -111,11 +132,13 @@ def _fits(points: list[dict]) -> dict:
 
 
 def _status(points: list[dict], fits: dict, s: Settings) -> str:
-    """"throttled" if a board point is, or a grid point below the fitted q_P (count)."""
+    """"throttled" if a board point is, or a grid point below the fitted q_P (count), or the
+    grid stopped open at a throttled end; else "bracketed"."""
     q_p = fits["count"]["q_p"]
     starved = [p for p in points if p["throttled"]
                and (p["q_on"] in s.q_ons or not p["q_sum"] > q_p)]
-    return "throttled" if starved else "bracketed"
+    edges = [p for p in points if not p["throttled"]]
+    return "throttled" if starved or _open_below(edges) or _open_above(edges) else "bracketed"
 
 
 def run_grid(agent: Agent, s: Settings, sweeps: Path, progress=None) -> dict:
@@ -143,11 +166,12 @@ def run_grid(agent: Agent, s: Settings, sweeps: Path, progress=None) -> dict:
             points[share] = sorted(points[share] + _points(res, folder, curves[share], s.q_in),
                                    key=lambda p: p["q_on"])
     else:
-        open_ = [f"{share:.0%}" for share in shares if more_flows(points[share], s, "")]
+        open_ = [f"{share:.0%}" for share in shares
+                 if more_flows(points[share], s, f"{agent.name} at {share:.0%} share")]
         if open_:
             raise ValueError(f"the q_P grid of {agent.name} is still open at {open_} share "
                              f"after Settings.grid_rounds = {s.grid_rounds} rounds; raise "
-                             f"grid_rounds")
+                             f"grid_rounds (--grid-rounds)")
     out = {}
     for share in shares:
         pts = points[share]

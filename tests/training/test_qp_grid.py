@@ -44,9 +44,23 @@ def test_a_throttled_board_point_stops_the_grid():
 
 
 def test_a_grid_that_cannot_bracket_names_grid_q_on():
-    s = Settings(grid_q_on=(300.0, 360.0))
-    with pytest.raises(ValueError, match=r"cannot bracket .* Settings.grid_q_on = \[300, 360\]"):
+    s = Settings(grid_q_on=(300.0, 340.0))
+    with pytest.raises(ValueError, match=r"cannot bracket .* Settings.grid_q_on = \[300, 340\]"):
         more_flows([_pt(300, 0), _pt(320, 0), _pt(340, 0)], s, "safe speed at 20% share")
+    # points beyond the limit are left out while some are inside
+    assert more_flows([_pt(300, 0), _pt(320, 0), _pt(340, 0)],
+                      Settings(grid_q_on=(300.0, 370.0)), "x") == [360]
+
+
+def test_a_throttled_top_stops_the_grid_and_the_curve_is_throttled():
+    from training.qp_grid import _status
+
+    pts = [_pt(280, 2), _pt(300, 10), _pt(320, 30), _pt(340, 60), _pt(360, 0, throttled=True)]
+    assert more_flows(pts, S, "x") == []                  # no growth past a starved top
+    fits = {"count": {"q_p": 2335.0}}
+    assert _status(pts, fits, S) == "throttled"           # open at its throttled end
+    closed = pts[:4] + [_pt(360, 95), _pt(380, 0, throttled=True)]
+    assert more_flows(closed, S, "x") == [] and _status(closed, fits, S) == "bracketed"
 
 
 @pytest.mark.parametrize("kw, match", [

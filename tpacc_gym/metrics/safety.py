@@ -2,7 +2,7 @@
 
 Per follower-step (a vehicle with a leader on its lane, τ = 1 s steps):
 - time headway h = g / v (net gap over own speed, s; steps with v >= `MOVING_MPS` only);
-- time to collision TTC = g / (v − v_ℓ) while closing in (v > v_ℓ), s;
+- time to collision TTC = g / (v − v_ℓ) while closing in (v > v_ℓ, g >= 0), s;
 - deceleration rate to avoid a crash DRAC = (v − v_ℓ)² / (2 g) while closing in, m/s²;
 - acceleration a(t) = v(t+1) − v(t) (m/s², one step) and jerk a(t+1) − a(t) (m/s³).
 
@@ -89,9 +89,10 @@ def step_safety(steps: FollowerSteps, envelope: Envelope = DEFAULT_ENVELOPE) -> 
     moving = v >= MOVING_MPS
     with np.errstate(divide="ignore", invalid="ignore"):
         headway = np.where(moving, g / np.where(moving, v, 1.0), np.inf)
-        closing = (v > vl) & (g > 0)
+        closing = (v > vl) & (g >= 0)                 # g = 0: TTC 0, DRAC infinite
         ttc = np.where(closing, g / np.where(closing, v - vl, 1.0), np.inf)
-        drac = np.where(closing, (v - vl) ** 2 / (2.0 * np.where(closing, g, 1.0)), 0.0)
+        drac = np.where(closing & (g > 0), (v - vl) ** 2 / (2.0 * np.where(g > 0, g, 1.0)),
+                        np.where(closing, np.inf, 0.0))
     a = np.nan_to_num(steps.accel, nan=0.0)
     jerk = np.nan_to_num(steps.jerk, nan=0.0)
     h = headway[moving]

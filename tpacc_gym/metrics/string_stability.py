@@ -508,7 +508,9 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
     nominal = np.arange(omegas.size)                 # the nominal set-up on the nominal grid
     tracked = np.append(nominal, batch.v0.size - 1)   # ... and the pulse: headways recorded
     v, headways, caps = _run_batch(batch, n_vehicles, follower_type, kwargs, follower, tracked)
-    safety = step_safety(platoon_steps(v[:, tracked], headways))
+    k = np.arange(headways.shape[0])[:, None, None]
+    live = np.where(k <= batch.ends[tracked][None, :, None], headways, np.nan)   # own ends
+    safety = step_safety(platoon_steps(v[:, tracked], live))
     headways = headways[:, :nominal.size]
 
     fit = _sweep_fits(v, batch, periods)

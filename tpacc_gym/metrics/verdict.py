@@ -170,15 +170,18 @@ def _finite(x) -> bool:
 
 
 def q_p_difference(a: tuple, b: tuple, confidence: float) -> tuple[float, float, float]:
-    """q_P(A) − q_P(B) (veh/h) and its interval from the two bootstraps (pairs where both
-    refits converged; NaN bounds if fewer than half did)."""
+    """q_P(A) − q_P(B) (veh/h) and its interval from the two independent bootstraps: each
+    side's converged refits, paired in order up to the shorter (NaN bounds if either side has
+    fewer than half converged)."""
     (qa, sa), (qb, sb) = a, b
-    d = np.asarray(sa, float) - np.asarray(sb, float)
-    ok = np.isfinite(d)
-    if ok.sum() < d.size / 2 or not ok.any():
+    sa, sb = np.asarray(sa, float), np.asarray(sb, float)
+    fa, fb = sa[np.isfinite(sa)], sb[np.isfinite(sb)]
+    if fa.size < sa.size / 2 or fb.size < sb.size / 2 or not (fa.size and fb.size):
         return qa - qb, math.nan, math.nan
+    n = min(fa.size, fb.size)
+    d = fa[:n] - fb[:n]
     tail = (1.0 - confidence) / 2.0 * 100.0
-    low, high = np.percentile(d[ok], [tail, 100.0 - tail])
+    low, high = np.percentile(d, [tail, 100.0 - tail])
     return qa - qb, float(low), float(high)
 
 
