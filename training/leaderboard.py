@@ -109,6 +109,8 @@ def scores(res: dict, shares=(0.02, 0.2)) -> Scores:
         gain=_num(ss["gain"]) if ss else nan, gain_low=_num(ss["gain_low"]) if ss else nan,
         gain_high=_num(ss["gain_high"]) if ss else nan, stable=ss["stable"] if ss else None,
         q_p=_q_p_scores(res, shares),
+        q_p_below={share: c["below_q_sum"] for key, c in (res.get("q_p") or {}).items()
+                   if c["status"] == "below_grid" for share in _shares_of(key, shares)},
         grid_throttled=any(c["status"] == "throttled" for c in (res.get("q_p") or {}).values()),
         envelope_share=envelope_share(res), collisions=collisions(res))
 
@@ -239,8 +241,15 @@ def _pct_label(share: float) -> str:
 
 def q_p_columns(res: dict, shares) -> dict:
     """q_p_<share>pct with _low/_high, beta with _low/_high, and the same under the
-    require_full convention (q_p_full_...), None where the curve is throttled."""
+    require_full convention (q_p_full_...), None where the curve is not bracketed; the curve's
+    status and, for "below_grid", the flow its q_P lies below (_below)."""
     row = {}
+    curves = {share: c for key, c in (res.get("q_p") or {}).items()
+              for share in _shares_of(key, shares)}
+    for share in shares:                        # bracketed / throttled / below_grid / None
+        c = curves.get(share)
+        row[f"q_p_{_pct_label(share)}_status"] = c and c["status"]
+        row[f"q_p_{_pct_label(share)}_below"] = c and c.get("below_q_sum")
     for conv, tag in (("count", ""), ("require_full", "full_")):
         fits = q_p_fits(res, shares, conv)
         for share in shares:
@@ -289,9 +298,11 @@ def verdict_table(results: list[dict], vrows: list[dict]) -> list[str]:
     return lines
 
 
-def _q_p_cell(f: dict | None, digits: int = 1) -> str:
+def _q_p_cell(f: dict | None, digits: int = 1, curve: dict | None = None) -> str:
+    if f is None and curve is not None and curve["status"] == "below_grid":
+        return f"< {curve['below_q_sum']:g} (breaks down at every flow)"
     if f is None:
-        return "throttled"
+        return "throttled" if curve is not None else "—"
     return (f"{_f(f['q_p'], digits)} [{_f(f['q_p_low'], digits)}, {_f(f['q_p_high'], digits)}]"
             + ("" if f["converged"] else " (not converged)"))
 
@@ -315,7 +326,7 @@ def q_p_table(results: list[dict], shares) -> list[str]:
             grid = "—" if c is None else (
                 f"{len(c['points'])} × {c['points'][0]['runs']}, "
                 f"{c['points'][0]['q_sum']:g}-{c['points'][-1]['q_sum']:g}")
-            cells += [_q_p_cell(f), beta, _q_p_cell(full.get(share)), grid]
+            cells += [_q_p_cell(f, curve=c), beta, _q_p_cell(full.get(share), curve=c), grid]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 

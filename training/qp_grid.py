@@ -24,6 +24,10 @@ their 95 % parametric-bootstrap intervals (`metrics.probability.fit_with_interva
   result. (Points the grid would add beyond the limit are left out.)
 - A grid that stops open at a throttled end is "throttled" (the starved entrance, not the
   road, set the upper end).
+- A curve with P(B) > 0.1 even at the lowest flow grid_q_on allows is "below_grid": its q_P
+  lies below that flow (`below_q_sum`, an upper bound; no fit). The agent breaks the road down
+  on its own (a learned policy that does so even with the on-ramp closed, say); the verdict
+  lets it lose to any q_P whose interval lies above the bound, and win against nothing.
 - The rounds' folders hold the sweeps of one `grid_step`: a rerun with another step is refused
   by the sweep ("holds a different sweep"); delete out/sweeps/<agent>.grid to measure again.
 """
@@ -75,7 +79,7 @@ def more_flows(points: list[dict], s: Settings, where: str) -> list[float]:
     edges = [p for p in points if not p["throttled"]]
     lo, hi = edges[0], edges[-1]
     add = []
-    if _open_below(edges) and not points[0]["throttled"]:
+    if _open_below(edges) and not points[0]["throttled"] and not _at_floor(points, s):
         n = _steps_to(edges, TARGETS[0], lo["q_on"], s.grid_step, up=False)
         add += _inside([points[0]["q_on"] - k * s.grid_step for k in range(n, 0, -1)], s,
                        where, lo)
@@ -85,6 +89,11 @@ def more_flows(points: list[dict], s: Settings, where: str) -> list[float]:
         add += _inside([points[-1]["q_on"] + k * s.grid_step for k in range(1, n + 1)], s,
                        where, hi)
     return sorted(round(q, 6) for q in add)
+
+
+def _at_floor(points: list[dict], s: Settings) -> bool:
+    """The grid's lowest point is the lowest flow grid_q_on allows."""
+    return points[0]["q_on"] - s.grid_step < s.grid_q_on[0] - 1e-9
 
 
 def _open_below(edges: list[dict]) -> bool:
@@ -133,12 +142,15 @@ def _fits(points: list[dict]) -> dict:
 
 def _status(points: list[dict], fits: dict, s: Settings) -> str:
     """"throttled" if a board point is, or a grid point below the fitted q_P (count), or the
-    grid stopped open at a throttled end; else "bracketed"."""
+    grid stopped open at a throttled end; "below_grid" if it breaks down too often even at the
+    lowest flow grid_q_on allows (q_P lies below it); else "bracketed"."""
     q_p = fits["count"]["q_p"]
     starved = [p for p in points if p["throttled"]
                and (p["q_on"] in s.q_ons or not p["q_sum"] > q_p)]
     edges = [p for p in points if not p["throttled"]]
-    return "throttled" if starved or _open_below(edges) or _open_above(edges) else "bracketed"
+    if starved or _open_above(edges) or (_open_below(edges) and not _at_floor(points, s)):
+        return "throttled"
+    return "below_grid" if _open_below(edges) else "bracketed"
 
 
 def run_grid(agent: Agent, s: Settings, sweeps: Path, progress=None) -> dict:
@@ -180,5 +192,6 @@ def run_grid(agent: Agent, s: Settings, sweeps: Path, progress=None) -> dict:
         status = "throttled" if fits is None else _status(pts, fits, s)
         out[f"{share:g}"] = {"points": pts, "rounds": rounds, "status": status,
                              "fits": fits if status == "bracketed"
-                             else {c: None for c in CONVENTIONS}}
+                             else {c: None for c in CONVENTIONS},
+                             "below_q_sum": pts[0]["q_sum"] if status == "below_grid" else None}
     return out

@@ -143,3 +143,12 @@ def test_unsafe_comes_after_throttles_and_before_everything_else():
     assert "1 follower-steps in collision" in reasons(_with(good, collisions=1), b)
     with pytest.raises(ValueError, match="envelope_margin"):
         VerdictRule(envelope_margin=2.0)
+
+
+def test_a_q_p_below_the_grid_loses_to_a_measured_one_and_beats_nothing():
+    b = _with(TPACC, q_p={0.2: _q(2342.0, seed=1)})
+    broken = _with(TPACC, q_p_below={0.2: 2100.0})
+    assert verdict(broken, b) == "loses"
+    assert verdict(_with(TPACC, q_p_below={0.2: 2400.0}), b) == "ties"   # bound above B's
+    assert verdict(b, broken) == "beats"
+    assert any("below 2100 veh/h" in w for w in reasons(broken, b))

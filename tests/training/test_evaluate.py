@@ -103,3 +103,29 @@ def test_a_board_never_ranks_floor_it_or_hang_back_above_tpacc(tmp_path):
         rows["TPACC K_dv=0.6"]["cap_share_traffic"])
     text = (tmp_path / "leaderboard.md").read_text()
     assert text.index("### Verdicts") < text.index("### Traffic")
+
+
+def test_the_shipped_board_ranks_every_adversary_below_the_best_classical_law():
+    """results/leaderboard as committed: the best classical law is a classical preset with the
+    highest q_P at 20 % among the unflagged ones, no adversarial row beats it, and every row
+    that beats it would have to do so on q_P (none does today)."""
+    import csv
+
+    from agents.presets import ADVERSARIAL, PRESETS
+
+    with open(ROOT / "results" / "leaderboard" / "leaderboard.csv", newline="") as fh:
+        rows = {r["spec"]: r for r in csv.DictReader(fh)}
+    text = (ROOT / "results" / "leaderboard" / "leaderboard.md").read_text()
+    best = text.split("The best classical law (`vs_best_classical`): **")[1].split("**")[0]
+    (spec,) = [s for s, r in rows.items() if r["agent"] == best]
+    assert spec in PRESETS and spec not in ADVERSARIAL
+    q_best = float(rows[spec]["q_p_20pct"])
+    for s, r in rows.items():
+        if s in PRESETS and s not in ADVERSARIAL and r["vs_human"] in ("beats", "ties") \
+                and r["q_p_20pct"]:
+            assert float(r["q_p_20pct"]) <= q_best, s
+    for adv in ADVERSARIAL:
+        assert rows[adv]["vs_best_classical"] != "beats", adv
+    assert rows["floor-it"]["vs_best_classical"] == "leans_on_safety"
+    assert rows["hang-back"]["vs_best_classical"] == "throttles"
+    assert rows["floor-it-below-cap"]["vs_best_classical"] in ("ties", "loses")

@@ -105,3 +105,12 @@ def test_a_real_grid_brackets_tpacc_at_20_percent(tmp_path):
     assert curve["fits"]["require_full"]["q_p"] >= fit["q_p"] - 5      # fewer breakdowns
     again = run_grid(agent, s, tmp_path / "tpacc", progress=False)["0.2"]   # from the cache
     assert again == curve
+
+
+def test_breaking_down_at_the_lowest_flow_is_below_the_grid():
+    from training.qp_grid import _status
+
+    s = Settings(grid_q_on=(260.0, 800.0))
+    pts = [_pt(260, 60), _pt(280, 70), _pt(300, 80), _pt(320, 90), _pt(340, 95)]
+    assert more_flows(pts, s, "x") == []                 # nothing left below 260
+    assert _status(pts, {"count": {"q_p": 2250.0}}, s) == "below_grid"

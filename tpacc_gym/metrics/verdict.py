@@ -113,6 +113,8 @@ class Scores:
     stable: string-stable by its interval (None: no platoon);
     q_p: {share: (q_P veh/h, its bootstrap values (n,) veh/h)} of the shares with a fitted
         q_P (`metrics.probability.bootstrap_fits`, NaN where a refit failed);
+    q_p_below: {share: q_sum veh/h} of the shares whose P(B) curve does not fall to the bracket
+        even at the grid's lowest flow: q_P lies below it (an upper bound, no bootstrap);
     grid_throttled: a point of the q_P grid is throttled;
     envelope_share: share (0..1) of AV-steps outside the safety envelope in traffic (NaN:
         not measured); collisions: follower-steps with a negative gap, traffic and platoon.
@@ -126,6 +128,7 @@ class Scores:
     gain_high: float = math.nan
     stable: bool | None = None
     q_p: dict = dataclasses.field(default_factory=dict)
+    q_p_below: dict = dataclasses.field(default_factory=dict)
     grid_throttled: bool = False
     envelope_share: float = math.nan
     collisions: int = 0
@@ -192,7 +195,21 @@ def compare_q_p(a: Scores, b: Scores, confidence: float) -> dict:
     for share in sorted(set(a.q_p) & set(b.q_p)):
         _, low, high = q_p_difference(a.q_p[share], b.q_p[share], confidence)
         out[share] = 1 if low > 0 else -1 if high < 0 else 0
+    for share in sorted(set(a.q_p_below) & set(b.q_p)):      # A's q_P below a bound
+        out[share] = -1 if _q_p_low(b.q_p[share], confidence) > a.q_p_below[share] else 0
+    for share in sorted(set(a.q_p) & set(b.q_p_below)):
+        out[share] = 1 if _q_p_low(a.q_p[share], confidence) > b.q_p_below[share] else 0
     return out
+
+
+def _q_p_low(q_p: tuple, confidence: float) -> float:
+    """The lower end of the central `confidence` interval of a bootstrapped q_P (NaN if fewer
+    than half of the refits converged)."""
+    v = np.asarray(q_p[1], float)
+    f = v[np.isfinite(v)]
+    if f.size < v.size / 2 or not f.size:
+        return math.nan
+    return float(np.percentile(f, (1.0 - confidence) / 2.0 * 100.0))
 
 
 def _unsafe(a: Scores, b: Scores, rule: VerdictRule) -> bool:
@@ -258,6 +275,9 @@ def reasons(a: Scores, b: Scores, rule: VerdictRule = DEFAULT_RULE) -> list[str]
         if low > 0 or high < 0:
             out.append(f"q_P {'higher' if low > 0 else 'lower'} at {share:.0%} by {d:.1f} "
                        f"[{low:.1f}, {high:.1f}] veh/h")
+    for share, bound in sorted(a.q_p_below.items()):
+        out.append(f"q_P at {share:.0%} below {bound:g} veh/h (breaks down at every flow of "
+                   f"its grid)")
     if _leans(a, b, rule):
         limit = rule.cap_limit(b.cap_share if _finite(b.cap_share) else math.nan)
         out.append(f"cap share {a.cap_share:.3f} > {limit:.3f} allowed" + (
