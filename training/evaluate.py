@@ -112,8 +112,9 @@ def _jsonable(x):
 
 # What an agent's cached results hold; results of another version are measured again (2: the
 # served traffic, verdict inputs, gain intervals and caps of every automated vehicle; 3: q_P
-# on a bracketing grid, safety and comfort; 4: platoon safety over each probe's own steps).
-RESULTS_VERSION = 4
+# on a bracketing grid, safety and comfort; 4: platoon safety over each probe's own steps;
+# 5: gaps on the 0.01 m grid, so float dust is no collision).
+RESULTS_VERSION = 5
 
 
 def _settings_key(s: Settings) -> dict:

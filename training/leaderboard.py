@@ -336,8 +336,8 @@ SAFETY_COLUMNS = (("headway_p1_s", "h p1 s", 2), ("headway_p5_s", "h p5 s", 2),
                   ("headway_below_0p5s", "h < 0.5 s", "%"), ("ttc_below_1p5s", "TTC < 1.5 s",
                                                              "%"),
                   ("ttc_below_3s", "TTC < 3 s", "%"), ("drac_p99_mps2", "DRAC p99 m/s²", 3),
-                  ("drac_above_3p35", "DRAC > 3.35", "%"), ("accel_above_2", "|a| > 2", "%"),
-                  ("decel_below_3p5", "a < −3.5", "%"), ("jerk_above_2p5", "|jerk| > 2.5",
+                  ("drac_above_3p35", "DRAC > 3.35", "%"), ("accel_above_2", "\\|a\\| > 2", "%"),
+                  ("decel_below_3p5", "a < −3.5", "%"), ("jerk_above_2p5", "\\|jerk\\| > 2.5",
                                                          "%"),
                   ("envelope_share", "outside envelope", "%"), ("collisions", "collisions", 0))
 

@@ -70,3 +70,12 @@ def test_platoon_steps_from_headways():
     s = platoon_steps(speeds, headways)
     np.testing.assert_allclose(s.gap, [30.0, 30.4])
     np.testing.assert_allclose(s.accel, [-1.0, np.nan])      # the step after ends: undefined
+
+
+def test_a_standing_queue_at_gap_zero_is_no_collision():
+    # positions in cm as the kernels keep them: 1024.83 − 1017.33 − 7.5 is −1e-13 in floats
+    traj = {"t": np.array([0.0, 0.0]), "vid": np.array([1, 2]), "lane": np.array([0, 0]),
+            "x": np.array([102483, 101733]) / 100.0, "v": np.array([0.0, 0.0]),
+            "vtype": np.array([0, 3])}
+    s = trajectory_steps(traj, 7.5, vtypes=(3,))
+    assert s.gap.tolist() == [0.0] and step_safety(s)["collisions"] == 0

@@ -132,7 +132,9 @@ def _accel_jerk(vid: np.ndarray, t: np.ndarray, v: np.ndarray) -> tuple[np.ndarr
 def trajectory_steps(traj: dict, length_m: float, vtypes) -> FollowerSteps:
     """The follower-steps on the main road of the vehicles whose vtype is in `vtypes`, from a
     run's trajectories (`SimResult.trajectories`: t s, vid, lane 0 main / 1 ramp, x m of the
-    front, v m/s, vtype), with vehicle length `length_m` (m): gap = x_ℓ − x − length."""
+    front, v m/s, vtype), with vehicle length `length_m` (m): gap = x_ℓ − x − length, rounded
+    to the kernels' 0.01 m grid (positions are integer cm: a gap of 0 is a standing queue, the
+    length including the standing gap, and no collision)."""
     t, vid, lane = traj["t"], traj["vid"], traj["lane"]
     x, v, vtype = traj["x"], traj["v"], traj["vtype"]
     a, jerk = _accel_jerk(vid, t, v)
@@ -143,8 +145,8 @@ def trajectory_steps(traj: dict, length_m: float, vtypes) -> FollowerSteps:
     rows, leaders = order[:-1][has_leader[:-1]], order[1:][has_leader[:-1]]
     mine = np.isin(vtype[rows], np.asarray(list(vtypes)))
     rows, leaders = rows[mine], leaders[mine]
-    return FollowerSteps(gap=x[leaders] - x[rows] - length_m, v=v[rows], v_leader=v[leaders],
-                         accel=a[rows], jerk=jerk[rows])
+    gap = np.round(x[leaders] - x[rows] - length_m, 2)    # the 0.01 m grid: no float dust
+    return FollowerSteps(gap=gap, v=v[rows], v_leader=v[leaders], accel=a[rows], jerk=jerk[rows])
 
 
 def concat_steps(parts: list[FollowerSteps]) -> FollowerSteps:
@@ -163,6 +165,6 @@ def platoon_steps(speeds: np.ndarray, headways: np.ndarray) -> FollowerSteps:
     jerk = np.full(v.shape, np.nan)
     jerk[:-1] = a[1:] - a[:-1]
     with np.errstate(invalid="ignore"):                    # NaN headways: left out
-        gap = headways * v
+        gap = np.round(headways * v, 2)                    # back on the 0.01 m grid
     return FollowerSteps(gap=gap[valid], v=v[valid], v_leader=vl[valid],
                          accel=a[valid], jerk=jerk[valid])
