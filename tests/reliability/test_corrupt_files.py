@@ -102,7 +102,8 @@ def test_a_failing_writer_leaves_the_old_content_and_no_temporary_file(tmp_path)
 def agent_record(settings: Settings) -> dict:
     return {"agent": "IDM", "spec": "idm", "settings": evaluate_module._settings_key(settings),
             "runtime_s": {"total": 1.0}, "string_stability": {"gain": 0.9, "stable": True},
-            "bottleneck": {"largest_drop_mps": 1.0}, "breakdown": [], "env": None}
+            "bottleneck": {"largest_drop_mps": 1.0}, "breakdown": [], "q_p": None,
+            "safety": {}, "env": None}
 
 
 @pytest.mark.parametrize("how", DAMAGE)
@@ -110,7 +111,7 @@ def test_damaged_agent_cache_is_an_error_and_is_kept(tmp_path, monkeypatch, how)
     path = tmp_path / "agents" / "idm.json"
     bad = damage(path, how, json.dumps(agent_record(TINY), indent=1).encode())
     forbid(monkeypatch, evaluate_module, "run_string_stability", "run_bottleneck",
-           "run_breakdowns", "run_env")
+           "run_breakdowns", "run_grid", "run_safety", "run_env")
     msg = raises_naming(ValueError, path,
                         lambda: evaluate_module.evaluate(["idm"], TINY, tmp_path, progress=False))
     assert "cached agent results" in msg and "delete it to evaluate idm again" in msg
@@ -126,7 +127,7 @@ def test_cached_agent_results_missing_a_part_are_an_error(tmp_path, monkeypatch,
     path.parent.mkdir()
     path.write_text(json.dumps(record))
     forbid(monkeypatch, evaluate_module, "run_string_stability", "run_bottleneck",
-           "run_breakdowns", "run_env")
+           "run_breakdowns", "run_grid", "run_safety", "run_env")
     msg = raises_naming(ValueError, path,
                         lambda: evaluate_module.evaluate(["idm"], TINY, tmp_path, progress=False))
     assert f"misses {missing!r}" in msg

@@ -97,7 +97,7 @@ def test_a_real_grid_brackets_tpacc_at_20_percent(tmp_path):
     assert curve["status"] == "bracketed" and curve["rounds"] >= 1
     assert pts[0]["p"] <= BRACKET[0] and pts[-1]["p"] >= BRACKET[1]
     assert pts[-1]["breakdowns_full"] / pts[-1]["runs"] >= BRACKET[1]
-    assert all(b["q_on"] - a["q_on"] == s.grid_step for a, b in zip(pts, pts[1:]))
+    assert all(b["q_on"] - a["q_on"] == s.grid_step for a, b in zip(pts, pts[1:], strict=False))
     assert all(p["breakdowns_full"] <= p["breakdowns"] for p in pts)
     fit = curve["fits"]["count"]
     assert fit["converged"] and fit["q_p_low"] < fit["q_p"] < fit["q_p_high"]
