@@ -21,7 +21,7 @@ ROOT = Path(__file__).parents[1]
 
 def all_parsers() -> list[argparse.ArgumentParser]:
     """tpacc-gym, every subcommand (bench's too) and the training scripts' own parsers."""
-    from training import evaluate, train
+    from tpacc_gym.training import evaluate, train
 
     found = []
 
@@ -97,14 +97,14 @@ def test_the_commands_own_errors_have_argparses_prefix(tmp_path, capsys):
 
 @pytest.mark.skipif(not available("stable_baselines3"), reason="needs the train extra")
 def test_train_errors_have_the_prefix_of_their_program(tmp_path, capsys):
-    from training.train import main as train_script
+    from tpacc_gym.training.train import main as train_script
 
     assert refused(capsys, "train", "--algo", "ppo", "--out", tmp_path / "r", "--env-config",
                    "{bad").startswith("tpacc-gym train: error: --env-config is not valid JSON")
     assert refused(capsys, "bench", "train", "--steps", "0") == (
         "tpacc-gym bench train: error: --steps = 0 must be >= 1")
     assert train_script(["--algo", "ppo", "--out", str(tmp_path / "r"), "--env-config",
-                         "{bad"]) == 2                              # python training/train.py
+                         "{bad"]) == 2            # python -m tpacc_gym.training.train
     assert capsys.readouterr().err.startswith("train: error: --env-config is not valid JSON")
     assert not (tmp_path / "r").exists()
 

@@ -18,7 +18,7 @@ from tpacc_gym.cli.main import build_parser, main
 from tpacc_gym.extras import MissingExtra, require
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("tpacc_gym", "agents", "training")
+PACKAGES = ("tpacc_gym",)          # one namespace: tpacc_gym.agents, tpacc_gym.training
 
 # The optional libraries (top-level module names) and the pip distributions that bring them.
 BLOCKED = ("yaml", "stable_baselines3", "torch", "tensorboard", "rich", "highway_env", "pygame",
@@ -187,7 +187,8 @@ def test_extras_imports_nothing_of_the_project():
 
 def test_the_parser_builds_without_optional_libraries():
     out = run_core_only("from tpacc_gym.cli.main import build_parser\nbuild_parser()\n"
-                        "import training.train, training.evaluate, training.config, agents\n"
+                        "import tpacc_gym.training.train, tpacc_gym.training.evaluate\n"
+                        "import tpacc_gym.training.config, tpacc_gym.agents\n"
                         "try:\n    import yaml\nexcept ImportError:\n    pass\n"
                         "print(repr(ATTEMPTS))")
     assert out.returncode == 0, out.stderr
@@ -277,7 +278,8 @@ def test_a_command_that_needs_an_extra_says_which_in_one_line(core_only, args, e
 
 
 def test_script_entry_points_say_which_extra_in_one_line(tmp_path):
-    out = run_core_only("from training.train import main\nraise SystemExit(main(sys.argv[1:]))",
+    out = run_core_only("from tpacc_gym.training.train import main\n"
+                        "raise SystemExit(main(sys.argv[1:]))",
                         "--algo", "ppo", "--out", str(tmp_path / "run"))
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.startswith("train: tpacc-gym train needs the \"train\" extra")

@@ -9,7 +9,7 @@ and TPACC-OnRamp-v0. The rest needs an extra (pyproject.toml, [project.optional-
     ray      ray[tune]                                             sweeps with --backend ray,
                                                                    tpacc-gym study (Tune)
     fleet    pettingzoo                                            the fleet env's ParallelEnv
-    rllib    ray[rllib], pettingzoo, torch                         training.rllib_fleet
+    rllib    ray[rllib], pettingzoo, torch                         tpacc_gym.training.rllib_fleet
     bench    eclipse-sumo, highway-env                             tpacc-gym bench anchors
 
 `require(module, extra, feature)` imports and returns the module, or raises `MissingExtra`, an

@@ -5,15 +5,15 @@ rl-zoo3 imports the modules of `--gym-packages` (that registers the env ids) and
 the hyperparameters of the env id from its own files (rl_zoo3/hyperparams/<algo>.yml), which
 know nothing of this env. When tpacc_gym is imported in a process that has imported rl_zoo3,
 `install()` makes rl-zoo3's ExperimentManager read the project's rl-zoo3 files instead
-(training/hyperparams/<algo>.yml, shipped with the package), for this env's id only and only
-when no `--conf-file` was given; it prints which file it read. Any `--conf-file` wins, and
-other env ids are untouched. Nothing here imports rl_zoo3: without it, this module does
+(tpacc_gym/training/hyperparams/<algo>.yml, shipped with the package), for this env's id
+only and only when no `--conf-file` was given; it prints which file it read. Any
+`--conf-file` wins, and other env ids are untouched. Nothing here imports rl_zoo3: without it, this
+module does
 nothing.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 from pathlib import Path
 
@@ -24,12 +24,9 @@ _MARK = "_tpacc_gym_hyperparams"
 
 
 def project_hyperparams(algo: str) -> Path | None:
-    """training/hyperparams/<algo>.yml of the installed project (None if absent), found
-    without importing the training package."""
-    spec = importlib.util.find_spec("training")
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    path = Path(next(iter(spec.submodule_search_locations))) / "hyperparams" / f"{algo}.yml"
+    """tpacc_gym/training/hyperparams/<algo>.yml of the installed package (None if absent),
+    found beside this module, without importing the training package."""
+    path = Path(__file__).resolve().parent / "training" / "hyperparams" / f"{algo}.yml"
     return path if path.is_file() else None
 
 

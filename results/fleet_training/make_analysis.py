@@ -17,13 +17,11 @@ realisation) and meta.json into --out.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
 
 from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
 from tpacc_gym.files import read_json, write_json_atomic  # noqa: E402
@@ -54,7 +52,7 @@ def realisation(av_model: str, policy=None, duration: int = 1800):
 
 
 def make(args) -> dict:
-    from agents import load_policy, make_policy
+    from tpacc_gym.agents import load_policy, make_policy
     from tpacc_gym.control import observation as ol
     from tpacc_gym.control.policy import DEFAULT_LAYOUT
 

@@ -1,6 +1,6 @@
 """Learned policies trained where they are scored: PPO (and SAC) on the fleet env, every automated
 vehicle driven by one shared policy, each run's best model chosen by the verdict rule
-(`training.quick_board`), then scored on the full board beside the classical rows.
+(`tpacc_gym.training.quick_board`), then scored on the full board beside the classical rows.
 
     python results/fleet_training/make_fleet_training.py --runs-dir runs/fleet   # trains what
     python results/fleet_training/make_fleet_training.py --plot-only             # is missing
@@ -10,7 +10,8 @@ Runs (`RUNS`): PPO started as a clone of TPACC at 20 % (2 seeds, 5.3 M slot-step
 same with a shaped reward (seed 0, 2 M), PPO from scratch at 20 % (seed 0, 1 M), a residual PPO
 (TPACC plus a correction of reach ±0.25 action units, seed 0, 5.3 M) and SAC from scratch at
 20 % (seed 0, 0.5 M).
-Each is a `training.train` run folder under --runs-dir, trained with --parallel processes at a
+Each is a `tpacc_gym.training.train` run folder under --runs-dir, trained with --parallel processes
+at a
 time (one torch thread each); a run whose train.json exists is not trained again. Every run's
 best model is then shipped to --models-dir/<run>/ (`results/models/collect_models.py`: model,
 configs, records, TensorBoard logs) and evaluated there by the leaderboard's harness with the
@@ -30,13 +31,12 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
 
 from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
 from tpacc_gym.files import read_json, write_atomic, write_json_atomic  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-HP = "training/hyperparams"
+HP = "tpacc_gym/training/hyperparams"
 CLONE = ["--algo", "ppo", "--env", "fleet", "--clone", "tpacc-kdv-0.6"]
 P2 = ["--hyperparams", f"{HP}/ppo_fleet_2pct.yml"]
 EVERY_500K = ["--eval-every", "500000", "--checkpoint-every", "500000"]
@@ -45,7 +45,7 @@ EVERY_500K = ["--eval-every", "500000", "--checkpoint-every", "500000"]
 SHAPED = ["--env-config", '{"headway_band": [1.0, 1.6]}', "--reward-weights",
           '{"safety": 2, "headway": 2, "throughput": 5, "queue": 5, "bottleneck": 5, '
           '"breakdown": 5}']
-# run name -> the arguments of `python -m training.train` (besides --out; the cadence is
+# run name -> the arguments of `python -m tpacc_gym.training.train` (besides --out; the cadence is
 # CADENCE unless given)
 RUNS = {
     **{f"ppo-clone-20pct-s{s}": [*CLONE, "--seed", str(s), "--steps", "5300000",
@@ -126,7 +126,7 @@ def train_missing(names: list[str], runs_dir: Path, parallel: int, args) -> list
             (runs_dir / name / "checkpoints").glob("model_*_steps.zip")) else []
         log = runs_dir / f"{name}.log"
         with open(log, "a") as fh:
-            rc = subprocess.run([sys.executable, "-m", "training.train",
+            rc = subprocess.run([sys.executable, "-m", "tpacc_gym.training.train",
                                  *train_args(name, args), "--out", str(runs_dir / name),
                                  *resume], cwd=ROOT,
                                 stdout=fh, stderr=subprocess.STDOUT).returncode
@@ -150,15 +150,26 @@ def run_record(runs_dir: Path, name: str) -> dict:
             "model": str(run / "best_model.zip")}
 
 
+def collect_models_module():
+    """results/models/collect_models.py, loaded from its file (results/ is scripts, not an
+    installed package, and no script edits sys.path)."""
+    import importlib.util
+
+    path = ROOT / "results" / "models" / "collect_models.py"
+    spec = importlib.util.spec_from_file_location("collect_models", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def make(args) -> dict:
-    from results.models.collect_models import collect
-    from training.eval_runs import Settings
-    from training.evaluate import evaluate_agent
+    from tpacc_gym.training.eval_runs import Settings
+    from tpacc_gym.training.evaluate import evaluate_agent
 
     names = selected(args.only)
     trained = train_missing(names, args.runs_dir, args.parallel, args)
     records = [run_record(args.runs_dir, n) for n in names]
-    shipped = collect(args.runs_dir, names, args.models_dir)
+    shipped = collect_models_module().collect(args.runs_dir, names, args.models_dir)
     for rec, model in zip(records, shipped, strict=True):   # evaluated as the leaderboard
         rec["model"] = str(model.resolve())                 # names them: absolute paths
     full = args.board_runs >= 100                  # else a smoke board: short probes too
@@ -168,7 +179,7 @@ def make(args) -> dict:
     refs = references(args.references)
     results = [evaluate_agent(spec, settings, args.board_dir)
                for spec in [*refs, *(r["model"] for r in records)]]
-    from training.leaderboard import verdicts
+    from tpacc_gym.training.leaderboard import verdicts
 
     specs = [*refs, *(r["model"] for r in records)]
     by_spec = dict(zip(specs, results, strict=True))
@@ -186,7 +197,7 @@ def make(args) -> dict:
 
 def board_row(res: dict, v: dict) -> dict:
     """The board's criteria of one agent, flat."""
-    from training.leaderboard import cap_share_traffic
+    from tpacc_gym.training.leaderboard import cap_share_traffic
 
     ss, bn = res.get("string_stability"), res["bottleneck"]
     row = {k: v.get(k) for k in VERDICT_COLUMNS}

@@ -9,15 +9,13 @@ section) and <agent>.mp4 (one frame per 1-s step) for acc-k2-0.6 and tpacc-kdv-0
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
 
-from agents import make_policy  # noqa: E402
+from tpacc_gym.agents import make_policy  # noqa: E402
 from tpacc_gym.envs.highway_merge import TPACCHighwayMergeEnv  # noqa: E402
 from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
 

@@ -8,8 +8,9 @@ Agents: human only, ACC K2 = 0.3 and 0.6, TPACC K_dv = 0.3 and 0.6, the tuned AC
 (results/classical_tuning), IDM, the safe-speed law and its tuned form (beyond the paper),
 the adversarial floor-it, hang-back and floor-it-below-cap, and the trained
 models in results/models/*/model.zip (SB3) or model.npz (an exported MLP actor), with the
-harness's default settings (`training.eval_runs.Settings`). Writes leaderboard.md / .csv,
-pb_curves.png, gain_vs_frequency.png, agents/*.json, sweeps/, consistency.md and meta.json into
+harness's default settings (`tpacc_gym.training.eval_runs.Settings`). Writes leaderboard.md / .csv,
+pb_curves.png, gain_vs_frequency.png, agents/*.json, sweeps/, consistency.md and
+meta.json into
 --out; --plot-only redraws the two figures from agents/*.json and leaderboard.csv.
 """
 
@@ -18,25 +19,24 @@ from __future__ import annotations
 import csv
 import json
 import math
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
 
 from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
-from training.eval_runs import Settings  # noqa: E402
-from training.evaluate import evaluate  # noqa: E402
-from training.leaderboard import plot_all  # noqa: E402
+from tpacc_gym.training.eval_runs import Settings  # noqa: E402
+from tpacc_gym.training.evaluate import evaluate  # noqa: E402
+from tpacc_gym.training.leaderboard import plot_all  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 AGENTS = ("human", "acc-k2-0.3", "acc-k2-0.6", "acc-tuned", "tpacc-kdv-0.3", "tpacc-kdv-0.6",
           "tpacc-tuned", "idm",
           "safe-speed", "safe-speed-tuned",       # beyond the paper (docs/model.md 4.8)
-          "floor-it", "hang-back", "floor-it-below-cap")   # adversarial (agents/README.md)
+          "floor-it", "hang-back", "floor-it-below-cap")   # adversarial (agents README)
 RESULTS = ROOT / "results"
 # The trained agents committed under results/models (issue "Training"), evaluated the same way:
-# an SB3 model.zip, or model.npz, an MLP actor exported from another library (agents/mlp.py).
+# an SB3 model.zip, or model.npz, an MLP actor exported from another library
+# (tpacc_gym/agents/mlp.py).
 MODEL_FILES = ("model.zip", "model.npz")
 MODELS = tuple(sorted(str(p) for name in MODEL_FILES
                       for p in (RESULTS / "models").glob(f"*/{name}")))

@@ -12,18 +12,16 @@ gap, x − x_on and the safe-speed caps.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
 
 import gymnasium as gym  # noqa: E402
 
 import tpacc_gym  # noqa: E402, F401  (registers the env)
-from agents import make_policy  # noqa: E402
+from tpacc_gym.agents import make_policy  # noqa: E402
 from tpacc_gym.envs.video import RecordSmoothVideo  # noqa: E402
 from tpacc_gym.experiments.artefacts import result_parser, run_script  # noqa: E402
 

@@ -21,8 +21,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 import tpacc_gym as tg  # noqa: E402
 
@@ -92,7 +90,7 @@ def one_curve(**kw):
 def hyperparams(tmp: Path, kwargs: str):
     import json
 
-    from training.config import load_hyperparams
+    from tpacc_gym.training.config import load_hyperparams
 
     path = write(tmp, "ppo.yml", "TPACC-OnRamp-v0:\n  n_timesteps: 1000\n  policy: MlpPolicy\n"
                  f"  policy_kwargs: {json.dumps(kwargs)}\n")

@@ -1,4 +1,5 @@
-"""The safe-speed law (agents.baselines.SafeSpeedPolicy: a = v_s − v − margin) driving every
+"""The safe-speed law (tpacc_gym.agents.baselines.SafeSpeedPolicy: a = v_s − v − margin) driving
+every
 automated vehicle: P(B) and q_P at 20 % share (Fig. 4's points: q_on = 320 veh/h, q_in varied)
 and at 2 % share (Fig. 3's: q_in = 2000 veh/h, q_on varied) for the margins 0.05 (the preset
 `safe-speed`), 0.5, 1 and 2 m/s, 100 runs of 30 min per flow, under the default model.
@@ -22,7 +23,7 @@ from tpacc_gym.experiments.report import q_p_table, read_table
 from tpacc_gym.plots import plot_breakdown_curves, save_figure
 
 HERE = Path(__file__).resolve().parent
-FACTORY = "agents.presets:safe_speed_of"          # trusted: the project's own law
+FACTORY = "tpacc_gym.agents.presets:safe_speed_of"          # trusted: the project's own law
 MARGINS = (0.05, 0.5, 1.0, 2.0)                   # m/s
 # 20 % (q_on 320, q_in varied), a grid per margin that brackets its transition (a probe of 20
 # runs: margin 1 m/s breaks down in none at q_sum 2120 veh/h, margin 2 m/s in 90 % at 1970);

@@ -21,7 +21,8 @@ and the safe-speed law's 2395).
    - merges directly in front of an AV: its speed drop, the time gap it leaves behind the
      merger, the speed drops and lowest speeds of the human vehicles behind it.
    The AVs of both laws run here through the external-control path (TPACC as
-   `agents.TPACCPolicy`, the same physics as the native vehicles: checked on the shown seed),
+   `tpacc_gym.agents.TPACCPolicy`, the same physics as the native vehicles: checked on the shown
+   seed),
    so that the safe speed v_s each AV saw is read from its observation row.
 
     python results/safe_speed/make_time_space.py              # about 1.5 min on 2 cores
@@ -58,7 +59,7 @@ from tpacc_gym.files import save_npz_atomic, write_json_atomic
 from tpacc_gym.metrics.breakdown import DEFAULT_CRITERION, detect_breakdowns
 from tpacc_gym.metrics.detectors import detector_layout, detector_series, speed_map
 from tpacc_gym.plots import plot_speed_map, save_figure, speed_range
-from training.eval_runs import make_agent
+from tpacc_gym.training.eval_runs import make_agent
 
 HERE = Path(__file__).resolve().parent
 ROAD = tg.RoadParams()

@@ -1,13 +1,14 @@
 """The adversarial presets (issue "Honest scoring", item 7): "floor-it" always requests +a_max,
-"hang-back" is ACC with a long time headway that starves the bottleneck (agents/README.md)."""
+"hang-back" is ACC with a long time headway that starves the bottleneck
+(tpacc_gym/agents/README.md)."""
 
 import numpy as np
 import pytest
 
 import tpacc_gym as tg
-from agents import ACCPolicy, make_policy
-from agents.baselines import ConstantPolicy
-from agents.presets import HANG_BACK_TAU_D_S
+from tpacc_gym.agents import ACCPolicy, make_policy
+from tpacc_gym.agents.baselines import ConstantPolicy
+from tpacc_gym.agents.presets import HANG_BACK_TAU_D_S
 from tpacc_gym.control.policy import expected_shape
 from tpacc_gym.core.params import ACCParams, ExternalParams
 

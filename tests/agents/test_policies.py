@@ -1,12 +1,13 @@
-"""agents/: baselines equal simulated vehicles, SB3 models round-trip, bad input names the file."""
+"""tpacc_gym/agents/: baselines equal simulated vehicles, SB3 models round-trip, bad input names
+the file."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-import agents
-from agents import ACCPolicy, IDMPolicy, TPACCPolicy, load_policy, make_policy
+import tpacc_gym.agents as agents
+from tpacc_gym.agents import ACCPolicy, IDMPolicy, TPACCPolicy, load_policy, make_policy
 from tpacc_gym.control.policy import PolicyController, expected_shape
 from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.noise import realisation_rng
@@ -145,7 +146,7 @@ def test_safe_speed_law_by_hand_and_never_capped_in_traffic():
     below its request, except where it drops faster than the law may brake: at the paper's
     q_on 320 veh/h no cap; at q_on 700 veh/h on a short road a few with b_max 3 m/s², none
     with b_max 10 m/s²."""
-    from agents.baselines import SafeSpeedPolicy
+    from tpacc_gym.agents.baselines import SafeSpeedPolicy
     from tpacc_gym.core.params import RoadParams
     from tpacc_gym.core.step import T_AV_CAPPED, T_AV_STEPS
 
@@ -175,7 +176,7 @@ def test_safe_speed_law_by_hand_and_never_capped_in_traffic():
 
 
 def test_safe_speed_of_builds_the_law_with_a_margin_and_names_bad_text():
-    from agents.presets import safe_speed_of
+    from tpacc_gym.agents.presets import safe_speed_of
 
     assert safe_speed_of("0.5").margin == 0.5
     with pytest.raises(ValueError, match=r"safe_speed_of: margin 'x' is not a number"):

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from agents import make_policy
-from agents.residual import (
+from tpacc_gym.agents import make_policy
+from tpacc_gym.agents.residual import (
     ResidualPolicy,
     base_policy,
     read_residual_file,
@@ -63,7 +63,7 @@ def test_the_sidecar_round_trips_and_a_damaged_one_names_its_file(tmp_path):
 def test_the_training_wrapper_sends_tpacc_plus_the_scaled_correction():
     pytest.importorskip("stable_baselines3")
     from tpacc_gym.envs.sb3 import OneObjectVecEnv
-    from training.residual_env import ResidualVecEnv
+    from tpacc_gym.training.residual_env import ResidualVecEnv
 
     obs = observations(4)
 

@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from agents import PRESETS, IDMPolicy, PolicyController, make_policy
+from tpacc_gym.agents import PRESETS, IDMPolicy, PolicyController, make_policy
 from tpacc_gym.control.external import N_OBS, OBS_INDEX
 from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.acc_tpacc import grid_acceleration

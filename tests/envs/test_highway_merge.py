@@ -7,7 +7,7 @@ import pytest
 pytest.importorskip("highway_env")
 
 import tpacc_gym  # noqa: E402,F401
-from agents import make_policy  # noqa: E402
+from tpacc_gym.agents import make_policy  # noqa: E402
 from tpacc_gym.envs.highway_merge import TPACCHighwayMergeEnv  # noqa: E402
 
 SMALL = {"q_in": 1500.0, "q_on": 400.0, "warmup": 30, "max_steps": 60}

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.baselines import ACCPolicy, TPACCPolicy
+from tpacc_gym.agents.baselines import ACCPolicy, TPACCPolicy
 from tpacc_gym.control.external import OBS_INDEX
 from tpacc_gym.core.params import ACCParams, TPACCParams
 from tpacc_gym.metrics import continuous_acc_gain, linear_gain, string_stability

@@ -19,9 +19,9 @@ import pytest
 import tpacc_gym as tg
 from tpacc_gym.experiments import Curve, SweepSpec, storage
 from tpacc_gym.files import atomic_path, read_json, write_atomic, write_json_atomic
-from training import evaluate as evaluate_module
-from training.config import TrainConfig, latest_checkpoint, load_hyperparams
-from training.eval_runs import Settings
+from tpacc_gym.training import evaluate as evaluate_module
+from tpacc_gym.training.config import TrainConfig, latest_checkpoint, load_hyperparams
+from tpacc_gym.training.eval_runs import Settings
 
 ROOT = Path(__file__).parents[2]
 TINY = Settings(runs=3, duration=120, q_ons=(300.0,), bottleneck_duration=120, env_seeds=2,
@@ -201,7 +201,7 @@ BEST_ROW = {"timesteps": 256, "agent_steps": 240, "gain": 0.98, "key": [8.0, -0.
                                             ("eval_history.json", [BEST_ROW, BEST_ROW])])
 def test_damaged_run_record_stops_the_quick_evaluation(tmp_path, name, good, how):
     pytest.importorskip("stable_baselines3")
-    from training.callbacks import QuickEval
+    from tpacc_gym.training.callbacks import QuickEval
 
     path = tmp_path / name
     bad = damage(path, how, json.dumps(good, indent=1).encode())
@@ -219,7 +219,7 @@ def test_damaged_run_record_stops_the_quick_evaluation(tmp_path, name, good, how
 ])
 def test_run_record_of_the_wrong_shape_is_an_error(tmp_path, name, content, words):
     pytest.importorskip("stable_baselines3")
-    from training.callbacks import QuickEval
+    from tpacc_gym.training.callbacks import QuickEval
 
     (tmp_path / name).write_text(json.dumps(content))
     msg = raises_naming(ValueError, tmp_path / name, lambda: QuickEval(tmp_path, 100))
@@ -228,7 +228,7 @@ def test_run_record_of_the_wrong_shape_is_an_error(tmp_path, name, content, word
 
 def test_intact_run_records_are_read_back(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from training.callbacks import QuickEval
+    from tpacc_gym.training.callbacks import QuickEval
 
     write_json_atomic(tmp_path / "best.json", BEST_ROW)
     write_json_atomic(tmp_path / "eval_history.json", [BEST_ROW])
@@ -238,7 +238,7 @@ def test_intact_run_records_are_read_back(tmp_path):
 
 def test_a_resumed_run_drops_the_history_of_the_training_it_lost(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from training.callbacks import QuickEval
+    from tpacc_gym.training.callbacks import QuickEval
 
     rows = [{**BEST_ROW, "timesteps": n} for n in (128, 256, 384)]
     write_json_atomic(tmp_path / "eval_history.json", rows)
@@ -297,8 +297,8 @@ MODEL_DAMAGE_IDS = ["truncated", "empty", "garbage", "data-garbage", "data-crc",
 
 @pytest.mark.parametrize("how", MODEL_DAMAGE, ids=MODEL_DAMAGE_IDS)
 def test_damaged_model_zip_is_an_error_naming_it(tmp_path, model_zip, how):
-    from agents import load_policy
-    from training.eval_runs import make_agent
+    from tpacc_gym.agents import load_policy
+    from tpacc_gym.training.eval_runs import make_agent
 
     path = tmp_path / "model.zip"
     damage(path, how, model_zip)
@@ -308,7 +308,7 @@ def test_damaged_model_zip_is_an_error_naming_it(tmp_path, model_zip, how):
 
 
 def test_the_intact_model_zip_loads(tmp_path, model_zip):
-    from agents import load_policy
+    from tpacc_gym.agents import load_policy
 
     (tmp_path / "model.zip").write_bytes(model_zip)
     assert load_policy(tmp_path / "model.zip").model.n_steps == 16
@@ -346,7 +346,7 @@ def test_damaged_only_checkpoint_says_there_is_no_earlier_one(tmp_path, model_zi
 
 def test_resume_from_a_damaged_checkpoint_fails_before_training(tmp_path, model_zip, capsys):
     pytest.importorskip("stable_baselines3")
-    from training.train import main
+    from tpacc_gym.training.train import main
 
     newest = checkpoints(tmp_path / "run", model_zip, 128) / "model_256_steps.zip"
     damage(newest, truncated, model_zip)
@@ -375,7 +375,7 @@ def test_leftover_temporary_files_of_a_killed_save_are_ignored(tmp_path, model_z
 
 def test_resumed_damaged_run_records_fail_before_training(tmp_path, model_zip):
     pytest.importorskip("stable_baselines3")
-    from training.train import prepare
+    from tpacc_gym.training.train import prepare
 
     checkpoints(tmp_path, model_zip, 128)
     damage(tmp_path / "best.json", truncated, json.dumps(BEST_ROW).encode())
@@ -407,7 +407,7 @@ class RecordingModel:
 
 def test_checkpoint_writes_the_replay_buffer_then_the_model_each_atomically(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from training.callbacks import save_checkpoint
+    from tpacc_gym.training.callbacks import save_checkpoint
 
     model = RecordingModel()
     path = save_checkpoint(model, tmp_path, replay_buffer=True)
@@ -438,7 +438,7 @@ def yaml_list(good: bytes) -> bytes:
 @pytest.mark.parametrize("how", [*DAMAGE, cut_inside_a_number, yaml_list])
 def test_damaged_hyperparameter_file_is_an_error_naming_it(tmp_path, how):
     path = tmp_path / "ppo.yml"
-    damage(path, how, (ROOT / "training" / "hyperparams" / "ppo.yml").read_bytes())
+    damage(path, how, (ROOT / "tpacc_gym" / "training" / "hyperparams" / "ppo.yml").read_bytes())
     msg = raises_naming(ValueError, path, lambda: load_hyperparams(path, "ppo"))
     assert msg.startswith(f"hyperparameter file {path} ")
     assert {empty: "is empty", yaml_list: "top level is a list",

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import tpacc_gym as tg
-from tpacc_gym.control.policy import check_policy_spec, policy_code, resolve_policy
+from tpacc_gym.agents.specs import check_policy_spec, policy_code, resolve_policy
 from tpacc_gym.experiments import Curve, SweepSpec, run_sweep
 
 HERE = Path(__file__).resolve().parent
@@ -41,6 +41,7 @@ def test_a_sweep_spec_naming_os_system_is_refused_before_any_work(tmp_path):
 
 @pytest.mark.parametrize("spec, code", [
     ("idm", None), ("agents:make_policy:idm", None), ("results/models/x/model.zip", None),
+    ("tpacc_gym.agents:make_policy:idm", None),
     ("agents:make_policy:/abs/model.npz", None), ("os:system:ls", "os:system"),
     ("subprocess:getoutput:id", "subprocess:getoutput"), ("a.b_c:f:", "a.b_c:f"),
 ])
@@ -86,7 +87,7 @@ def write_hyperparams(tmp_path, policy_kwargs: str) -> Path:
 ])
 def test_policy_kwargs_that_would_run_code_are_refused(tmp_path, text):
     pytest.importorskip("torch")
-    from training.config import load_hyperparams
+    from tpacc_gym.training.config import load_hyperparams
 
     proof = tmp_path / "pwned"
     path = write_hyperparams(tmp_path, text.format(proof=proof))
@@ -97,7 +98,7 @@ def test_policy_kwargs_that_would_run_code_are_refused(tmp_path, text):
 
 def test_policy_kwargs_of_the_whitelist_are_read_without_eval(tmp_path):
     torch = pytest.importorskip("torch")
-    from training.config import load_hyperparams
+    from tpacc_gym.training.config import load_hyperparams
 
     path = write_hyperparams(tmp_path, "dict(net_arch=dict(pi=[32, 32], vf=[16]), "
                                        "activation_fn=nn.Tanh, log_std_init=-2.0, "
@@ -113,7 +114,7 @@ def test_the_files_that_are_pickles_are_documented():
     for words in ("pickle", "model zip", "replay buffer", "only files you trust", "--trust-code",
                   "policy_kwargs"):
         assert words in section, words
-    from agents.sb3_models import load_policy
+    from tpacc_gym.agents.sb3_models import load_policy
 
     assert "pickle" in load_policy.__doc__ and "trust" in load_policy.__doc__
 

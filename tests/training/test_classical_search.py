@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-import training.classical_search as cs
+import tpacc_gym.training.classical_search as cs
 
 ROOT = Path(__file__).parents[2]
 SAFE = {"margin": 0.05, "a_max": 3.0}                  # the safe-speed family's reference
@@ -114,14 +114,14 @@ def test_rows_of_a_one_board_file_are_reused_and_a_new_family_is_measured(tmp_pa
     monkeypatch.setattr(cs, "measure", lambda agent, qb: measured.append((agent, qb)) or {})
     done = cs.search(tmp_path, runs=1, duration=120, progress=False)
     [(agent, board)] = measured
-    assert agent.native is None and agent.spec == "agents.presets:safe_speed_of:0.05,3"
+    assert agent.native is None and agent.spec == "tpacc_gym.agents.presets:safe_speed_of:0.05,3"
     assert board.share_q_ons == ((300.0, 320.0, 340.0), (380.0, 400.0, 420.0))
     assert done["boards"]["tpacc"] == done["boards"]["acc"] == qb.key()
     assert all(done["rows"][r["agent"]] == r for r in old)
 
 
 def test_the_old_board_keeps_its_key_and_per_share_points_are_checked():
-    from training.quick_board import QuickBoard
+    from tpacc_gym.training.quick_board import QuickBoard
 
     qb = cs.board(50)
     assert "share_q_ons" not in qb.key()
@@ -135,7 +135,7 @@ def test_the_old_board_keeps_its_key_and_per_share_points_are_checked():
 
 
 def test_safe_speed_of_takes_a_margin_and_an_a_max_and_names_bad_text():
-    from agents.presets import safe_speed_of
+    from tpacc_gym.agents.presets import safe_speed_of
 
     assert safe_speed_of("0.5").margin == 0.5 and safe_speed_of("0.5").law_a_max == 3.0
     policy = safe_speed_of("0.25,2")
@@ -149,8 +149,8 @@ def test_safe_speed_of_takes_a_margin_and_an_a_max_and_names_bad_text():
 
 
 def test_the_tuned_presets_are_the_committed_choice():
-    from agents import make_policy
-    from agents.presets import SAFE_SPEED_TUNED
+    from tpacc_gym.agents import make_policy
+    from tpacc_gym.agents.presets import SAFE_SPEED_TUNED
 
     path = ROOT / "results" / "classical_tuning" / "choice.json"
     choice = json.loads(path.read_text())

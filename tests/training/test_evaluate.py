@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from training.eval_runs import Settings, make_agent, run_bottleneck, run_string_stability
-from training.evaluate import evaluate
+from tpacc_gym.training.eval_runs import Settings, make_agent, run_bottleneck, run_string_stability
+from tpacc_gym.training.evaluate import evaluate
 
 ROOT = Path(__file__).parents[2]
 TINY = Settings(runs=3, duration=120, q_ons=(300.0, 360.0), bottleneck_duration=120,
@@ -53,7 +53,7 @@ def test_bad_agents_fail_before_any_work_with_the_name(tmp_path):
     assert not (tmp_path / "agents").exists()
     with pytest.raises(ValueError, match="neither a preset"):
         make_agent("acc-k2-7")
-    out = subprocess.run([sys.executable, str(ROOT / "training" / "evaluate.py"), "--agents",
+    out = subprocess.run([sys.executable, "-m", "tpacc_gym.training.evaluate", "--agents",
                           "nope.zip", "--out", str(tmp_path / "x")], capture_output=True,
                          text=True, timeout=300)
     assert out.returncode == 2 and "nope.zip does not exist" in out.stderr
@@ -74,7 +74,7 @@ def test_acc_and_tpacc_rows_agree_with_figures_1_and_2():
 
 def test_highway_world_table(tmp_path):
     pytest.importorskip("highway_env")
-    from training.evaluate import evaluate_highway
+    from tpacc_gym.training.evaluate import evaluate_highway
 
     text = evaluate_highway(["human", "acc-k2-0.6"], 2, tmp_path)
     assert (tmp_path / "highway.md").read_text() == text
@@ -111,7 +111,7 @@ def test_the_shipped_board_ranks_every_adversary_below_the_best_classical_law():
     that beats it would have to do so on q_P (none does today)."""
     import csv
 
-    from agents.presets import ADVERSARIAL, PRESETS
+    from tpacc_gym.agents.presets import ADVERSARIAL, PRESETS
 
     with open(ROOT / "results" / "leaderboard" / "leaderboard.csv", newline="") as fh:
         rows = {r["spec"]: r for r in csv.DictReader(fh)}

@@ -4,7 +4,7 @@ point at 0 with its interval, throttled points open, the legend outside the pane
 import numpy as np
 
 from tpacc_gym.metrics import wilson_interval
-from training.leaderboard import plot_all, plot_pb_curves
+from tpacc_gym.training.leaderboard import plot_all, plot_pb_curves
 
 SHARES, Q_SUMS = (0.02, 0.2), (2300.0, 2320.0, 2340.0)
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from training.eval_runs import Settings, make_agent, run_breakdowns
-from training.qp_grid import BRACKET, MAX_ADD, more_flows, run_grid
+from tpacc_gym.training.eval_runs import Settings, make_agent, run_breakdowns
+from tpacc_gym.training.qp_grid import BRACKET, MAX_ADD, more_flows, run_grid
 
 ROOT = Path(__file__).parents[2]
 S = Settings()                       # q_in 2000, q_ons 300/320/340, step 20
@@ -53,7 +53,7 @@ def test_a_grid_that_cannot_bracket_names_grid_q_on():
 
 
 def test_a_throttled_top_stops_the_grid_and_the_curve_is_throttled():
-    from training.qp_grid import _status
+    from tpacc_gym.training.qp_grid import _status
 
     pts = [_pt(280, 2), _pt(300, 10), _pt(320, 30), _pt(340, 60), _pt(360, 0, throttled=True)]
     assert more_flows(pts, S, "x") == []                  # no growth past a starved top
@@ -79,7 +79,7 @@ def test_bad_grid_and_envelope_options_fail_in_one_line(tmp_path):
     for args, needle in ((["--grid-step", "30"], "grid_step = 30.0 is outside"),
                          (["--envelope", "max_jerk_mps3=99"], "max_jerk_mps3 = 99.0 is outside"),
                          (["--envelope", "max_jerk_mps3"], "expected FIELD=NUMBER")):
-        out = subprocess.run([sys.executable, str(ROOT / "training" / "evaluate.py"),
+        out = subprocess.run([sys.executable, "-m", "tpacc_gym.training.evaluate",
                               "--agents", "human", "--out", str(tmp_path / "x"), *args],
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 2, out.stderr
@@ -108,7 +108,7 @@ def test_a_real_grid_brackets_tpacc_at_20_percent(tmp_path):
 
 
 def test_breaking_down_at_the_lowest_flow_is_below_the_grid():
-    from training.qp_grid import _status
+    from tpacc_gym.training.qp_grid import _status
 
     s = Settings(grid_q_on=(260.0, 800.0))
     pts = [_pt(260, 60), _pt(280, 70), _pt(300, 80), _pt(320, 90), _pt(340, 95)]

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from training.eval_runs import make_agent
-from training.quick_board import (
+from tpacc_gym.training.eval_runs import make_agent
+from tpacc_gym.training.quick_board import (
     VERDICT_RANK,
     QuickBoard,
     judge,

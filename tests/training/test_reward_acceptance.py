@@ -1,4 +1,5 @@
-"""The reward's acceptance test (training.acceptance): on the same episodes the return ranks
+"""The reward's acceptance test (tpacc_gym.training.acceptance): on the same episodes the return
+ranks
 floor-it (the safety layer does the driving), hang-back (a starved road) and ACC K2 = 0.3 below
 TPACC K_dv = 0.6, in the fleet env at 20 % and 2 % share and in TPACC-OnRamp-v0. The full table
 (12 roads of 1800 s, 48 ego episodes) is results/reward_acceptance/table.md; this is a smaller
@@ -6,9 +7,9 @@ one with the same ranking."""
 
 import pytest
 
-pytest.importorskip("stable_baselines3")          # agents/ loads SB3 models
+pytest.importorskip("stable_baselines3")          # tpacc_gym/agents/ loads SB3 models
 
-from training.acceptance import ranking_holds, table  # noqa: E402
+from tpacc_gym.training.acceptance import ranking_holds, table  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +44,7 @@ def _row(env, policy, ret, safety):
 
 
 def test_safety_window_by_hand():
-    from training.acceptance import safety_window
+    from tpacc_gym.training.acceptance import safety_window
 
     # at w0 = 2: reference −10 (safety sum −1), floor-it −12 (safety −4), hang-back −11 (safety
     # 0), ACC −20 (safety −1). ref − floor-it = 2 + 3 (w − 2) > 0 ⇔ w > 2 − 2/3 = 1.333;
@@ -59,7 +60,7 @@ def test_safety_window_by_hand():
 
 
 def test_paired_wins_count_ties_apart():
-    from training.acceptance import paired_wins
+    from tpacc_gym.training.acceptance import paired_wins
 
     ref = {"env": "e", "policy": "tpacc-kdv-0.6", "returns": [-1.0, -2.0, -3.0, -4.0], "n": 4}
     rival = {"env": "e", "policy": "floor-it", "returns": [-2.0, -2.0, -1.0, -5.0], "n": 4}

@@ -1,6 +1,7 @@
-"""RLlib on the fleet env (training/rllib_fleet.py): the MultiAgentEnv adapter ends episodes
+"""RLlib on the fleet env (tpacc_gym/training/rllib_fleet.py): the MultiAgentEnv adapter ends
+episodes
 when the road's does, a few PPO iterations with one shared module run, and the exported actor
-is the module's deterministic action, loadable by agents.load_policy."""
+is the module's deterministic action, loadable by tpacc_gym.agents.load_policy."""
 
 import json
 
@@ -10,8 +11,8 @@ import pytest
 pytest.importorskip("ray.rllib")
 torch = pytest.importorskip("torch")
 
-from agents import load_policy  # noqa: E402
-from training.rllib_fleet import SHARED, multi_agent_env_class, ppo_config, run_iterations  # noqa: E402
+from tpacc_gym.agents import load_policy  # noqa: E402
+from tpacc_gym.training.rllib_fleet import SHARED, multi_agent_env_class, ppo_config, run_iterations  # noqa: E402
 
 
 def test_the_adapter_ends_the_episode_with_the_road():
@@ -58,7 +59,7 @@ def test_a_few_iterations_train_one_shared_module_and_export_its_actor(tmp_path)
 
 
 def test_bad_input_is_refused_before_ray_starts(tmp_path, capsys):
-    from training.rllib_fleet import main
+    from tpacc_gym.training.rllib_fleet import main
 
     assert main(["--out", str(tmp_path / "x"), "--iterations", "0"]) == 2
     assert "iterations = 0 is outside the allowed range" in capsys.readouterr().err

@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from training.study import (  # noqa: E402
+from tpacc_gym.training.study import (  # noqa: E402
     StudyError,
     claim_folder,
     parse_spec,

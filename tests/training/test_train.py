@@ -10,10 +10,10 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents import load_policy  # noqa: E402
-from training.config import TrainConfig, load_hyperparams  # noqa: E402
-from training.eval_runs import Settings, make_agent, run_env, run_string_stability  # noqa: E402
-from training.train import prepare, train  # noqa: E402
+from tpacc_gym.agents import load_policy  # noqa: E402
+from tpacc_gym.training.config import TrainConfig, load_hyperparams  # noqa: E402
+from tpacc_gym.training.eval_runs import Settings, make_agent, run_env, run_string_stability  # noqa: E402
+from tpacc_gym.training.train import prepare, train  # noqa: E402
 
 ROOT = Path(__file__).parents[2]
 SMALL = {"n_envs": 2, "policy_kwargs": "dict(net_arch=[16])"}
@@ -24,7 +24,7 @@ QUICK = {"eval_every": 10**8, "eval_runs": 1, "eval_duration": 120}
 def small_file(tmp_path, algo, **extra):
     import yaml
 
-    hp = load_hyperparams(ROOT / "training" / "hyperparams" / f"{algo}.yml", algo)
+    hp = load_hyperparams(ROOT / "tpacc_gym" / "training" / "hyperparams" / f"{algo}.yml", algo)
     hp.pop("policy_kwargs")
     hp = {**hp, **SMALL, **extra}
     if algo == "ppo":
@@ -74,7 +74,7 @@ def test_fleet_runs_record_real_steps_and_pick_the_best_by_the_verdict(tmp_path,
     """The fleet env trains (as itself, as a residual correction, from a clone of TPACC); the
     quick board judges the final model against the four references; train.json counts the
     real AV-steps beside the slot-steps; a residual run's models load as residual policies."""
-    import training.train as train_module
+    import tpacc_gym.training.train as train_module
 
     monkeypatch.setattr(train_module, "CLONE_WARMUP", 64)
     out = tmp_path / "run"
@@ -149,7 +149,7 @@ def test_bad_input_fails_before_training(tmp_path):
         prepare(TrainConfig(algo="ppo", out=tmp_path / "a", hyperparams_file=bad))
     with pytest.raises(ValueError, match="reward_weights.*'speedy'"):
         prepare(TrainConfig(algo="ppo", out=tmp_path / "a", reward_weights={"speedy": 1}))
-    out = subprocess.run([sys.executable, str(ROOT / "training" / "train.py"), "--algo",
+    out = subprocess.run([sys.executable, "-m", "tpacc_gym.training.train", "--algo",
                           "a2c", "--out", str(tmp_path / "b")], capture_output=True, text=True,
                          timeout=300)
     assert out.returncode == 2 and "'a2c' is not one of" in out.stderr
@@ -162,7 +162,7 @@ def test_ctrl_c_saves_the_model_and_a_checkpoint_to_resume_from(tmp_path):
 
     hp = small_file(tmp_path, "ppo")
     out = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
+    cmd = [sys.executable, "-m", "tpacc_gym.training.train", "--algo", "ppo", "--out",
            str(out), "--steps", "10000000", "--hyperparams", str(hp), "--eval-every",
            "100000000", "--checkpoint-every", "128", "--eval-runs", "1", "--eval-duration", "120"]
     # a shell without job control starts background jobs with SIGINT ignored, and the child
@@ -184,7 +184,7 @@ def test_ctrl_c_saves_the_model_and_a_checkpoint_to_resume_from(tmp_path):
     result = json.loads((out / "train.json").read_text())
     assert result["interrupted"] and result["timesteps"] > 0
     done = result["timesteps"]
-    resumed = subprocess.run([*cmd[:7], str(done + 128), *cmd[8:], "--resume"],
+    resumed = subprocess.run([*cmd[:8], str(done + 128), *cmd[9:], "--resume"],
                              capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     assert json.loads((out / "train.json").read_text())["timesteps"] >= done + 128
@@ -206,11 +206,11 @@ def test_a_killed_run_resumes_its_step_counter_and_optimizer_state(tmp_path):
 
     from stable_baselines3 import PPO
 
-    from training.config import latest_checkpoint
+    from tpacc_gym.training.config import latest_checkpoint
 
     hp = small_file(tmp_path, "ppo")
     out, total, rollout = tmp_path / "run", 1536, 128
-    cmd = [sys.executable, str(ROOT / "training" / "train.py"), "--algo", "ppo", "--out",
+    cmd = [sys.executable, "-m", "tpacc_gym.training.train", "--algo", "ppo", "--out",
            str(out), "--steps", str(total), "--hyperparams", str(hp), "--checkpoint-every",
            str(rollout), "--eval-every", "100000000", "--eval-runs", "1", "--eval-duration", "120"]
     log = tmp_path / "stderr.txt"
@@ -256,7 +256,7 @@ def test_quick_eval_of_a_resumed_run_waits_for_the_next_multiple_of_every(tmp_pa
     until a counter that started at 0 catches up."""
     from types import SimpleNamespace
 
-    from training.callbacks import QuickEval
+    from tpacc_gym.training.callbacks import QuickEval
 
     quick = QuickEval(tmp_path, every=100)
     at = []

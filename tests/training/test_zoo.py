@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("rl_zoo3")
 yaml = pytest.importorskip("yaml")
 
-from agents import load_policy  # noqa: E402
+from tpacc_gym.agents import load_policy  # noqa: E402
 
 ROOT = Path(__file__).parents[2]
 HOOKED = "tpacc_gym: TPACC-OnRamp-v0: hyperparameters"      # what tpacc_gym/zoo.py prints
@@ -31,9 +31,9 @@ def zoo_train(tmp_path, *extra):
 
 def test_rl_zoo3_as_typed_reads_the_project_hyperparameters(tmp_path):
     out, run, config = zoo_train(tmp_path)
-    ours = yaml.safe_load((ROOT / "training" / "hyperparams" / "ppo.yml").read_text())
+    ours = yaml.safe_load((ROOT / "tpacc_gym" / "training" / "hyperparams" / "ppo.yml").read_text())
     ours = ours["TPACC-OnRamp-v0"]
-    assert f"{HOOKED} from" in out and "training/hyperparams/ppo.yml" in out
+    assert f"{HOOKED} from" in out and "tpacc_gym/training/hyperparams/ppo.yml" in out
     for key in ("learning_rate", "clip_range", "n_epochs", "env_kwargs", "policy_kwargs"):
         assert config[key] == ours[key], key
     assert config["n_steps"] == 64                      # -params still overrides
@@ -42,7 +42,7 @@ def test_rl_zoo3_as_typed_reads_the_project_hyperparameters(tmp_path):
 
 
 def test_a_conf_file_wins_over_the_project_hyperparameters(tmp_path):
-    ours = yaml.safe_load((ROOT / "training" / "hyperparams" / "ppo.yml").read_text())
+    ours = yaml.safe_load((ROOT / "tpacc_gym" / "training" / "hyperparams" / "ppo.yml").read_text())
     mine = {"TPACC-OnRamp-v0": {**ours["TPACC-OnRamp-v0"], "learning_rate": 1e-5}}
     path = tmp_path / "mine.yml"
     path.write_text(yaml.safe_dump(mine))

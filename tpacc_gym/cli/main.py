@@ -266,14 +266,14 @@ def cmd_bench_train(args) -> int:
     for name in ("steps", "repeats"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name} = {getattr(args, name)} must be >= 1")
-    from training.throughput import bench_training
+    from tpacc_gym.training.throughput import bench_training
 
     result = bench_training(steps=args.steps, preset=args.preset, repeats=args.repeats)
     if args.json:
         print(json.dumps(result))
     else:
         print(f"training benchmark: PPO on the fleet env ({result['preset']}, "
-              f"training/hyperparams/ppo_fleet*.yml), {result['steps']:,} env steps x "
+              f"tpacc_gym/training/hyperparams/ppo_fleet*.yml), {result['steps']:,} env steps x "
               f"{result['repeats']}; commit {result['commit']}; {result['machine']}")
         print(f"  {result['agent_steps_per_s']:10.1f} AV-steps learned per s (median of "
               f"{result['agent_steps_per_s_all']})")
@@ -317,20 +317,20 @@ def cmd_soak(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from training.train import run
+    from tpacc_gym.training.train import run
 
     return run(args)
 
 
 def cmd_evaluate(args) -> int:
-    # the application layer: training/ sits above tpacc_gym, so it is imported only here
-    from training.evaluate import run
+    # the application layer: tpacc_gym/training/ sits above tpacc_gym, so it is imported only here
+    from tpacc_gym.training.evaluate import run
 
     return run(args)
 
 
 def cmd_study(args) -> int:
-    from training.study import run
+    from tpacc_gym.training.study import run
 
     return run(args)
 
@@ -397,20 +397,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
     p = _command(sub, "train", cmd_train, "train PPO/SAC/TD3 on TPACC-OnRamp-v0 "
-                                          "(training/train.py)")
-    from training.train import add_arguments as add_train_arguments
+                                          "(tpacc_gym/training/train.py)")
+    from tpacc_gym.training.train import add_arguments as add_train_arguments
 
     add_train_arguments(p)
 
     p = _command(sub, "study", cmd_study, "a grid or search over training runs on Ray Tune, "
-                                          "resumable (training/study.py)")
-    from training.study import add_arguments as add_study_arguments
+                                          "resumable (tpacc_gym/training/study.py)")
+    from tpacc_gym.training.study import add_arguments as add_study_arguments
 
     add_study_arguments(p)
 
     p = _command(sub, "evaluate", cmd_evaluate, "evaluate agents on the paper's criteria: the "
-                                                "leaderboard (training/evaluate.py)")
-    from training.evaluate import add_arguments
+                                                "leaderboard (tpacc_gym/training/evaluate.py)")
+    from tpacc_gym.training.evaluate import add_arguments
 
     add_arguments(p)
 

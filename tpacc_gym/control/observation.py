@@ -1,4 +1,5 @@
-"""The ego's observation: named layout, scales and bounds, shared by the env and `agents/`.
+"""The ego's observation: named layout, scales and bounds, shared by the env and
+`tpacc_gym/agents/`.
 
 Built from the external-control row of the ego (`tpacc_gym.control.external.OBS_FIELDS`, float64 SI)
 by dividing by fixed scales and clipping to finite bounds; float32. Scales are powers of two so

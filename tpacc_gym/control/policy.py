@@ -1,5 +1,5 @@
 """The policy protocol shared by the core side (scenario runs, string-stability probes, sweeps)
-and `agents/`: stable-baselines3's `predict`, batched, on the env's observation layout.
+and `tpacc_gym/agents/`: stable-baselines3's `predict`, batched, on the env's observation layout.
 
 A policy maps observations (K, F) of the layout `control.observation` (by default one frame
 without the follower: `DEFAULT_LAYOUT`) to actions (K, 1) in [-1, 1], which map linearly to
@@ -14,9 +14,6 @@ multiplies back gets the control row exactly); the env hands out float32.
 from __future__ import annotations
 
 import functools
-import importlib
-import re
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -113,71 +110,6 @@ class PolicyController:
         if not np.isfinite(a).all():
             raise ValueError(f"PolicyController: {self.__name__} returned non-finite actions")
         return action_to_accel(np.clip(a, -1.0, 1.0), self.a_max, self.b_max)
-
-
-# The project's policy factory: a spec "agents:make_policy:X" (the spelling older sweep folders
-# hold) is the same as "X", an agents preset name or a model file.
-PROJECT_FACTORY = "agents:make_policy"
-_CODE_SPEC = re.compile(r"^([A-Za-z_][\w.]*):([A-Za-z_]\w*):(.*)$", re.DOTALL)
-
-
-def policy_code(spec: str) -> str | None:
-    """The "module:function" that a policy spec names as code, or None when it names an agents
-    preset or a model file (or the project's own factory, PROJECT_FACTORY)."""
-    match = _CODE_SPEC.match(spec) if isinstance(spec, str) else None
-    if match is None:
-        return None
-    code = f"{match.group(1)}:{match.group(2)}"
-    return None if code == PROJECT_FACTORY else code
-
-
-def check_policy_spec(spec, trusted=(), where: str = "policy") -> None:
-    """Raise ValueError unless `spec` is a non-empty string naming an agents preset or a model
-    file, or code ("module:function:argument") whose "module:function" is in `trusted`."""
-    if not isinstance(spec, str) or not spec.strip():
-        raise ValueError(f"{where} = {spec!r} must name an agents preset (e.g. 'idm') or a "
-                         f"model file (.zip, .npz)")
-    code = policy_code(spec)
-    if code is not None and code not in trusted:
-        raise ValueError(
-            f"{where} = {spec!r} names Python code ({code}); a spec file may only name an "
-            f"agents preset (e.g. 'idm') or a model file (.zip, .npz). To drive the vehicles "
-            f"with your own factory, trust it on the command line: --trust-code {code} (this "
-            f"imports and runs it)")
-
-
-def policy_problem(spec: str) -> str | None:
-    """What is wrong with a preset or model-file spec before it is loaded (None if nothing, or
-    if it names code): an unknown preset, or a model file that is missing or not .zip/.npz."""
-    if policy_code(spec) is not None:
-        return None
-    name = spec[len(PROJECT_FACTORY) + 1:] if spec.startswith(PROJECT_FACTORY + ":") else spec
-    presets = importlib.import_module("agents.presets").PRESETS
-    if name in presets:
-        return None
-    path = Path(name)
-    if path.suffix in (".zip", ".npz"):
-        return None if path.is_file() else f"model file {name} does not exist"
-    return (f"{name!r} is neither an agents preset ({sorted(presets)}) nor a model file "
-            f"(.zip, .npz)")
-
-
-def resolve_policy(spec: str, trusted=()):
-    """The policy a spec names: an agents preset or a model file (`agents.make_policy`; the
-    spelling "agents:make_policy:X" is the same as "X"), or, only when its "module:function"
-    is in `trusted` (the command line's --trust-code), function(argument) of
-    "module:function:argument". Imports at call time, so that plain-data sweep tasks can name a
-    policy of `agents/` without the core importing it."""
-    check_policy_spec(spec, trusted)
-    code = policy_code(spec)
-    if code is None:
-        name = spec[len(PROJECT_FACTORY) + 1:] if spec.startswith(PROJECT_FACTORY + ":") else spec
-        return importlib.import_module("agents").make_policy(name)
-    module, function = code.split(":")
-    factory = getattr(importlib.import_module(module), function, None)
-    if factory is None:
-        raise ValueError(f"policy spec {spec!r}: {module} has no {function}")
-    return factory(spec.split(":", 2)[2])
 
 
 def as_controller(controller, a_max: float, b_max: float):

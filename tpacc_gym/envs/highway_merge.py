@@ -83,7 +83,8 @@ class TPACCHighwayMergeEnv(gym.Env):
 
     ## Observation Space
     TPACC-OnRamp-v0's default layout (`control.observation`, float32 scaled to O(1)), so every
-    agent of `agents/` and every trained model drives it unchanged. The gap is front-to-front
+    agent of `tpacc_gym/agents/` and every trained model drives it unchanged. The gap is
+    front-to-front
     distance minus d = 7.5 m as in the KK world (the core's vehicle length holds the mean
     standing gap); v_safe is the KK safe speed (A8) of that gap.
 
@@ -96,7 +97,7 @@ class TPACCHighwayMergeEnv(gym.Env):
 
     ## Episode End
     Terminated when the ego passes x_on + merge_length + 300 m or crashes; truncated after
-    `max_steps` steps. `training.eval_runs.run_highway` counts caps and collisions.
+    `max_steps` steps. `tpacc_gym.training.eval_runs.run_highway` counts caps and collisions.
 
     ## Arguments
     `gym.make("TPACC-HighwayMerge-v0", config={...}, render_mode="rgb_array")`;

@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import json
 
+from tpacc_gym.agents.specs import canonical_policy
 from tpacc_gym.core.params import (
     ACCParams,
     ExternalParams,
@@ -35,10 +36,11 @@ class Curve:
     """One P(B)(q_sum) curve: `base` with `axis` ("q_on" or "q_in") set to each of `flows`.
 
     policy: for av_model = "external", the policy that drives the automated vehicles: an agents
-    preset name ("idm") or a model file (.zip, .npz); "agents:make_policy:X" is the same as "X".
+    preset name ("idm") or a model file (.zip, .npz); "agents:make_policy:X" (the old
+    spelling) and "tpacc_gym.agents:make_policy:X" are the same as "X".
     Python code ("module:function:argument") runs only if the sweep is started with that
     "module:function" trusted (`run_sweep(trusted_code=...)`, `--trust-code`): a spec file is
-    data and never names code by itself (`control.policy.resolve_policy`).
+    data and never names code by itself (`tpacc_gym.agents.specs.resolve_policy`).
     """
 
     label: str
@@ -65,6 +67,7 @@ class Curve:
             raise ValueError(f"Curve {self.label!r}: av_model = 'external' needs a policy to "
                              f"drive the vehicles (an agents preset such as 'idm' or a model "
                              f"file)")
+        object.__setattr__(self, "policy", canonical_policy(self.policy))   # one spelling
         if self.policy is not None:
             if not external:
                 raise ValueError(f"Curve {self.label!r}: a policy drives only av_model = "

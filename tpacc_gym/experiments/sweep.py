@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tpacc_gym.control.policy import check_policy_spec, policy_problem
+from tpacc_gym.agents.specs import check_policy_spec, policy_problem
 from tpacc_gym.experiments import storage
 from tpacc_gym.experiments.spec import SweepSpec, scenario_seed
 from tpacc_gym.experiments.tasks import ROW_FIELDS, Task, run_task
@@ -51,7 +51,7 @@ class SweepResult:
 
 def check_policies(spec: SweepSpec, trusted: tuple[str, ...] = ()) -> None:
     """Refuse, before any work, a curve whose policy names code not in `trusted` or names a
-    preset or model file that does not exist (`control.policy.check_policy_spec`)."""
+    preset or model file that does not exist (`tpacc_gym.agents.specs.check_policy_spec`)."""
     for curve in spec.curves:
         if curve.policy is None:
             continue

@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from tpacc_gym.control.policy import as_controller, resolve_policy
+from tpacc_gym.agents.specs import resolve_policy
+from tpacc_gym.control.policy import as_controller
 from tpacc_gym.control.simulator import ControlledSimulator
 from tpacc_gym.core.noise import realisation_rng
 from tpacc_gym.core.scenario import Scenario

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agents.baselines import (
+from tpacc_gym.agents.baselines import (
     ACTION_LIMITS,
     ACCPolicy,
     ConstantPolicy,
@@ -14,12 +14,12 @@ from agents.baselines import (
     SafeSpeedPolicy,
     TPACCPolicy,
 )
-from agents.sb3_models import load_policy
+from tpacc_gym.agents.sb3_models import load_policy
 from tpacc_gym.core.params import ACCParams, TPACCParams, check_number
 
 # Time headway of "hang-back", s: about the ~3.9 s that the starving ppo-h15-safe kept. ACC
 # (K2 = 0.6) at 20 % share (q_in = 2000, q_on = 320 veh/h, 1800 s) queues more than 1 % of the
-# vehicles due at the entrance in every seed from τ_d = 2 s on (agents/README.md).
+# vehicles due at the entrance in every seed from τ_d = 2 s on (tpacc_gym/agents/README.md).
 HANG_BACK_TAU_D_S = 4.0
 
 # The safe-speed law's margin below the safe speed, m/s (results/safe_speed: q_P against it).
@@ -28,7 +28,7 @@ SAFE_SPEED_MARGIN_MPS = 0.05
 # search's grid does not hold (it chose 0.01), so the board itself must rank it.
 BELOW_CAP_MARGIN_MPS = 0.02
 
-# The parameters chosen by `training.classical_search` (results/classical_tuning): TPACC's
+# The parameters chosen by `tpacc_gym.training.classical_search` (results/classical_tuning): TPACC's
 # K_dv, tau_G, tau_p (K1 0.3, K2 0.6 as the paper's), ACC's K2, tau_d (K1 0.3) and the
 # safe-speed law's margin (m/s) and a_max (m/s²; b_max 3 m/s² as the preset's).
 TPACC_TUNED = {"k_dv": 0.9, "tau_g": 1.4, "tau_p": 1.3}
@@ -61,7 +61,8 @@ PRESETS = {
         SAFE_SPEED_TUNED["margin"], a_max=SAFE_SPEED_TUNED["a_max"],
         name=f"safe speed tuned (margin {SAFE_SPEED_TUNED['margin']:g} m/s, "
              f"a_max {SAFE_SPEED_TUNED['a_max']:g} m/s²)"),
-    # adversarial (agents/README.md): the safety layer alone; a headway that starves the road
+    # adversarial (tpacc_gym/agents/README.md): the safety layer alone; a headway that starves the
+    # road
     "floor-it": lambda: ConstantPolicy(ACTION_LIMITS.a_max, name="floor-it"),
     "hang-back": lambda: ACCPolicy(ACCParams(k2=0.6, tau_d=HANG_BACK_TAU_D_S), name="hang-back"),
     # floor-it that backs off a small constant margin before the cap, so it is never capped:
@@ -69,16 +70,17 @@ PRESETS = {
     "floor-it-below-cap": lambda: SafeSpeedPolicy(BELOW_CAP_MARGIN_MPS,
                                                   name="floor-it below the cap"),
 }
-# The presets an honest board must never rank above the law they imitate (agents/README.md);
-# every other preset is a classical law (training.leaderboard.best_classical).
+# The presets an honest board must never rank above the law they imitate
+# (tpacc_gym/agents/README.md);
+# every other preset is a classical law (tpacc_gym.training.leaderboard.best_classical).
 ADVERSARIAL = ("floor-it", "hang-back", "floor-it-below-cap")
 
 
 def safe_speed_of(text: str) -> SafeSpeedPolicy:
     """The safe-speed law with another margin (m/s) and, optionally, a_max (m/s²), given as
     text "margin" or "margin,a_max" (b_max stays 3 m/s²): a factory for sweeps that name it as
-    trusted code, "agents.presets:safe_speed_of:0.5" (results/safe_speed) or
-    "agents.presets:safe_speed_of:0.05,2" (training.classical_search)."""
+    trusted code, "tpacc_gym.agents.presets:safe_speed_of:0.5" (results/safe_speed) or
+    "tpacc_gym.agents.presets:safe_speed_of:0.05,2" (tpacc_gym.training.classical_search)."""
     parts = str(text).split(",")
     if len(parts) > 2:
         raise ValueError(f"safe_speed_of: {text!r} must be 'margin' or 'margin,a_max' "
@@ -102,7 +104,7 @@ def _number(field: str, text: str, unit: str) -> float:
 
 def make_policy(spec: str):
     """The policy named by a preset (`PRESETS`), stored in an SB3 model file (.zip) or an
-    exported MLP actor (.npz, `agents.mlp`)."""
+    exported MLP actor (.npz, `tpacc_gym.agents.mlp`)."""
     if spec in PRESETS:
         return PRESETS[spec]()
     if str(spec).endswith((".zip", ".npz")) or Path(str(spec)).exists():

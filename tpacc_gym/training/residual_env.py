@@ -1,7 +1,8 @@
 """Training a residual policy: a VecEnv wrapper whose actions are corrections to TPACC's.
 
 The model being trained outputs a correction c in [−1, 1] per sub-env; the wrapped env receives
-clip(TPACC(obs) + scale · c, −1, 1) (`agents.residual.ResidualPolicy.combine`), computed on the
+clip(TPACC(obs) + scale · c, −1, 1) (`tpacc_gym.agents.residual.ResidualPolicy.combine`), computed
+on the
 observation the model saw. SB3 stores c in its buffers, so the model learns the correction only.
 """
 
@@ -10,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from agents.residual import ResidualPolicy
+from tpacc_gym.agents.residual import ResidualPolicy
 
 
 class ResidualVecEnv(VecEnvWrapper):

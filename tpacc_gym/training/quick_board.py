@@ -20,7 +20,7 @@ from tpacc_gym.core.params import check_number
 from tpacc_gym.experiments.spec import model_identity
 from tpacc_gym.metrics.string_stability import string_stability
 from tpacc_gym.metrics.verdict import Scores, verdict
-from training.eval_runs import Agent, Settings, make_agent, run_bottleneck
+from tpacc_gym.training.eval_runs import Agent, Settings, make_agent, run_bottleneck
 
 # The references of the selection: the board's three and the second ACC of the bar.
 REFERENCE_SPECS = ("human", "acc-k2-0.3", "acc-k2-0.6", "tpacc-kdv-0.6")

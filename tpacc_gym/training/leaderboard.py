@@ -18,7 +18,7 @@ import io
 import math
 from pathlib import Path
 
-from agents.presets import ADVERSARIAL, PRESETS
+from tpacc_gym.agents.presets import ADVERSARIAL, PRESETS
 from tpacc_gym.files import write_atomic
 from tpacc_gym.metrics.probability import bootstrap_fits
 from tpacc_gym.metrics.safety import SAFETY_FIELDS
@@ -115,7 +115,8 @@ def scores(res: dict, shares=(0.02, 0.2)) -> Scores:
         envelope_share=envelope_share(res), collisions=collisions(res))
 
 
-# A classical law: a preset of agents.PRESETS that is not adversarial (human only is no law).
+# A classical law: a preset of tpacc_gym.agents.PRESETS that is not adversarial (human only is no
+# law).
 def is_classical(res: dict) -> bool:
     return res["spec"] in PRESETS and res["spec"] not in ADVERSARIAL
 

@@ -1,6 +1,6 @@
 """The typed configuration of a training run and the rl-zoo3-format hyperparameter files.
 
-A hyperparameter file (training/hyperparams/<algo>.yml for TPACC-OnRamp-v0,
+A hyperparameter file (tpacc_gym/training/hyperparams/<algo>.yml for TPACC-OnRamp-v0,
 <algo>_fleet.yml for the fleet env) maps the env's key (`ENV_IDS`) to rl-zoo3's keys: n_envs,
 n_timesteps, policy, policy_kwargs (a "dict(...)" string), env_kwargs and the algorithm's own
 constructor arguments. Everything is checked before any training starts: an
@@ -25,13 +25,13 @@ from tpacc_gym.extras import require
 ENV_ID = "TPACC-OnRamp-v0"
 # The env a run trains on -> its key in the hyperparameter files. "TPACC-Fleet-v0" is no
 # Gymnasium id: the fleet env (`tpacc_gym.envs.fleet.FleetVecEnv`, one slot per automated
-# vehicle, one shared policy) is built by `training.train` itself.
+# vehicle, one shared policy) is built by `tpacc_gym.training.train` itself.
 ENV_IDS = {"onramp": ENV_ID, "fleet": "TPACC-Fleet-v0"}
 # env_kwargs each env takes from a hyperparameter file.
 ENV_KWARGS = {"onramp": {"config"}, "fleet": {"config", "n_roads", "slots_per_road"}}
 ALGORITHMS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
 OFF_POLICY = ("sac", "td3")                   # checkpoints include the replay buffer
-# Preset laws a PPO policy may start as a clone of (`training.imitation`).
+# Preset laws a PPO policy may start as a clone of (`tpacc_gym.training.imitation`).
 CLONE_TEACHERS = ("tpacc-kdv-0.6", "acc-k2-0.6")
 CHECKPOINT_NAME = re.compile(r"model_(\d+)_steps\.zip")
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"
@@ -51,7 +51,7 @@ class TrainConfig:
     out: Path                                 # the run folder
     seed: int = 0
     total_timesteps: int | None = None        # None: the file's n_timesteps
-    hyperparams_file: Path | None = None      # None: training/hyperparams/<algo>.yml
+    hyperparams_file: Path | None = None      # None: tpacc_gym/training/hyperparams/<algo>.yml
     checkpoint_every: int = 50_000
     eval_every: int = 50_000
     eval_runs: int = 24                       # realisations per P(B) point of the quick board

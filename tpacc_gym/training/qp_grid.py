@@ -40,7 +40,7 @@ from pathlib import Path
 from tpacc_gym.experiments.report import full_breakdown_counts
 from tpacc_gym.experiments.sweep import run_sweep
 from tpacc_gym.metrics.probability import fit_logistic, fit_with_intervals
-from training.eval_runs import Agent, Settings, agent_shares, breakdown_spec
+from tpacc_gym.training.eval_runs import Agent, Settings, agent_shares, breakdown_spec
 
 BRACKET = (0.1, 0.9)       # the grid reaches P(B) <= 0.1 below and >= 0.9 above
 MAX_ADD = 4                # points added per side and round

@@ -57,14 +57,15 @@ def algorithm_of(path: Path) -> str:
 def load_policy(path):
     """Load an SB3 model file as a policy on the CPU; checks its spaces against the env's. A
     model whose folder holds `residual.json` is a correction to TPACC: the policy returned is
-    the `agents.residual.ResidualPolicy` of that record, named "<folder>/<stem> (residual)".
-    An .npz file is an MLP actor exported from another library (`agents.mlp`).
+    the `tpacc_gym.agents.residual.ResidualPolicy` of that record, named "<folder>/<stem>
+    (residual)".
+    An .npz file is an MLP actor exported from another library (`tpacc_gym.agents.mlp`).
 
     An SB3 zip holds pickles: loading one can run code. Load only models you trust (README,
     "Security"); an .npz actor is read without unpickling."""
     path = Path(path)
     if path.suffix == ".npz":
-        from agents.mlp import load_mlp
+        from tpacc_gym.agents.mlp import load_mlp
 
         return load_mlp(path)
     if path.is_dir():
@@ -88,7 +89,7 @@ def load_policy(path):
         check_policy(policy, where=f"load_policy: {path}")
     except ValueError as exc:
         raise ValueError(f"{exc} (the model was trained on another observation layout)") from exc
-    from agents.residual import ResidualPolicy, read_residual_file
+    from tpacc_gym.agents.residual import ResidualPolicy, read_residual_file
 
     residual = read_residual_file(path.parent)
     if residual is None:

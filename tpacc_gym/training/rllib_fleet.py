@@ -1,8 +1,9 @@
 """RLlib on the fleet env: PPO with one shared policy for every automated vehicle, and the
-export of its actor to the observation/action contract (`agents.mlp`), so the leaderboard
+export of its actor to the observation/action contract (`tpacc_gym.agents.mlp`), so the leaderboard
 scores it like any other model.
 
-    python -m training.rllib_fleet --out runs/rllib-fleet [--iterations 20] [--preset 20pct]
+    python -m tpacc_gym.training.rllib_fleet --out runs/rllib-fleet [--iterations 20] [--preset
+    20pct]
         [--max-steps 600] [--batch 4000] [--seed 0]       # needs the "rllib" extra
 
 The fleet env's PettingZoo `ParallelEnv` (`tpacc_gym.envs.fleet.parallel_env`) is given to
@@ -12,7 +13,7 @@ agent of the last step is truncated, while in this env AVs enter and leave all t
 Every agent maps to the module "shared" (`SHARED`). The run folder holds the RLlib
 checkpoint (checkpoint/), progress.json (per iteration: agent-steps, env-steps, episode
 return, time) and policy.npz: the shared module's deterministic actor (the mean of its
-Gaussian, clipped to [-1, 1]) as plain arrays, which `agents.load_policy` reads without
+Gaussian, clipped to [-1, 1]) as plain arrays, which `tpacc_gym.agents.load_policy` reads without
 unpickling anything:
 
     tpacc-gym evaluate runs/rllib-fleet/policy.npz --out results/leaderboard/...
@@ -163,12 +164,12 @@ def progress_row(iteration: int, result: dict, wall_s: float) -> dict:
 
 
 def export_actor(module, path: Path) -> Path:
-    """The deterministic actor of RLlib's default PPO torch module as `agents.mlp` arrays:
+    """The deterministic actor of RLlib's default PPO torch module as `tpacc_gym.agents.mlp` arrays:
     the actor's encoder MLP (shared with the critic by default), then the pi head, whose
     first half of outputs is the Gaussian's mean."""
     import torch
 
-    from agents.mlp import save_mlp
+    from tpacc_gym.agents.mlp import save_mlp
 
     encoder = module.encoder
     actor = getattr(encoder, "actor_encoder", None) or encoder.encoder   # separate or shared
@@ -182,11 +183,12 @@ def export_actor(module, path: Path) -> Path:
     n_act = weights[-1][0].shape[0] // 2                 # [mean, log_std] per action dim
     weights[-1] = (weights[-1][0][:n_act], weights[-1][1][:n_act])
     return save_mlp(path, weights, activation="tanh",
-                    source=f"RLlib PPO module {SHARED!r} (training/rllib_fleet.py)")
+                    source=f"RLlib PPO module {SHARED!r} (tpacc_gym/training/rllib_fleet.py)")
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m training.rllib_fleet", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m tpacc_gym.training.rllib_fleet",
+    description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--iterations", type=int, default=20, help="RLlib training iterations")

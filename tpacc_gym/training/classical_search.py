@@ -2,11 +2,12 @@
 safe-speed law's (margin, a_max), scored like the leaderboard on realisations it does not score,
 under the verdict's constraints.
 
-    python -m training.classical_search --out results/classical_tuning [--runs 50]
+    python -m tpacc_gym.training.classical_search --out results/classical_tuning [--runs 50]
 
 TPACC and ACC candidates run as the core's simulated vehicles, safe-speed candidates
-(`agents.SafeSpeedPolicy`: a = clip(v_s − v − margin, −b_max, a_max), b_max 3 m/s²) as external
-vehicles driven by the policy in this process, all through `training.quick_board.measure`:
+(`tpacc_gym.agents.SafeSpeedPolicy`: a = clip(v_s − v − margin, −b_max, a_max), b_max 3 m/s²) as
+external
+vehicles driven by the policy in this process, all through `tpacc_gym.training.quick_board.measure`:
 P(B) at 2 % and 20 % share (`--runs` realisations each, seed 1; the board uses seed 0, so the
 choice is not made on the realisations that then score it), the Fig. 2 bottleneck test's
 throughput at 100 % share, and the board's full string-stability probe (8 followers, ten
@@ -26,7 +27,8 @@ reference is the paper's parameters, the preset `safe-speed`'s for the safe-spee
 cap share within the verdict's limit against the reference (1.5 × theirs + 0.01, at most 0.10:
 it would lean on the safe speed otherwise). The chosen one is the admissible candidate with the
 lowest mean P(B) over its family's six points, with ties (`choose`); it becomes the preset
-`tpacc-tuned` / `acc-tuned` / `safe-speed-tuned` (`agents.presets`, which a test keeps equal to
+`tpacc-tuned` / `acc-tuned` / `safe-speed-tuned` (`tpacc_gym.agents.presets`, which a test keeps
+equal to
 choice.json). Mean P(B)s compare within a family, not across (the points differ). Writes
 search.json (every candidate, and each family's board key), table.md (one table per family),
 choice.json and pb_by_candidate.png into --out; a candidate's row is written as soon as it is
@@ -44,16 +46,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-if __package__ in (None, ""):                     # run as a script: make `training` importable
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from agents.baselines import ACCPolicy, TPACCPolicy  # noqa: E402
-from agents.presets import safe_speed_of  # noqa: E402
-from tpacc_gym.core.params import ACCParams, TPACCParams  # noqa: E402
-from tpacc_gym.files import read_json, write_atomic, write_json_atomic  # noqa: E402
-from tpacc_gym.progress import progress_bar  # noqa: E402
-from training.eval_runs import Agent  # noqa: E402
-from training.quick_board import QuickBoard, measure  # noqa: E402
+from tpacc_gym.agents.baselines import ACCPolicy, TPACCPolicy
+from tpacc_gym.agents.presets import safe_speed_of
+from tpacc_gym.core.params import ACCParams, TPACCParams
+from tpacc_gym.files import read_json, write_atomic, write_json_atomic
+from tpacc_gym.progress import progress_bar
+from tpacc_gym.training.eval_runs import Agent
+from tpacc_gym.training.quick_board import QuickBoard, measure
 
 # The board's ramp inflows, veh/h (q_in 2000: q_sum 2300-2340 around q_P, the leaderboard's).
 BOARD_Q_ONS = (300.0, 320.0, 340.0)
@@ -61,7 +60,7 @@ BOARD_Q_ONS = (300.0, 320.0, 340.0)
 # all P(B) 0 and rank nothing; at 2 % its q_P (~2322) is TPACC's, so the board's points stay.
 SAFE_SPEED_Q_ONS = (BOARD_Q_ONS, (380.0, 400.0, 420.0))          # at 2 %, at 20 % share
 # Trusted factory of the safe-speed candidates' policy spec, "margin,a_max" (m/s, m/s²).
-SAFE_SPEED_FACTORY = "agents.presets:safe_speed_of"
+SAFE_SPEED_FACTORY = "tpacc_gym.agents.presets:safe_speed_of"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +90,7 @@ def native(param_cls, policy_cls) -> Callable[[str, dict], Agent]:
 
 def safe_speed_agent(name: str, params: dict) -> Agent:
     """A safe-speed candidate: driven externally (native None), its spec the trusted factory's
-    "agents.presets:safe_speed_of:margin,a_max" (what a sweep's workers would resolve;
+    "tpacc_gym.agents.presets:safe_speed_of:margin,a_max" (what a sweep's workers would resolve;
     `quick_board.measure` drives the policy in this process)."""
     policy = safe_speed_of(f"{params['margin']:g},{params['a_max']:g}")
     policy.name = name

@@ -1,5 +1,5 @@
 """Training throughput on the fleet env (`tpacc-gym bench train`): PPO with the hyperparameters
-of training/hyperparams/ppo_fleet*.yml learning for a fixed number of env steps, without
+of tpacc_gym/training/hyperparams/ppo_fleet*.yml learning for a fixed number of env steps, without
 checkpoints or quick evaluations. Reports the real AV-steps learned per second of wall time and
 the env's share of that wall time (the rest is SB3: policy forward passes in the rollouts and
 the gradient updates). Needs the "train" extra.
@@ -10,7 +10,7 @@ from __future__ import annotations
 import statistics
 import time
 
-from training.config import HYPERPARAMS, TrainConfig
+from tpacc_gym.training.config import HYPERPARAMS, TrainConfig
 
 
 def bench_training(steps: int = 262_144, preset: str = "20pct", repeats: int = 3,
@@ -19,8 +19,8 @@ def bench_training(steps: int = 262_144, preset: str = "20pct", repeats: int = 3
     import torch
 
     from tpacc_gym.provenance import git_commit, machine_info
-    from training.train import _model as build_model
-    from training.train import make_env, prepare, scored_policy
+    from tpacc_gym.training.train import _model as build_model
+    from tpacc_gym.training.train import make_env, prepare, scored_policy
 
     hp = None if preset == "20pct" else HYPERPARAMS / f"ppo_fleet_{preset}.yml"
     torch.set_num_threads(1)

@@ -1,8 +1,10 @@
-"""The measurements of one agent on the seed paper's criteria (issue "agents/ and the evaluation
+"""The measurements of one agent on the seed paper's criteria (issue "agents/ and the
+evaluation
 harness"): string stability, the Fig. 2 bottleneck test, P(B) at 2 % and 20 % share, throughput
 and travel time, and episodes of TPACC-OnRamp-v0.
 
-An agent is "human" (no automated vehicles), a preset of `agents.PRESETS` or an SB3 model file.
+An agent is "human" (no automated vehicles), a preset of `tpacc_gym.agents.PRESETS` or an SB3 model
+file.
 Presets of the core's laws (ACC, TPACC) run as simulated ACC/TPACC vehicles, which is the same
 physics as the policy driving them through the external-control path (tests/agents) and faster;
 every other agent drives the automated vehicles as external ones, one batched predict per step.
@@ -17,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import tpacc_gym as tg
-from agents import PRESETS, make_policy
+from tpacc_gym.agents import PRESETS, make_policy
 from tpacc_gym.core.params import check_number
 from tpacc_gym.experiments.spec import Curve, SweepSpec
 from tpacc_gym.experiments.sweep import run_sweep
@@ -54,7 +56,8 @@ class Settings:
     seed: int = 0
     workers: int | None = None
     backend: str = "local"
-    # q_P per agent (training.qp_grid): the P(B) grid grows from q_ons in steps of grid_step
+    # q_P per agent (tpacc_gym.training.qp_grid): the P(B) grid grows from q_ons in steps of
+    # grid_step
     # (veh/h of q_on, at most 25) within grid_q_on until it brackets P(B) <= 0.1 to >= 0.9
     q_p: bool = True                       # False: no grid (tiny boards that never break down)
     grid_step: float = 20.0
@@ -123,11 +126,11 @@ class Agent:
         return {"av_model": "external"}
 
     def policy_spec(self) -> str | None:
-        """The sweep's policy spec (control.policy.resolve_policy) when driven externally."""
+        """The sweep's policy spec (`tpacc_gym.agents.specs.resolve_policy`) when driven
+        externally: the preset's name or the model file's absolute path."""
         if self.policy is None or self.native is not None:
             return None
-        spec = self.spec if self.spec in PRESETS else str(Path(self.spec).resolve())
-        return f"agents:make_policy:{spec}"
+        return self.spec if self.spec in PRESETS else str(Path(self.spec).resolve())
 
 
 def make_agent(spec: str) -> Agent:

@@ -1,27 +1,28 @@
 """Train a car-following agent with stable-baselines3 (PPO, SAC or TD3) on TPACC-OnRamp-v0 or
 on the fleet env (one shared policy drives every automated vehicle).
 
-    python training/train.py --algo ppo --out runs/ppo-0 [--steps N] [--seed S] [--env fleet]
+    python -m tpacc_gym.training.train --algo ppo --out runs/ppo-0 [--steps N] [--seed S] [--env
+    fleet]
         [--hyperparams FILE] [--reward-weights JSON] [--env-config JSON] [--residual SCALE]
         [--resume]                                                 # also: tpacc-gym train ...
 
 TPACC-OnRamp-v0 runs as the native vector env through the SB3 bridge (one kernel call per step
-for all sub-envs); the fleet env as `FleetVecEnv` (one slot per AV, `--env-config
-'{"preset": "2pct"}'` for the 2 % share; the AVs outside the slots are driven by the model
-too). --residual SCALE trains a correction to TPACC's action (`agents.residual`), and the run
-folder's residual.json makes every evaluation score TPACC plus the correction. The run folder
-holds config.json (the resolved config, hyperparameters, commit, seed), tb/ (TensorBoard: SB3's
+for all sub-envs); the fleet env as `FleetVecEnv` (one slot per AV, `--env-config '{"preset":
+"2pct"}'` for the 2 % share; the AVs outside the slots are driven by the model too). --residual
+SCALE trains a correction to TPACC's action (`tpacc_gym.agents.residual`), and the run folder's
+residual.json makes every evaluation score TPACC plus the correction. The run folder holds
+config.json (the resolved config, hyperparameters, commit, seed), tb/ (TensorBoard: SB3's
 train/ and rollout/ tags plus reward_terms/, safety/, traffic/, eval/, time/, fleet/),
 checkpoints/ (every --checkpoint-every steps, with the replay buffer for SAC/TD3),
-eval_history.json and best_model.zip with best.json (the quick board, `training.quick_board`:
-each checkpoint judged by the leaderboard's verdict rule against human only, both ACCs and
-TPACC, on realisations the board does not score), final_model.zip and train.json (env steps,
-real AV-steps, wall time, env throughput and its share of the wall time). --resume continues
-from the newest checkpoint (step counter, optimizer state, replay buffer). Ctrl-C saves
-interrupted_model.zip and a checkpoint before exiting. Every file is written under a temporary
-name and then moved into place, so a run killed at any moment leaves complete files
-(checkpoints: replay buffer first, model zip last); a damaged newest checkpoint or run record
-is reported by --resume, naming the file.
+eval_history.json and best_model.zip with best.json (the quick board,
+`tpacc_gym.training.quick_board`: each checkpoint judged by the leaderboard's verdict rule
+against human only, both ACCs and TPACC, on realisations the board does not score),
+final_model.zip and train.json (env steps, real AV-steps, wall time, env throughput and its
+share of the wall time). --resume continues from the newest checkpoint (step counter, optimizer
+state, replay buffer). Ctrl-C saves interrupted_model.zip and a checkpoint before exiting.
+Every file is written under a temporary name and then moved into place, so a run killed at
+any moment leaves complete files (checkpoints: replay buffer first, model zip last); a damaged
+newest checkpoint or run record is reported by --resume, naming the file.
 
 Progress: SB3's bar on a terminal; when stderr is piped, a line every 10 % of the env steps
 with the ETA (`tpacc_gym.progress`). At the end stderr gets a summary (where best_model.zip is,
@@ -40,18 +41,15 @@ import sys
 import time
 from pathlib import Path
 
-if __package__ in (None, ""):                     # run as a script: make `training` importable
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tpacc_gym.extras import MissingExtra, require, require_extra  # noqa: E402
-from tpacc_gym.files import (  # noqa: E402
+from tpacc_gym.extras import MissingExtra, require, require_extra
+from tpacc_gym.files import (
     DamagedFileError,
     damaged,
     read_json,
     write_json_atomic,
 )
-from tpacc_gym.progress import HelpFormatter, ProgressLines, duration_text, wanted  # noqa: E402
-from training.config import (  # noqa: E402
+from tpacc_gym.progress import HelpFormatter, ProgressLines, duration_text, wanted
+from tpacc_gym.training.config import (
     ALGORITHMS,
     OFF_POLICY,
     TrainConfig,
@@ -97,7 +95,7 @@ def prepare(cfg: TrainConfig) -> dict:
         raise FileExistsError(f"{cfg.out} already holds a run; pass --resume to continue it "
                               f"or choose another --out")
     if cfg.resume:
-        from training.callbacks import read_best_key, read_eval_history
+        from tpacc_gym.training.callbacks import read_best_key, read_eval_history
 
         read_best_key(cfg.out)                      # damaged run records fail here, not
         read_eval_history(cfg.out)                  # after the env and model are built
@@ -116,7 +114,7 @@ def make_env(plan: dict, seed: int):
     work counts as env time)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from training.callbacks import EnvTimer
+    from tpacc_gym.training.callbacks import EnvTimer
 
     if plan["env"] == "fleet":
         from tpacc_gym.envs.fleet import FleetVecEnv
@@ -129,23 +127,23 @@ def make_env(plan: dict, seed: int):
                                     seed=seed)
     inner = base
     if plan["residual"]:
-        from agents.residual import ResidualPolicy
-        from training.residual_env import ResidualVecEnv
+        from tpacc_gym.agents.residual import ResidualPolicy
+        from tpacc_gym.training.residual_env import ResidualVecEnv
 
         inner = ResidualVecEnv(base, ResidualPolicy(None, scale=plan["residual"]))
     timer = EnvTimer(inner)
     return (timer if plan["env"] == "fleet" else VecMonitor(timer)), timer, base
 
 
-# Env steps of a cloned run during which only the critic learns (`training.imitation`).
+# Env steps of a cloned run during which only the critic learns (`tpacc_gym.training.imitation`).
 CLONE_WARMUP = 300_000
 
 
 def clone_teacher(plan: dict, model, seed: int) -> dict:
     """Fit the new model's actor to the teacher law on a separate env of the run's kind
     (seed + 10⁶); returns what the run record keeps of it."""
-    from agents import make_policy
-    from training.imitation import CLONE_NOISE, collect, fit_actor
+    from tpacc_gym.agents import make_policy
+    from tpacc_gym.training.imitation import CLONE_NOISE, collect, fit_actor
 
     t0 = time.perf_counter()
     teacher = make_policy(plan["clone"])
@@ -162,7 +160,7 @@ def scored_policy(plan: dict, model):
     """The policy a model is: itself, or TPACC plus its correction for a residual run."""
     if not plan["residual"]:
         return model
-    from agents.residual import ResidualPolicy
+    from tpacc_gym.agents.residual import ResidualPolicy
 
     return ResidualPolicy(model, scale=plan["residual"])
 
@@ -199,7 +197,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     from stable_baselines3.common.callbacks import CallbackList
 
     from tpacc_gym.provenance import git_commit, machine_info
-    from training.callbacks import (
+    from tpacc_gym.training.callbacks import (
         BEST_FILE,
         AtomicCheckpoint,
         FleetLogger,
@@ -209,7 +207,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
         save_checkpoint,
         save_model_atomic,
     )
-    from training.quick_board import QuickBoard
+    from tpacc_gym.training.quick_board import QuickBoard
 
     plan = prepare(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
@@ -220,7 +218,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     name = "config.json" if plan["checkpoint"] is None else "config_resume.json"
     write_json_atomic(cfg.out / name, record, indent=1, default=str)
     if plan["residual"]:
-        from agents.residual import write_residual_file
+        from tpacc_gym.agents.residual import write_residual_file
 
         write_residual_file(cfg.out, "tpacc-kdv-0.6", plan["residual"])
     env, timer, base = make_env(plan, cfg.seed)
@@ -253,7 +251,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
         fresh = plan["checkpoint"] is None
         warm = CLONE_WARMUP - model.num_timesteps if plan["clone"] is not None else 0
         if warm > 0 and remaining > 0:             # the critic learns the clone's values first
-            from training.imitation import frozen_actor
+            from tpacc_gym.training.imitation import frozen_actor
 
             with frozen_actor(model.policy):
                 model.learn(min(warm, remaining), callback=callbacks,
@@ -351,7 +349,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="total env steps (default: the hyperparameter file's n_timesteps)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env and the model")
     p.add_argument("--hyperparams", type=Path, default=None,
-                   help="rl-zoo3 YAML (default training/hyperparams/<algo>.yml)")
+                   help="rl-zoo3 YAML (default tpacc_gym/training/hyperparams/<algo>.yml)")
     p.add_argument("--reward-weights", default=None,
                    help='JSON overrides of the env reward weights, e.g. \'{"disturbance": 2}\'')
     p.add_argument("--env-config", default=None,

@@ -26,7 +26,7 @@ RESIDUAL_BASES = ("tpacc-kdv-0.6",)
 def base_policy(name: str):
     """The base law of a residual policy by preset name ("tpacc-kdv-0.6": TPACC with the
     paper's parameters, `TPACCParams()`, as the preset of that name)."""
-    from agents.baselines import TPACCPolicy
+    from tpacc_gym.agents.baselines import TPACCPolicy
     from tpacc_gym.core.params import TPACCParams
 
     if name not in RESIDUAL_BASES:

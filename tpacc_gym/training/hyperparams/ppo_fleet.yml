@@ -1,5 +1,5 @@
 # PPO on the fleet env (one shared policy drives every automated vehicle; not an rl-zoo3 env:
-# `python -m training.train --algo ppo --env fleet ...` reads this file). n_envs is unused: the
+# `python -m tpacc_gym.training.train --algo ppo --env fleet ...` reads this file). n_envs is unused: the
 # env has n_roads × slots_per_road slots. 4 roads × 64 slots fit the ~64 AVs of a road at 20 %;
 # use --env-config '{"preset": "2pct"}' with --hyperparams ppo_fleet_2pct.yml for 2 %.
 # action_bias and the low log_std_init: docs/training.md, "What the fleet runs taught us".

@@ -1,9 +1,10 @@
 """Evaluate agents on the seed paper's criteria and write the leaderboard.
 
-    python training/evaluate.py --agents human acc-k2-0.3 acc-k2-0.6 tpacc-kdv-0.3 \\
+    python -m tpacc_gym.training.evaluate --agents human acc-k2-0.3 acc-k2-0.6 tpacc-kdv-0.3 \\
         tpacc-kdv-0.6 idm --out results/leaderboard        # also: tpacc-gym evaluate ...
 
-For each agent ("human", a preset of `agents.PRESETS`, or an SB3 model .zip): string stability
+For each agent ("human", a preset of `tpacc_gym.agents.PRESETS`, or an SB3 model .zip): string
+stability
 (sine sweep and pulse of a platoon), the Fig. 2 bottleneck test at 100 % share, P(B) at each
 share and flow (resumable sweeps under out/sweeps/<agent>, local processes or Ray), throughput
 and travel time, and TPACC-OnRamp-v0 episodes. Each agent's results are written to
@@ -25,14 +26,11 @@ import sys
 import time
 from pathlib import Path
 
-if __package__ in (None, ""):                     # run as a script: make `training` importable
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tpacc_gym.experiments.spec import model_identity  # noqa: E402
-from tpacc_gym.extras import MissingExtra, require  # noqa: E402
-from tpacc_gym.files import damaged, read_json, write_atomic, write_json_atomic  # noqa: E402
-from tpacc_gym.progress import HelpFormatter, progress_bar  # noqa: E402
-from training.eval_runs import (  # noqa: E402
+from tpacc_gym.experiments.spec import model_identity
+from tpacc_gym.extras import MissingExtra, require
+from tpacc_gym.files import damaged, read_json, write_atomic, write_json_atomic
+from tpacc_gym.progress import HelpFormatter, progress_bar
+from tpacc_gym.training.eval_runs import (
     Settings,
     make_agent,
     run_bottleneck,
@@ -42,8 +40,8 @@ from training.eval_runs import (  # noqa: E402
     run_safety,
     run_string_stability,
 )
-from training.leaderboard import plot_all, write_tables  # noqa: E402
-from training.qp_grid import run_grid  # noqa: E402
+from tpacc_gym.training.leaderboard import plot_all, write_tables
+from tpacc_gym.training.qp_grid import run_grid
 
 PARTS = ("string_stability", "bottleneck", "breakdown", "q_p", "safety", "env")
 AGENT_KEYS = ("agent", "spec", "settings", "runtime_s", *PARTS)   # what the leaderboard reads
@@ -156,7 +154,8 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
               f"downstream flow below 97 % of the demand that breakdowns do not explain). "
               f"q_P: each agent's P(B) curve per share on a q_on grid of "
               f"{settings.grid_step:g} veh/h that brackets P(B) <= 0.1 to >= 0.9 "
-              f"(training.qp_grid), logistic fit with 95 % parametric-bootstrap intervals, "
+              f"(tpacc_gym.training.qp_grid), logistic fit with 95 % parametric-bootstrap "
+              f"intervals, "
               f"under both breakdown conventions. Safety: {settings.safety_runs} realisations "
               f"with trajectories at each share's middle point (metrics.safety). "
               f"Verdicts (tpacc_gym.metrics.verdict, README \"How agents are ranked\"): "
@@ -239,7 +238,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     d = Settings()
     p.set_defaults(prog=p.prog)               # the prefix of error lines, as argparse's own
     p.add_argument("--agents", nargs="+", required=True,
-                   help="'human', presets (agents.PRESETS) or SB3 model .zip files")
+                   help="'human', presets (tpacc_gym.agents.PRESETS) or SB3 model .zip files")
     p.add_argument("--out", type=Path, required=True, help="output folder (resumed)")
     p.add_argument("--runs", type=int, default=d.runs, help="realisations per P(B) point")
     p.add_argument("--duration", type=int, default=d.duration, help="T_ob of P(B), s")
@@ -265,6 +264,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid-q-on", type=float, nargs=2, default=list(d.grid_q_on),
                    metavar=("LOW", "HIGH"),
                    help="the on-ramp flows the q_P grid may use, veh/h")
+    p.add_argument("--no-q-p", action="store_true",
+                   help="skip each agent's q_P grid (smoke runs too short to break down)")
     p.add_argument("--grid-rounds", type=int, default=d.grid_rounds,
                    help="rounds the q_P grid may grow in before it is an error")
     p.add_argument("--safety-runs", type=int, default=d.safety_runs,
@@ -283,7 +284,7 @@ def settings_from(args) -> Settings:
                     bottleneck_duration=args.bottleneck_duration, env_seeds=args.env_seeds,
                     platoon=args.platoon, workers=args.workers, backend=args.backend,
                     grid_step=args.grid_step, grid_q_on=tuple(args.grid_q_on),
-                    grid_rounds=args.grid_rounds,
+                    grid_rounds=args.grid_rounds, q_p=not args.no_q_p,
                     safety_runs=args.safety_runs, envelope=envelope_arguments(args.envelope))
 
 
@@ -354,7 +355,7 @@ def run(args) -> int:
         return 2
     argv = sys.argv[1:]
     command = ("tpacc-gym " if Path(sys.argv[0]).name == "tpacc-gym" else
-               "python training/evaluate.py ") + " ".join(argv)
+               "python -m tpacc_gym.training.evaluate ") + " ".join(argv)
     meta = {"command": command,
             "runtime_s": round(time.perf_counter() - t0, 1),
             "runtime_per_agent_s": {r["spec"]: r["runtime_s"] for r in results},

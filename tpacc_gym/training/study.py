@@ -11,15 +11,16 @@ A spec (JSON) names what every trial shares and what varies:
      "samples": 1,                                      # draws of "search" per grid point
      "resources": {"cpus": 1, "torch_threads": 1}}
 
-A trial setting (`SETTINGS`) is a field of `training.config.TrainConfig` ("steps" is its
+A trial setting (`SETTINGS`) is a field of `tpacc_gym.training.config.TrainConfig` ("steps" is its
 total_timesteps); reward_weights, env_config and hyperparams are dicts, and a dotted key
-("reward_weights.safety") sets one entry of one. Each trial is one `training.train.train` run
+("reward_weights.safety") sets one entry of one. Each trial is one `tpacc_gym.training.train.train`
+run
 in `<out>/runs/<trial name>` with its usual files (config.json, tb/, checkpoints/,
 best_model.zip, train.json); Tune's own state lives in `<out>/tune`. A study killed at any
 point resumes with the same command: Tune restores the experiment (finished trials are not
 run again) and an unfinished trial continues from its newest checkpoint. The table
 (`study.md`, `trials.csv`) and the plot (`study.png`) come from each trial's honest
-evaluations: the quick board of `training.quick_board` (the leaderboard's verdict rule on
+evaluations: the quick board of `tpacc_gym.training.quick_board` (the leaderboard's verdict rule on
 realisations the board does not score) of its best and its final model.
 
 Everything is checked before Ray starts or a file is written: the spec's keys and types, every
@@ -217,7 +218,7 @@ def settings_of(spec: StudySpec, varied: dict) -> dict:
 
 def train_config(settings: dict, out: Path, resume: bool = False, torch_threads: int = 1):
     """The TrainConfig of a trial's settings."""
-    from training.config import TrainConfig
+    from tpacc_gym.training.config import TrainConfig
 
     fields = {SETTINGS[k]: v for k, v in settings.items()}
     if fields.get("hyperparams_file") is not None:
@@ -232,9 +233,10 @@ def _bounds(dist: dict) -> list:
 
 
 def check_trials(spec: StudySpec, source: str = "spec") -> None:
-    """Build and check (training.train.prepare) the TrainConfig of every grid point with the
+    """Build and check (tpacc_gym.training.train.prepare) the TrainConfig of every grid point with
+    the
     search at its bounds, before anything runs."""
-    from training.train import prepare
+    from tpacc_gym.training.train import prepare
 
     search = [[(k, v) for v in _bounds(d)] for k, d in spec.search.items()]
     seen = set()
@@ -292,13 +294,14 @@ def _trial_resume(run: Path) -> bool:
 
 
 def run_trial(config: dict, out: str, spec_json: dict) -> None:
-    """Tune's trainable: one training.train run in <out>/runs/<trial name> (resumed from its
+    """Tune's trainable: one tpacc_gym.training.train run in <out>/runs/<trial name> (resumed from
+    its
     newest checkpoint if a killed study left one); reports `trial_metrics` once, at the end,
     with trial_s, the seconds this function ran (Ray's start-up of the trial excluded)."""
     t0 = time.perf_counter()
     from ray import tune
 
-    from training.train import train
+    from tpacc_gym.training.train import train
 
     spec = StudySpec(**spec_json)
     run = run_folder(Path(out), tune.get_context().get_trial_name())
@@ -340,7 +343,7 @@ def trial_metrics(run: Path) -> dict:
 def share_references(out: Path, run: Path) -> None:
     """Copy the study's quick-board references (`measure_shared_references`) into a trial's
     run folder, where its QuickEval reads them instead of measuring them again."""
-    from training.callbacks import REFERENCES_FILE
+    from tpacc_gym.training.callbacks import REFERENCES_FILE
 
     study, own = Path(out) / REFERENCES_FILE, Path(run) / REFERENCES_FILE
     if study.exists() and not own.exists():
@@ -352,8 +355,8 @@ def measure_shared_references(spec: StudySpec, out: Path) -> None:
     """Measure the quick board's references once, in the driver, before any trial starts
     (unless a trial setting varies the board: then each trial measures its own). Without
     this, every trial of the first wave would measure them at the same time."""
-    from training.callbacks import QuickEval
-    from training.quick_board import QuickBoard
+    from tpacc_gym.training.callbacks import QuickEval
+    from tpacc_gym.training.quick_board import QuickBoard
 
     board_keys = {"eval_runs", "eval_duration"}
     if board_keys & {k.partition(".")[0] for k in spec.varied}:
@@ -526,8 +529,8 @@ def table(spec: StudySpec, rows: list[dict]) -> str:
             ["points best / final", "P(B) 2 %", "P(B) 20 %", "throughput veh/h", "cap share",
              "gain (stable)", "best at steps", "AV-steps", "train s"])
     lines = [f"Study {spec.name!r}: {len(rows)} trials. Best model = the checkpoint with the "
-             f"largest selection key (training/quick_board.py); P(B), throughput, cap share "
-             f"and gain are its quick-board numbers.", "",
+             f"largest selection key (tpacc_gym/training/quick_board.py); P(B), throughput, cap "
+             f"share and gain are its quick-board numbers.", "",
              "| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for r in rows:
         if "error" in r:
@@ -609,7 +612,7 @@ def plot_study(spec: StudySpec, rows: list[dict], path: Path) -> None:
 
 def _references(rows: list[dict]) -> dict:
     """{reference: (throughput, P(B) at 20 %)} from a trial's quick_references.json."""
-    from training.callbacks import REFERENCES_FILE
+    from tpacc_gym.training.callbacks import REFERENCES_FILE
 
     for r in rows:
         path = Path(r["run"]) / REFERENCES_FILE
@@ -623,7 +626,8 @@ def _references(rows: list[dict]) -> dict:
 
 def add_arguments(p) -> None:
     p.set_defaults(prog=p.prog)               # the prefix of error lines, as argparse's own
-    p.add_argument("spec", type=Path, help="the study spec (JSON; training/study.py says how)")
+    p.add_argument("spec", type=Path,
+                   help="the study spec (JSON; tpacc_gym/training/study.py says how)")
     p.add_argument("--out", type=Path, required=True,
                    help="study folder: runs/, tune/, study.json (resumed if it holds this "
                         "spec's study)")

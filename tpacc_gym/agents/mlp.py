@@ -1,5 +1,5 @@
 """A deterministic MLP actor stored as plain arrays (.npz): the format models trained outside
-stable-baselines3 (RLlib: `training.rllib_fleet`) are exported to, so that the leaderboard
+stable-baselines3 (RLlib: `tpacc_gym.training.rllib_fleet`) are exported to, so that the leaderboard
 scores them through the same observation/action contract (the default observation layout of
 `tpacc_gym.control.observation`, one action in [-1, 1]).
 

@@ -1,5 +1,5 @@
 """stable-baselines3 callbacks of a training run: reward terms, safety and traffic in TensorBoard
-(namespaced tags), the quick board (`training.quick_board`) with best-model keeping by the
+(namespaced tags), the quick board (`tpacc_gym.training.quick_board`) with best-model keeping by the
 verdict rule, env throughput, and checkpoints that a kill cannot leave half-written."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from tpacc_gym.envs import REWARD_TERMS
 from tpacc_gym.files import atomic_path, damaged, read_json, write_json_atomic
-from training.config import checkpoint_path, replay_buffer_path
+from tpacc_gym.training.config import checkpoint_path, replay_buffer_path
 
 BEST_FILE = "best.json"
 BEST_MODEL_FILE = "best_model.zip"
@@ -112,7 +112,8 @@ def agent_steps(env) -> dict:
 
 
 class QuickEval(BaseCallback):
-    """Every `every` env steps: the quick board (`training.quick_board`: P(B) at 2 % and 20 %
+    """Every `every` env steps: the quick board (`tpacc_gym.training.quick_board`: P(B) at 2 % and
+    20 %
     share with the traffic each point served, throughput at 100 % share, the quick gain) of
     the policy that the model is (`wrap(model)`: the residual policy of a correction), judged
     by the leaderboard's verdict rule against the references (`quick_board.REFERENCE_SPECS`,
@@ -125,7 +126,7 @@ class QuickEval(BaseCallback):
 
     def __init__(self, out: Path, every: int, board=None, wrap=None):
         super().__init__()
-        from training.quick_board import QuickBoard
+        from tpacc_gym.training.quick_board import QuickBoard
 
         self.out, self.every = Path(out), every
         self.board = QuickBoard() if board is None else board
@@ -166,7 +167,7 @@ class QuickEval(BaseCallback):
     def reference_measures(self) -> dict:
         """The references' quick measurements, from out/quick_references.json when it holds
         this board's settings, else measured (and written)."""
-        from training.quick_board import measure_references
+        from tpacc_gym.training.quick_board import measure_references
 
         if self.references is None:
             path = self.out / REFERENCES_FILE
@@ -181,7 +182,7 @@ class QuickEval(BaseCallback):
         return self.references
 
     def evaluate(self) -> dict:
-        from training.quick_board import judge, measure, policy_agent
+        from tpacc_gym.training.quick_board import judge, measure, policy_agent
 
         t0 = time.perf_counter()
         refs = self.reference_measures()
@@ -219,7 +220,7 @@ class QuickEval(BaseCallback):
 
 def scores_cap_share(m: dict) -> float | None:
     """The mean cap share over a quick measurement's points (None without AVs)."""
-    from training.quick_board import scores
+    from tpacc_gym.training.quick_board import scores
 
     c = scores(m).cap_share
     return None if math.isnan(c) else c

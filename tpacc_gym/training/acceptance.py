@@ -10,7 +10,7 @@ in both envs (the fleet env at 20 % and 2 % share, TPACC-OnRamp-v0).
   road ends up in, as in training; the return is the mean over all those episodes.
 
 `table()` gives one row per (env, policy); `ranking_holds(rows)` whether TPACC tops its env.
-`python -m training.acceptance` prints the table (results/reward_acceptance/ keeps it).
+`python -m tpacc_gym.training.acceptance` prints the table (results/reward_acceptance/ keeps it).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import make_policy
+from tpacc_gym.agents import make_policy
 from tpacc_gym.control.fleet import KEY_SHIFT, FleetRoads
 from tpacc_gym.control.reward import (
     DEFAULT_WEIGHTS,
@@ -196,7 +196,7 @@ def markdown(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.acceptance",
+    parser = argparse.ArgumentParser(prog="python -m tpacc_gym.training.acceptance",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--fleet-seeds", type=int, default=4)
     parser.add_argument("--ego-seeds", type=int, default=8)
@@ -226,7 +226,7 @@ def main(argv=None) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        command = "python -m training.acceptance " + " ".join(
+        command = "python -m tpacc_gym.training.acceptance " + " ".join(
             f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
             if k != "out" and v is not None) + f" --out {args.out}"
         (out / "table.md").write_text(

@@ -1,1 +1,0 @@
-"""Evaluation (and, later, training) of policies for TPACC-OnRamp-v0: `training.evaluate`."""
