@@ -176,27 +176,49 @@ def remember_followers(st, eg, ep, b):
 
 
 @kernel
-def write_frame(st, kp, eg, ep, b, out):
-    """One observation frame of the ego of b into `out` (F,) float32: features scaled and
-    clipped to their bounds (control.observation)."""
-    row = eg.row[b]
-    lane, slot = eg.lane[b], eg.slot[b]
-    has_f = slot + 1 < st.head[b, lane] + st.count[b, lane]
-    for f in range(ep.src.shape[0]):
-        s = ep.src[f]
+def frame_from_row(row, follower_gap, follower_v, has_follower, src, scale, low, high, out):
+    """One observation frame into `out` (F,): the one builder of every observation (the env's
+    ego here, `control.policy.observations_from_rows` for the fleet env, the board, string
+    stability and the highway bridge). row: a control row (N_OBS,) float64 SI; the vehicle
+    behind it: its gap follower_gap (m) and speed follower_v (m/s), used only if has_follower;
+    src, scale, low, high: `control.observation.plan`. Each feature is its source (a row column
+    or a derived SRC_*) divided by its scale and clipped to [low, high]."""
+    for f in range(src.shape[0]):
+        s = src[f]
         if s >= 0:
             value = row[s]
         elif s == SRC_DV:
             value = row[_V_LEADER] - row[_V]
-        elif not has_f:
+        elif not has_follower:
             value = 0.0
         elif s == SRC_FOLLOWER_GAP:
-            value = (st.x[b, lane, slot] - st.x[b, lane, slot + 1] - kp.d) / 100.0
+            value = follower_gap
         elif s == SRC_FOLLOWER_V:
-            value = st.v[b, lane, slot + 1] / 100.0
+            value = follower_v
         else:
             value = 1.0
-        out[f] = min(max(value / ep.scale[f], ep.low[f]), ep.high[f])
+        out[f] = min(max(value / scale[f], low[f]), high[f])
+
+
+@kernel
+def frames_from_rows(rows, follower_gap, follower_v, has_follower, src, scale, low, high, out):
+    """`frame_from_row` for each of K rows (K, N_OBS) into out (K, F)."""
+    for k in range(rows.shape[0]):
+        frame_from_row(rows[k], follower_gap[k], follower_v[k], has_follower[k], src, scale,
+                       low, high, out[k])
+
+
+@kernel
+def write_frame(st, kp, eg, ep, b, out):
+    """One observation frame of the ego of b into `out` (F,) float32 (`frame_from_row`, with
+    the vehicle right behind it read from the state)."""
+    lane, slot = eg.lane[b], eg.slot[b]
+    has_f = slot + 1 < st.head[b, lane] + st.count[b, lane]
+    gap = v = 0.0
+    if has_f:
+        gap = (st.x[b, lane, slot] - st.x[b, lane, slot + 1] - kp.d) / 100.0
+        v = st.v[b, lane, slot + 1] / 100.0
+    frame_from_row(eg.row[b], gap, v, has_f, ep.src, ep.scale, ep.low, ep.high, out)
 
 
 @kernel

@@ -19,7 +19,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from tpacc_gym.control import observation as obs_layout
-from tpacc_gym.control.external import C_V, C_V_LEADER, N_OBS
+from tpacc_gym.control.episode import frames_from_rows
+from tpacc_gym.control.external import N_OBS
 
 # The observation layout a policy driving vehicles in traffic sees: (follower, frames).
 DEFAULT_LAYOUT = (False, 1)
@@ -49,23 +50,32 @@ def accel_to_action(accel, a_max: float, b_max: float):
     return 2.0 * (np.asarray(accel, np.float64) + b_max) / (a_max + b_max) - 1.0
 
 
-@functools.lru_cache(maxsize=1)
-def _default_plan() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(columns, derived mask, scale, low, high) of the default layout (computed once)."""
-    src, scale, low, high = obs_layout.plan(DEFAULT_LAYOUT[0])
-    return np.maximum(src, 0), src < 0, scale, low, high
+@functools.lru_cache(maxsize=2)
+def _plan(follower: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`control.observation.plan` of a layout (computed once)."""
+    return obs_layout.plan(follower)
 
 
-def observations_from_rows(rows: np.ndarray) -> np.ndarray:
-    """Observations (K, F) float64 of the default layout from control rows (K, N_OBS): each
-    feature scaled and clipped to its bounds as the env does (without the float32 cast)."""
-    columns, derived, scale, low, high = _default_plan()
-    rows = np.asarray(rows, np.float64)
-    values = rows[:, columns]
-    dv = rows[:, C_V_LEADER] - rows[:, C_V]            # v_leader - v, m/s
-    values[:, derived] = dv[:, None]                   # the default layout's only derived one
-    values /= scale
-    return np.clip(values, low, high, out=values)
+def observations_from_rows(rows: np.ndarray, follower: bool = DEFAULT_LAYOUT[0],
+                           followers=None) -> np.ndarray:
+    """Observations (K, F) float64 of one frame from control rows (K, N_OBS), built by the
+    env's own builder (`control.episode.frame_from_row`), without the float32 cast.
+    follower: the layout with the vehicle behind; then followers = (gap m, speed m/s, present)
+    arrays (K,) of that vehicle, which a control row does not carry."""
+    rows = np.ascontiguousarray(rows, np.float64)
+    if rows.ndim != 2 or rows.shape[1] != N_OBS:
+        raise ValueError(f"observations_from_rows: rows must have shape (K, {N_OBS}); got "
+                         f"{rows.shape}")
+    k = rows.shape[0]
+    if follower and followers is None:
+        raise ValueError("observations_from_rows: the follower layout needs followers = (gap, "
+                         "speed, present) of the vehicle behind each row")
+    gap, v, has = followers if follower else (np.zeros(k), np.zeros(k), np.zeros(k, np.bool_))
+    src, scale, low, high = _plan(bool(follower))
+    out = np.empty((k, src.size), np.float64)
+    frames_from_rows(rows, np.asarray(gap, np.float64), np.asarray(v, np.float64),
+                     np.asarray(has, np.bool_), src, scale, low, high, out)
+    return out
 
 
 def expected_shape() -> tuple[int]:
