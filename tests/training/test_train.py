@@ -312,3 +312,32 @@ def test_unknown_hyperparameters_list_only_public_keys(tmp_path):
         with pytest.raises(ValueError, match="_init_setup_model") as info:   # nor as a key
             load_hyperparams(bad, algo, overrides={"_init_setup_model": False})
         assert "override(s) ['_init_setup_model']" in str(info.value)
+
+
+def test_every_config_field_is_one_flag_and_one_study_setting():
+    """TrainConfig is the only source: each field has a flag of `tpacc-gym train` that sets it,
+    and a study setting unless it is the study's own (out, resume, torch_threads)."""
+    import argparse
+    import dataclasses
+
+    from tpacc_gym.training.config import TrainConfig, cli_fields, study_settings
+    from tpacc_gym.training.train import add_arguments, config_from
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    flags = [flag for _, flag in cli_fields()]
+    assert len(flags) == len(dataclasses.fields(TrainConfig)) == len(set(flags))
+    cfg = config_from(p.parse_args([
+        "--algo", "sac", "--out", "r", "--steps", "500", "--seed", "3", "--env", "fleet",
+        "--hyperparam-overrides", '{"learning_rate": 0.0001}', "--torch-threads", "2",
+        "--reward-weights", '{"safety": 1}', "--eval-duration", "600"]))
+    assert (cfg.algo, cfg.total_timesteps, cfg.seed, cfg.env) == ("sac", 500, 3, "fleet")
+    assert cfg.hyperparams == {"learning_rate": 0.0001} and cfg.torch_threads == 2
+    assert cfg.reward_weights == {"safety": 1} and cfg.eval_duration == 600
+    settings = study_settings()
+    assert settings["steps"] == "total_timesteps" and settings["hyperparams"] == "hyperparams"
+    own = {f.name for f in dataclasses.fields(TrainConfig)} - set(settings.values())
+    assert own == {"out", "resume", "torch_threads"}
+    with pytest.raises(ValueError, match="--hyperparam-overrides"):
+        config_from(p.parse_args(["--algo", "ppo", "--out", "r", "--hyperparam-overrides",
+                                  "{bad"]))

@@ -43,28 +43,61 @@ OWN_KEYS = {"action_bias"}
 FEATURE = "training"                          # what MissingExtra names without the train extra
 
 
+def _setting(default, help: str, *, flag: str | None = None, study: str | None = None,
+             **argparse_kw):
+    """A TrainConfig field with what its command-line flag and study setting need: `help`,
+    the flag (default "--" + the name with dashes), the study's name for it (default the
+    field's), and argparse keywords (choices, metavar, required)."""
+    meta = {"help": help, "flag": flag, "study": study, "argparse": argparse_kw}
+    if isinstance(default, dict):
+        raise TypeError("a dict default would be shared: use None")
+    return dataclasses.field(default=default, metadata=meta)
+
+
+_REQUIRED = dataclasses.MISSING
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """One training run. Steps are env steps (all sub-envs together)."""
+    """One training run. Steps are env steps (all sub-envs together). Every field is one flag of
+    `tpacc-gym train` and one setting of a study (`cli_fields`, `study_settings`): this class
+    is their only source."""
 
-    algo: str
-    out: Path                                 # the run folder
-    seed: int = 0
-    total_timesteps: int | None = None        # None: the file's n_timesteps
-    hyperparams_file: Path | None = None      # None: tpacc_gym/training/hyperparams/<algo>.yml
-    checkpoint_every: int = 50_000
-    eval_every: int = 50_000
-    eval_runs: int = 24                       # realisations per P(B) point of the quick board
-    reward_weights: dict | None = None        # overrides of the env's reward weights
-    env_config: dict | None = None            # overrides of the file's env config
-    resume: bool = False                      # continue from the newest checkpoint in out
-    env: str = "onramp"                       # "onramp" (TPACC-OnRamp-v0) or "fleet"
-    residual: float = 0.0                     # > 0: learn a correction to TPACC of this reach
-    clone: str | None = None                  # PPO only: start as a clone of this preset law
-    eval_duration: int = 1800                 # T_ob of the quick board's P(B) runs, s
-    clone_samples: int = 200_000              # labelled observations of a clone
-    hyperparams: dict | None = None           # overrides of the file's hyperparameters
-    torch_threads: int = 1                    # torch's intra-op threads (the env shares them)
+    algo: str = _setting(_REQUIRED, f"one of {sorted(ALGORITHMS)}", required=True)
+    out: Path = _setting(_REQUIRED, "run folder", required=True, study="")   # the study's own
+    seed: int = _setting(0, "seed of the env and the model")
+    total_timesteps: int | None = _setting(
+        None, "total env steps (default: the hyperparameter file's n_timesteps)",
+        flag="--steps", study="steps")
+    hyperparams_file: Path | None = _setting(
+        None, "rl-zoo3 YAML (default tpacc_gym/training/hyperparams/<algo>.yml)",
+        flag="--hyperparams")
+    checkpoint_every: int = _setting(50_000, "env steps between checkpoints")
+    eval_every: int = _setting(50_000, "env steps between quick-board evaluations "
+                                       "(best_model.zip)")
+    eval_runs: int = _setting(24, "realisations per P(B) point of the quick board that picks "
+                                  "best_model")
+    reward_weights: dict | None = _setting(
+        None, 'JSON overrides of the env reward weights, e.g. \'{"disturbance": 2}\'')
+    env_config: dict | None = _setting(
+        None, 'JSON overrides of the env config, e.g. \'{"headway_band": [1.0, 2.0]}\'')
+    resume: bool = _setting(False, "continue from the newest checkpoint", study="")
+    env: str = _setting("onramp", "TPACC-OnRamp-v0 (one ego) or the fleet env (one policy "
+                                  "drives every AV; hyperparameters from <algo>_fleet.yml)",
+                        choices=("onramp", "fleet"))
+    residual: float = _setting(0.0, "learn a correction to TPACC's action of reach SCALE in "
+                                    "(0, 1] (action units; 0: the policy's action is its own)",
+                               metavar="SCALE")
+    clone: str | None = _setting(None, "PPO: start as a clone of this preset law "
+                                       "(tpacc-kdv-0.6 or acc-k2-0.6), then train on the reward",
+                                 metavar="PRESET")
+    eval_duration: int = _setting(1800, "T_ob of the quick board's P(B) runs, s")
+    clone_samples: int = _setting(200_000, "labelled observations the clone is fitted to")
+    hyperparams: dict | None = _setting(
+        None, "JSON overrides of the hyperparameter file's entries, e.g. "
+              "'{\"learning_rate\": 0.0001}'", flag="--hyperparam-overrides")
+    torch_threads: int = _setting(1, "torch's intra-op threads (the env shares them)",
+                                  study="")     # a study sets it per trial as a resource
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -299,3 +332,55 @@ def latest_checkpoint(out: Path, off_policy: bool = False) -> Path:
                          f"resume from the previous checkpoint, {found[-2][1].name}")
     raise ValueError(f"resume: checkpoint {newest} is damaged ({problem}) and there is no "
                      f"earlier one; delete it and start the run again in another --out")
+
+
+DICT_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig)
+                    if f.type in ("dict | None", "dict"))
+
+
+def cli_fields() -> list[tuple[dataclasses.Field, str]]:
+    """(field, flag) of every TrainConfig field: its command-line flag."""
+    return [(f, f.metadata["flag"] or "--" + f.name.replace("_", "-"))
+            for f in dataclasses.fields(TrainConfig)]
+
+
+def add_config_arguments(p) -> None:
+    """One argparse option per TrainConfig field (`cli_fields`): store_true for a bool, JSON
+    text for a dict, the field's type otherwise; defaults and help from the field."""
+    kinds = {"int": int, "int | None": int, "float": float, "str": str, "str | None": str,
+             "Path": Path, "Path | None": Path}
+    for f, flag in cli_fields():
+        meta, kw = f.metadata, dict(f.metadata["argparse"])
+        if f.type != "bool":
+            kw.setdefault("metavar", flag[2:].upper().replace("-", "_"))
+        if f.default is not dataclasses.MISSING:
+            kw["default"] = f.default
+        if f.type == "bool":
+            p.add_argument(flag, dest=f.name, action="store_true", help=meta["help"], **kw)
+        elif f.name in DICT_FIELDS:
+            p.add_argument(flag, dest=f.name, help=meta["help"], **kw)
+        else:
+            p.add_argument(flag, dest=f.name, type=kinds[f.type], help=meta["help"], **kw)
+
+
+def config_from_args(args) -> TrainConfig:
+    """The TrainConfig of parsed options (`add_config_arguments`); a dict option's JSON text is
+    parsed (ValueError naming the flag)."""
+    from tpacc_gym.files import json_object
+
+    values = {}
+    for f, flag in cli_fields():
+        value = getattr(args, f.name)
+        values[f.name] = json_object(flag, value) if f.name in DICT_FIELDS else value
+    return TrainConfig(**values)
+
+
+def study_settings() -> dict[str, str]:
+    """The settings a study's trials may set: study name -> TrainConfig field (every field but
+    those whose metadata says study="": the study's own folder, resume and resources)."""
+    out = {}
+    for f in dataclasses.fields(TrainConfig):
+        name = f.name if f.metadata["study"] is None else f.metadata["study"]
+        if name:
+            out[name] = f.name
+    return out

@@ -45,16 +45,13 @@ from tpacc_gym.core.params import check_number
 from tpacc_gym.extras import require
 from tpacc_gym.files import read_json, write_json_atomic
 from tpacc_gym.processes import started_processes_end_with_us
+from tpacc_gym.training.config import DICT_FIELDS, study_settings
 
 SPEC_KEYS = {"name", "base", "grid", "search", "samples", "resources", "max_failures"}
 # The trial settings and the TrainConfig field each sets.
-SETTINGS = {"algo": "algo", "env": "env", "seed": "seed", "steps": "total_timesteps",
-            "hyperparams_file": "hyperparams_file", "checkpoint_every": "checkpoint_every",
-            "eval_every": "eval_every", "eval_runs": "eval_runs",
-            "eval_duration": "eval_duration", "residual": "residual", "clone": "clone",
-            "clone_samples": "clone_samples", "reward_weights": "reward_weights",
-            "env_config": "env_config", "hyperparams": "hyperparams"}
-DICT_SETTINGS = ("reward_weights", "env_config", "hyperparams")
+# The trial settings: TrainConfig's fields, named by their metadata (config.study_settings).
+SETTINGS = study_settings()
+DICT_SETTINGS = DICT_FIELDS
 RESOURCE_KEYS = {"cpus": (1, 256), "torch_threads": (1, 256)}
 # Distributions of a "search" entry -> the ray.tune sampler and how many bounds it takes.
 DISTRIBUTIONS = {"uniform": 2, "loguniform": 2, "randint": 2, "choice": None}

@@ -50,10 +50,11 @@ from tpacc_gym.files import (
 )
 from tpacc_gym.progress import HelpFormatter, ProgressLines, duration_text, wanted
 from tpacc_gym.training.config import (
-    ALGORITHMS,
     OFF_POLICY,
     TrainConfig,
+    add_config_arguments,
     algorithm_class,
+    config_from_args,
     latest_checkpoint,
     load_hyperparams,
     replay_buffer_path,
@@ -342,52 +343,14 @@ def summary(result: dict, out: Path) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `tpacc-gym train`: one per TrainConfig field (`config.cli_fields`)."""
     p.set_defaults(prog=p.prog)               # the prefix of error lines, as argparse's own
-    p.add_argument("--algo", required=True, help=f"one of {sorted(ALGORITHMS)}")
-    p.add_argument("--out", type=Path, required=True, help="run folder")
-    p.add_argument("--steps", type=int, default=None,
-                   help="total env steps (default: the hyperparameter file's n_timesteps)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the env and the model")
-    p.add_argument("--hyperparams", type=Path, default=None,
-                   help="rl-zoo3 YAML (default tpacc_gym/training/hyperparams/<algo>.yml)")
-    p.add_argument("--reward-weights", default=None,
-                   help='JSON overrides of the env reward weights, e.g. \'{"disturbance": 2}\'')
-    p.add_argument("--env-config", default=None,
-                   help='JSON overrides of the env config, e.g. \'{"headway_band": [1.0, 2.0]}\'')
-    p.add_argument("--checkpoint-every", type=int, default=50_000,
-                   help="env steps between checkpoints")
-    p.add_argument("--eval-every", type=int, default=50_000,
-                   help="env steps between quick-board evaluations (best_model.zip)")
-    p.add_argument("--eval-runs", type=int, default=24,
-                   help="realisations per P(B) point of the quick board that picks best_model")
-    p.add_argument("--env", default="onramp", choices=("onramp", "fleet"),
-                   help="TPACC-OnRamp-v0 (one ego) or the fleet env (one policy drives every "
-                        "AV; hyperparameters from <algo>_fleet.yml)")
-    p.add_argument("--clone", default=None, metavar="PRESET",
-                   help="PPO: start as a clone of this preset law (tpacc-kdv-0.6 or "
-                        "acc-k2-0.6), then train on the reward")
-    p.add_argument("--clone-samples", type=int, default=200_000,
-                   help="labelled observations the clone is fitted to")
-    p.add_argument("--eval-duration", type=int, default=1800,
-                   help="T_ob of the quick board's P(B) runs, s")
-    p.add_argument("--residual", type=float, default=0.0, metavar="SCALE",
-                   help="learn a correction to TPACC's action of reach SCALE in (0, 1] "
-                        "(action units; 0: the policy's action is its own)")
-    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    add_config_arguments(p)
 
 
 def config_from(args) -> TrainConfig:
-    from tpacc_gym.files import json_object
-
-    weights = json_object("--reward-weights", args.reward_weights)
-    return TrainConfig(algo=args.algo, out=args.out, seed=args.seed,
-                       total_timesteps=args.steps, hyperparams_file=args.hyperparams,
-                       checkpoint_every=args.checkpoint_every, eval_every=args.eval_every,
-                       eval_runs=args.eval_runs, reward_weights=weights,
-                       env_config=json_object("--env-config", args.env_config),
-                       resume=args.resume, env=args.env, residual=args.residual,
-                       clone=args.clone, eval_duration=args.eval_duration,
-                       clone_samples=args.clone_samples)
+    """The TrainConfig of the command line (ValueError naming a malformed JSON option)."""
+    return config_from_args(args)
 
 
 def run(args) -> int:
