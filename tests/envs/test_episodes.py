@@ -213,3 +213,25 @@ def test_warm_snapshots_replace_the_warm_up_and_keep_seeded_resets_reproducible(
     assert not np.array_equal(a, episode(env, 6))       # another stream: another episode
     with pytest.raises(ValueError, match="warm_snapshots"):
         gym.make(ENV_ID, config={"warm_snapshots": -1})
+
+
+def test_the_info_tables_are_addressed_by_name():
+    """INFO_FLOATS / INFO_INTS are the tables' one definition: the kernel writes each row by its
+    name's index, the env reads it back by name, and the values are the ones they name."""
+    import gymnasium as gym
+
+    from tpacc_gym.control import episode
+    from tpacc_gym.control.external import OBS_INDEX
+
+    floats = [getattr(episode, n) for n in dir(episode) if n.startswith("F_")]
+    ints = [getattr(episode, n) for n in dir(episode) if n.startswith("I_")]
+    assert sorted(floats) == list(range(len(episode.INFO_FLOATS)))
+    assert sorted(ints) == list(range(len(episode.INFO_INTS)))
+    env = gym.make("TPACC-OnRamp-v0", config={"max_steps": 30})
+    env.reset(seed=2)
+    for _ in range(10):
+        _, _, _, _, info = env.step(env.action_space.sample())
+    row = info["ego_observation"]
+    assert info["ego"]["v"] == row[OBS_INDEX["v"]]
+    assert info["ego"]["x_rel_merge"] == row[OBS_INDEX["x_rel_merge"]]
+    assert info["ego"]["lane"] == int(row[OBS_INDEX["lane"]]) and info["t"] == 10

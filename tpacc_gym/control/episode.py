@@ -51,6 +51,12 @@ INFO_FLOATS = ("safety_override_mps", "bottleneck_speed_mps", "v", "x_rel_merge"
 # ... and its integers (minutes: whole minutes of observation recorded, for the traffic info).
 INFO_INTS = ("safety_interventions", "passed", "queued", "safety_interventions_total", "vid",
              "lane", "t", "traffic_t", "minutes")
+# The row of each name, the only way the kernel and the env address the two tables.
+(F_OVERRIDE, F_SPEED, F_V, F_X_REL, F_HEADWAY, F_MIN_MERGE) = (
+    INFO_FLOATS.index(k) for k in ("safety_override_mps", "bottleneck_speed_mps", "v",
+                                   "x_rel_merge", "time_headway", "min_speed_merge"))
+(I_CAPPED, I_PASSED, I_QUEUED, I_TOTAL, I_VID, I_LANE, I_T, I_TRAFFIC_T, I_MINUTES) = (
+    INFO_INTS.index(k) for k in INFO_INTS)
 
 
 class EgoState(NamedTuple):
@@ -331,18 +337,18 @@ def info_columns(row, override, measures, min_merge, capped, interventions, vid,
     time_headway is `reward.time_headway`, NaN when undefined; min_speed_merge NaN before the
     merge zone."""
     for i in range(vid.shape[0]):
-        floats[0, i] = override[i]
-        floats[1, i] = measures[i, M_SPEED]
-        floats[2, i] = row[i, _V]
-        floats[3, i] = row[i, _X_REL]
-        floats[4, i] = time_headway(row[i, _GAP], row[i, _V])
-        floats[5, i] = np.nan if min_merge[i] == np.inf else min_merge[i]
-        ints[0, i] = capped[i]
-        ints[1, i] = int(measures[i, M_PASSED])
-        ints[2, i] = int(measures[i, M_QUEUED])
-        ints[3, i] = interventions[i]
-        ints[4, i] = vid[i]
-        ints[5, i] = int(row[i, _LANE])
-        ints[6, i] = steps[i]
-        ints[7, i] = t[i] - warmup_steps
-        ints[8, i] = min(max(t[i] - n_warm, 0) // 60, max_minutes)
+        floats[F_OVERRIDE, i] = override[i]
+        floats[F_SPEED, i] = measures[i, M_SPEED]
+        floats[F_V, i] = row[i, _V]
+        floats[F_X_REL, i] = row[i, _X_REL]
+        floats[F_HEADWAY, i] = time_headway(row[i, _GAP], row[i, _V])
+        floats[F_MIN_MERGE, i] = np.nan if min_merge[i] == np.inf else min_merge[i]
+        ints[I_CAPPED, i] = capped[i]
+        ints[I_PASSED, i] = int(measures[i, M_PASSED])
+        ints[I_QUEUED, i] = int(measures[i, M_QUEUED])
+        ints[I_TOTAL, i] = interventions[i]
+        ints[I_VID, i] = vid[i]
+        ints[I_LANE, i] = int(row[i, _LANE])
+        ints[I_T, i] = steps[i]
+        ints[I_TRAFFIC_T, i] = t[i] - warmup_steps
+        ints[I_MINUTES, i] = min(max(t[i] - n_warm, 0) // 60, max_minutes)

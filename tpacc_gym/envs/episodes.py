@@ -235,23 +235,26 @@ class EgoBatch:
         """The info dict of sub-env i after its last reset or step (None where a value does not
         exist: no leader, not yet in the merge zone, no whole minute of traffic yet)."""
         floats, ints = self._columns()
-        # INFO_FLOATS and INFO_INTS order; NaN (undefined) as None
-        (override, speed, v, x_rel, headway, min_merge) = [
-            None if x != x else x for x in floats[:, i].tolist()]
-        (capped, passed, queued, total, vid, lane, t, traffic_t, minutes) = ints[:, i].tolist()
-        breakdown, t_b, speeds = self._traffic.of(i, minutes)
+        # by name (INFO_FLOATS, INFO_INTS: their one definition); NaN (undefined) as None
+        f = {k: None if x != x else x
+             for k, x in zip(INFO_FLOATS, floats[:, i].tolist(), strict=True)}
+        n = dict(zip(INFO_INTS, ints[:, i].tolist(), strict=True))
+        breakdown, t_b, speeds = self._traffic.of(i, n["minutes"])
         return {
             "rewards": dict(zip(REWARD_TERMS, self.egos.terms[i].tolist(), strict=True)),
-            "safety_interventions": capped, "safety_override_mps": override,
-            "road": {"passed": passed, "queued": queued, "bottleneck_speed_mps": speed},
-            "safety_interventions_total": total,
-            "ego": {"vid": vid, "v": v, "x_rel_merge": x_rel, "lane": lane,
-                    "time_headway": headway, "min_speed_merge": min_merge},
+            "safety_interventions": n["safety_interventions"],
+            "safety_override_mps": f["safety_override_mps"],
+            "road": {"passed": n["passed"], "queued": n["queued"],
+                     "bottleneck_speed_mps": f["bottleneck_speed_mps"]},
+            "safety_interventions_total": n["safety_interventions_total"],
+            "ego": {"vid": n["vid"], "v": f["v"], "x_rel_merge": f["x_rel_merge"],
+                    "lane": n["lane"], "time_headway": f["time_headway"],
+                    "min_speed_merge": f["min_speed_merge"]},
             "ego_observation": self.egos.row[i].copy(),
             "detectors": {"positions_m": self._traffic.positions_m,
                           "speed_mps": [None if s != s else s for s in speeds]},
             "breakdown": breakdown, "breakdown_time": None if t_b != t_b else t_b,
-            "t": t, "traffic_t": traffic_t,
+            "t": n["t"], "traffic_t": n["traffic_t"],
         }
 
     def batched_info(self) -> dict:
