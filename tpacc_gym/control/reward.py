@@ -82,10 +82,11 @@ BOTTLENECK_BEFORE_M = 500.0
 THROUGHPUT_AFTER_M = 500.0
 # Breakdown speed of the bottleneck stretch, m/s (the criterion's threshold, docs/model.md 5).
 BREAKDOWN_SPEED_MPS = 20.0
-# Columns of `road_measures`' output: vehicles passed, vehicles queued, mean speed (m/s, NaN with
-# no vehicle) in the bottleneck stretch.
-M_PASSED, M_QUEUED, M_SPEED = range(3)
-N_MEASURES = 3
+# Columns of `road_measures`' output, their one definition: vehicles passed, vehicles queued,
+# mean speed (m/s, NaN with no vehicle) in the bottleneck stretch.
+MEASURES = ("passed", "queued", "speed_mps")
+M_PASSED, M_QUEUED, M_SPEED = (MEASURES.index(k) for k in ("passed", "queued", "speed_mps"))
+N_MEASURES = len(MEASURES)
 
 
 @kernel
