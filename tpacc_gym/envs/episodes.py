@@ -242,14 +242,7 @@ class EgoBatch:
         breakdown, t_b, speeds = self._traffic.of(i, n["minutes"])
         return {
             "rewards": dict(zip(REWARD_TERMS, self.egos.terms[i].tolist(), strict=True)),
-            "safety_interventions": n["safety_interventions"],
-            "safety_override_mps": f["safety_override_mps"],
-            "road": {"passed": n["passed"], "queued": n["queued"],
-                     "bottleneck_speed_mps": f["bottleneck_speed_mps"]},
-            "safety_interventions_total": n["safety_interventions_total"],
-            "ego": {"vid": n["vid"], "v": f["v"], "x_rel_merge": f["x_rel_merge"],
-                    "lane": n["lane"], "time_headway": f["time_headway"],
-                    "min_speed_merge": f["min_speed_merge"]},
+            **_ego_info(f, n),
             "ego_observation": self.egos.row[i].copy(),
             "detectors": {"positions_m": self._traffic.positions_m,
                           "speed_mps": [None if s != s else s for s in speeds]},
@@ -267,14 +260,7 @@ class EgoBatch:
         breakdown, t_b, speeds = self._traffic.all(n["minutes"])
         return _masked({
             "rewards": dict(zip(REWARD_TERMS, terms, strict=True)),
-            "safety_interventions": n["safety_interventions"],
-            "safety_override_mps": f["safety_override_mps"],
-            "road": {"passed": n["passed"], "queued": n["queued"],
-                     "bottleneck_speed_mps": f["bottleneck_speed_mps"]},
-            "safety_interventions_total": n["safety_interventions_total"],
-            "ego": {"vid": n["vid"], "v": f["v"], "x_rel_merge": f["x_rel_merge"],
-                    "lane": n["lane"], "time_headway": f["time_headway"],
-                    "min_speed_merge": f["min_speed_merge"]},
+            **_ego_info(f, n),
             "ego_observation": self.egos.row.copy(),
             "detectors": {"positions_m": self._traffic.positions_array(),
                           "speed_mps": speeds},
@@ -341,3 +327,16 @@ class TrafficInfo:
         if minutes != self.minutes[i]:
             self._update(i, minutes)
         return bool(self.breakdown[i]), float(self.t_b[i]), self.speeds[i].tolist()
+
+
+def _ego_info(f: dict, n: dict) -> dict:
+    """The info entries read from the named tables: f by INFO_FLOATS' names, n by INFO_INTS'
+    (scalars of one sub-env, or arrays over all of them)."""
+    return {"safety_interventions": n["safety_interventions"],
+            "safety_override_mps": f["safety_override_mps"],
+            "road": {"passed": n["passed"], "queued": n["queued"],
+                     "bottleneck_speed_mps": f["bottleneck_speed_mps"]},
+            "safety_interventions_total": n["safety_interventions_total"],
+            "ego": {"vid": n["vid"], "v": f["v"], "x_rel_merge": f["x_rel_merge"],
+                    "lane": n["lane"], "time_headway": f["time_headway"],
+                    "min_speed_merge": f["min_speed_merge"]}}
