@@ -341,3 +341,32 @@ def test_every_config_field_is_one_flag_and_one_study_setting():
     with pytest.raises(ValueError, match="--hyperparam-overrides"):
         config_from(p.parse_args(["--algo", "ppo", "--out", "r", "--hyperparam-overrides",
                                   "{bad"]))
+
+
+@pytest.mark.parametrize("env", ["onramp", "fleet"])
+def test_one_env_spec_builds_each_env_as_sb3_sees_it(tmp_path, env):
+    """`TRAIN_ENVS` is the one place an env differs: the default file, the env_kwargs a file
+    may hold, the VecEnv, its monitor and its driver, and the config check."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from tpacc_gym.envs.fleet import FleetVecEnv
+    from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
+    from tpacc_gym.training.envs import TRAIN_ENVS
+    from tpacc_gym.training.train import make_env
+
+    spec = TRAIN_ENVS[env]
+    cfg = TrainConfig(algo="ppo", out=tmp_path / "run", env=env)
+    assert cfg.hyperparams_path.name == ("ppo.yml" if env == "onramp" else "ppo_fleet.yml")
+    plan = prepare(cfg)
+    assert set(plan["env_kwargs"]) <= spec.env_kwargs
+    if env == "fleet":
+        plan["env_kwargs"] = {**plan["env_kwargs"], "n_roads": 1, "slots_per_road": 8}
+    venv, timer, base = make_env({**plan, "n_envs": 3}, seed=0)
+    assert isinstance(base, TPACCOnRampSB3VecEnv if env == "onramp" else FleetVecEnv)
+    assert isinstance(venv, VecMonitor) == spec.monitored == (env == "onramp")
+    assert venv.num_envs == (3 if env == "onramp" else 8)
+    assert hasattr(base, "driver") == spec.has_driver
+    assert venv.reset().shape == (venv.num_envs, 17)
+    venv.close()
+    with pytest.raises(ValueError, match="no_such_key"):
+        spec.check_config({"no_such_key": 1})

@@ -21,14 +21,11 @@ from pathlib import Path
 
 from tpacc_gym.core.params import check_number
 from tpacc_gym.extras import require
+from tpacc_gym.training.envs import TRAIN_ENVS
 
-ENV_ID = "TPACC-OnRamp-v0"
-# The env a run trains on -> its key in the hyperparameter files. "TPACC-Fleet-v0" is no
-# Gymnasium id: the fleet env (`tpacc_gym.envs.fleet.FleetVecEnv`, one slot per automated
-# vehicle, one shared policy) is built by `tpacc_gym.training.train` itself.
-ENV_IDS = {"onramp": ENV_ID, "fleet": "TPACC-Fleet-v0"}
-# env_kwargs each env takes from a hyperparameter file.
-ENV_KWARGS = {"onramp": {"config"}, "fleet": {"config", "n_roads", "slots_per_road"}}
+ENV_ID = TRAIN_ENVS["onramp"].zoo_id
+# The env a run trains on -> its key in the hyperparameter files (`TRAIN_ENVS` holds the rest).
+ENV_IDS = {name: spec.zoo_id for name, spec in TRAIN_ENVS.items()}
 ALGORITHMS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
 OFF_POLICY = ("sac", "td3")                   # checkpoints include the replay buffer
 # Preset laws a PPO policy may start as a clone of (`tpacc_gym.training.imitation`).
@@ -84,7 +81,7 @@ class TrainConfig:
     resume: bool = _setting(False, "continue from the newest checkpoint", study="")
     env: str = _setting("onramp", "TPACC-OnRamp-v0 (one ego) or the fleet env (one policy "
                                   "drives every AV; hyperparameters from <algo>_fleet.yml)",
-                        choices=("onramp", "fleet"))
+                        choices=tuple(TRAIN_ENVS))
     residual: float = _setting(0.0, "learn a correction to TPACC's action of reach SCALE in "
                                     "(0, 1] (action units; 0: the policy's action is its own)",
                                metavar="SCALE")
@@ -133,7 +130,7 @@ class TrainConfig:
 
     @property
     def hyperparams_path(self) -> Path:
-        suffix = "" if self.env == "onramp" else f"_{self.env}"
+        suffix = TRAIN_ENVS[self.env].file_suffix
         return (Path(self.hyperparams_file) if self.hyperparams_file is not None
                 else HYPERPARAMS / f"{self.algo}{suffix}.yml")
 
@@ -182,9 +179,10 @@ def load_hyperparams(path: Path, algo: str, env: str = "onramp",
     if isinstance(hp.get("policy_kwargs"), str):
         hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"], path)
     env_kwargs = hp.get("env_kwargs", {}) or {}
-    if not isinstance(env_kwargs, dict) or set(env_kwargs) - ENV_KWARGS[env]:
+    allowed_kwargs = TRAIN_ENVS[env].env_kwargs
+    if not isinstance(env_kwargs, dict) or set(env_kwargs) - allowed_kwargs:
         raise ValueError(f"hyperparameter file {path}: env_kwargs may only hold "
-                         f"{sorted(ENV_KWARGS[env])}")
+                         f"{sorted(allowed_kwargs)}")
     hp["env_kwargs"] = env_kwargs
     return hp
 

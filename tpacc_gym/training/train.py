@@ -59,6 +59,7 @@ from tpacc_gym.training.config import (
     load_hyperparams,
     replay_buffer_path,
 )
+from tpacc_gym.training.envs import TRAIN_ENVS
 
 FEATURE = "tpacc-gym train"                 # what MissingExtra names without the train extra
 
@@ -70,12 +71,7 @@ def _env_config(cfg: TrainConfig, file_config: dict) -> dict:
     if cfg.reward_weights:
         env_config["reward_weights"] = {**env_config.get("reward_weights", {}),
                                         **cfg.reward_weights}
-    if cfg.env == "fleet":
-        from tpacc_gym.envs.fleet.config import default_config, merge_config
-    else:
-        from tpacc_gym.envs import default_config
-        from tpacc_gym.envs.config import merge_config
-    merge_config(default_config(), env_config)          # bad env config fails here
+    TRAIN_ENVS[cfg.env].check_config(env_config)        # bad env config fails here
     return env_config
 
 
@@ -108,24 +104,13 @@ def prepare(cfg: TrainConfig) -> dict:
 
 
 def make_env(plan: dict, seed: int):
-    """(the VecEnv SB3 trains on, the env timer inside it, the base env). TPACC-OnRamp-v0: the
-    native vector env with n_envs sub-envs under VecMonitor; the fleet env: `FleetVecEnv`
-    with the file's n_roads and slots_per_road (its own episode statistics, no VecMonitor).
-    A residual run wraps the base env in `ResidualVecEnv` (inside the timer: the base law's
-    work counts as env time)."""
-    from stable_baselines3.common.vec_env import VecMonitor
-
+    """(the VecEnv SB3 trains on, the env timer inside it, the base env), built by the run's
+    `TrainEnv` (`tpacc_gym.training.envs`). A residual run wraps the base env in
+    `ResidualVecEnv` (inside the timer: the base law's work counts as env time)."""
     from tpacc_gym.training.callbacks import EnvTimer
 
-    if plan["env"] == "fleet":
-        from tpacc_gym.envs.fleet import FleetVecEnv
-
-        base = FleetVecEnv(config=plan["env_config"], seed=seed, **plan["env_kwargs"])
-    else:
-        from tpacc_gym.envs.sb3 import TPACCOnRampSB3VecEnv
-
-        base = TPACCOnRampSB3VecEnv(num_envs=plan["n_envs"], config=plan["env_config"],
-                                    seed=seed)
+    spec = TRAIN_ENVS[plan["env"]]
+    base = spec.make_vec_env(plan["env_config"], seed, plan["n_envs"], plan["env_kwargs"])
     inner = base
     if plan["residual"]:
         from tpacc_gym.agents.residual import ResidualPolicy
@@ -133,7 +118,7 @@ def make_env(plan: dict, seed: int):
 
         inner = ResidualVecEnv(base, ResidualPolicy(None, scale=plan["residual"]))
     timer = EnvTimer(inner)
-    return (timer if plan["env"] == "fleet" else VecMonitor(timer)), timer, base
+    return spec.wrap(timer), timer, base
 
 
 # Env steps of a cloned run during which only the critic learns (`tpacc_gym.training.imitation`).
@@ -227,7 +212,7 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     policy = scored_policy(plan, model)
     if plan["residual"]:
         timer.venv.policy = policy                 # the wrapper combines with this model
-    if plan["env"] == "fleet":
+    if TRAIN_ENVS[plan["env"]].has_driver:
         base.driver = policy                       # the AVs outside the slots: the same policy
     off_policy = cfg.algo in OFF_POLICY
     per_call = env.num_envs
@@ -240,7 +225,8 @@ def train(cfg: TrainConfig, progress: bool | None = None) -> dict:
     quick = QuickEval(cfg.out, cfg.eval_every,
                       QuickBoard(runs=cfg.eval_runs, duration=cfg.eval_duration),
                       wrap=lambda m: scored_policy(plan, m))
-    logger = FleetLogger() if plan["env"] == "fleet" else TrafficLogger()
+    logger = {"FleetLogger": FleetLogger, "TrafficLogger": TrafficLogger}[
+        TRAIN_ENVS[plan["env"]].logger]()
     remaining = max(0, plan["total_timesteps"] - model.num_timesteps)
     lines = (ProgressLines(remaining, "train", "env step")      # piped: plain lines; on a
              if progress is None and not wanted(None) and remaining > 0 else None)  # terminal
