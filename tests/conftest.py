@@ -59,7 +59,7 @@ RUN_FIRST = (
     "training/test_rllib.py::test_a_few_iterations_train_one_shared_module_and_export_its_actor",
     "reliability/test_sweep_faults.py::test_a_killed_ray_worker_task_is_retried_and_the_tables",
     "test_scripts.py::test_fig1_and_fig2_scripts",
-    "test_readme.py::test_python_block_runs_alone_and_prints_what_the_readme_shows",
+    "test_docs.py::test_python_block_runs_alone_and_prints_what_the_page_shows",
 )
 
 

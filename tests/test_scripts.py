@@ -94,8 +94,8 @@ def test_ablations_script(tmp_path):
 @pytest.mark.parametrize("script, table", [
     ("measure_anticipation.py", "anticipation.md"), ("check_collisions.py", "collisions.md")])
 def test_s1_mechanism_scripts(tmp_path, script, table):
-    """The two scripts behind docs/model.md 8.1, one realisation, 1 min of observation: a row
-    per S1 choice, their data, the command in their meta file."""
+    """The two scripts behind docs/model.md#model-switches, one realisation, 1 min of observation: a
+    row per S1 choice, their data, the command in their meta file."""
     run = subprocess.run([sys.executable, str(ROOT / "results" / "ablations" / script),
                           "--runs", "1", "--duration", "60", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=600)

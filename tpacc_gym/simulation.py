@@ -89,7 +89,7 @@ class SimResult:
     x (m), v (m/s), vtype. served: what the run saw and served over the observation
     (`metrics.served.SERVED_FIELDS`: realised flows, entrance queues and delay, safe-speed caps
     of the automated vehicles; and "av_floored": the AV-steps the follower floor of S1 =
-    "a_floor" lifted, docs/model.md 2.6).
+    "a_floor" lifted, docs/model.md#human-rules-integer).
     """
 
     scenario: Scenario
@@ -144,8 +144,9 @@ def _same(a, b) -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class BreakdownEstimate:
-    """P(B) over `runs` realisations with its Wilson interval [low, high] (docs/model.md 5),
-    and what traffic the point saw and served (`tpacc_gym.metrics.served`).
+    """P(B) over `runs` realisations with its Wilson interval [low, high]
+    (docs/model.md#observables), and what traffic the point saw and served
+    (`tpacc_gym.metrics.served`).
 
     breakdown_times: s of observation per run, NaN where no breakdown occurred.
     served: per-run arrays (runs,) of `metrics.served.SERVED_FIELDS` (realised flows veh/h,
@@ -218,9 +219,9 @@ def simulate(scenario: Scenario, duration: int = 1800, seed: int = 0, *,
     scenario: the experiment; duration: observation time after the warm-up, s; seed: the noise
     seed and run: the realisation of that seed (the same as run `run` of
     `breakdown_probability`, and of a sweep's point whose seed key is `seed`);
-    detectors: main-road detector positions, m (default docs/model.md 5; the breakdown detector
-    is always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record every
-    vehicle every step; criterion: the breakdown rule; controller: drives the externally
+    detectors: main-road detector positions, m (default docs/model.md#observables; the breakdown
+    detector is always added); map_dt (s) and map_dx (m): speed-map bin sizes; trajectories: record
+    every vehicle every step; criterion: the breakdown rule; controller: drives the externally
     controlled vehicles (batched: observation rows -> accelerations in m/s², see
     `tpacc_gym.control.external`, or a policy with SB3's `predict`, `tpacc_gym.control.policy`),
     needed when av_model = "external"; progress: show a progress bar (None: only on a terminal).

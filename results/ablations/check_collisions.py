@@ -1,4 +1,5 @@
-"""Collisions and follower floors under each S1 choice (docs/model.md 8.1) on the paper's road.
+"""Collisions and follower floors under each S1 choice (docs/model.md#model-switches) on the paper's
+road.
 
 Native automated vehicles: ACC and TPACC × 20 % and 100 % share × q_on 320 and 700 veh/h ×
 K2 = K_Δv 0.3 and 0.6 (16 configurations; q_in 2000 veh/h), invariants checked every 20 steps.

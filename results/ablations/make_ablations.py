@@ -1,5 +1,5 @@
-"""Ablations of the two model switches (docs/model.md 8): P(B) with Wilson intervals and q_P of
-human-only traffic, 20 % TPACC and 20 % ACC (K2 = 0.6) at Fig. 4's points (q_on = 320 veh/h,
+"""Ablations of the two model switches (docs/model.md#decisions): P(B) with Wilson intervals and q_P
+of human-only traffic, 20 % TPACC and 20 % ACC (K2 = 0.6) at Fig. 4's points (q_on = 320 veh/h,
 q_in = 1950-2100 veh/h) and of 2 % TPACC and 2 % ACC (τ_d = 1.3 s) at Fig. 3's points
 (q_in = 2000 veh/h, q_on = 200-380 veh/h), for every combination of
   S1 KKParams.av_leader_drop        "a_floor" (default) | "b_max" (default before 0.2) | "a"
@@ -135,7 +135,7 @@ def table(out: Path) -> str:
         writer.writerows(rows)
     fits = _fits(sweeps)
     lines = ["q_P (veh/h) per curve, breakdowns counted as `count` / `require_full` "
-             "(docs/model.md 5.2):", "",
+             "(docs/model.md#breakdown):", "",
              "| curve | " + " | ".join(f"S1 {d}, S2 {m}" for d, m in VARIANTS) + " |",
              "|---|" + "---|" * len(VARIANTS)]
     for pts in ("fig4", "fig3"):

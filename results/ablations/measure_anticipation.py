@@ -1,5 +1,5 @@
-"""How switch S1 acts (docs/model.md 8.1): where and how often the anticipation term of (A7),
-g + v_ℓ^(a), binds below v^(safe) for human drivers, behind automated leaders and behind human
+"""How switch S1 acts (docs/model.md#model-switches): where and how often the anticipation term of
+(A7), g + v_ℓ^(a), binds below v^(safe) for human drivers, behind automated leaders and behind human
 ones, and how often the follower floor of "a_floor" lifts an automated vehicle's speed.
 
 At the point the two implementations disputed (20 % TPACC, K2 = K_Δv = 0.6 s⁻¹, q_in = 2050,

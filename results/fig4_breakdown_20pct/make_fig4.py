@@ -2,7 +2,7 @@
 q_in varied: human only, 20 % TPACC, 20 % ACC (K1 = 0.3, K2 = K_Δv = 0.6, τ_d = τ_p = 1.3 s,
 τ_G = 1.4 s, as in Fig. 2), 100 runs of 30 min per flow. Beyond the paper, in a sweep of its
 own (sweep_beyond/): 20 % automated vehicles driven by the safe-speed law (`agents` preset
-`safe-speed`, docs/model.md 4.8) on the same flows.
+`safe-speed`, docs/model.md#safe-speed-law) on the same flows.
 
     python results/fig4_breakdown_20pct/make_fig4.py            # full (resumes the sweeps)
     python results/fig4_breakdown_20pct/make_fig4.py --plot-only

@@ -41,7 +41,7 @@ CLONE = ["--algo", "ppo", "--env", "fleet", "--clone", "tpacc-kdv-0.6"]
 P2 = ["--hyperparams", f"{HP}/ppo_fleet_2pct.yml"]
 EVERY_500K = ["--eval-every", "500000", "--checkpoint-every", "500000"]
 # The shaped reward of ppo-clone-shaped: a narrower headway band, caps cheaper, the road's
-# system terms five times heavier (docs/training.md 5).
+# system terms five times heavier (docs/training.md#fleet-runs).
 SHAPED = ["--env-config", '{"headway_band": [1.0, 1.6]}', "--reward-weights",
           '{"safety": 2, "headway": 2, "throughput": 5, "queue": 5, "bottleneck": 5, '
           '"breakdown": 5}']

@@ -31,7 +31,7 @@ from tpacc_gym.training.leaderboard import plot_all  # noqa: E402
 HERE = Path(__file__).resolve().parent
 AGENTS = ("human", "acc-k2-0.3", "acc-k2-0.6", "acc-tuned", "tpacc-kdv-0.3", "tpacc-kdv-0.6",
           "tpacc-tuned", "idm",
-          "safe-speed", "safe-speed-tuned",       # beyond the paper (docs/model.md 4.8)
+          "safe-speed", "safe-speed-tuned",       # beyond the paper (docs/model.md#safe-speed-law)
           "floor-it", "hang-back", "floor-it-below-cap")   # adversarial (agents README)
 RESULTS = ROOT / "results"
 # The trained agents committed under results/models (issue "Training"), evaluated the same way:

@@ -1,4 +1,4 @@
-"""External control (docs/model.md 4.3): observations, requests through (C2)-(C3),
+"""External control (docs/model.md#external-vehicles): observations, requests through (C2)-(C3),
 interventions."""
 
 import numpy as np

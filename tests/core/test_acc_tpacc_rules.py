@@ -1,4 +1,4 @@
-"""ACC, TPACC and external-request laws (docs/model.md 4), hand-computed values."""
+"""ACC, TPACC and external-request laws (docs/model.md#automated-vehicles), hand-computed values."""
 
 import pytest
 

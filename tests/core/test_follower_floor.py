@@ -1,6 +1,6 @@
-"""S1 "a_floor" (docs/model.md 8.1): (A11) as written behind every leader, and an automated
-vehicle that never brakes by choice below what its follower can absorb. Hand-computed values,
-the collision it prevents, and that it leaves alone what it should."""
+"""S1 "a_floor" (docs/model.md#model-switches): (A11) as written behind every leader, and an
+automated vehicle that never brakes by choice below what its follower can absorb. Hand-computed
+values, the collision it prevents, and that it leaves alone what it should."""
 
 import numpy as np
 import pytest

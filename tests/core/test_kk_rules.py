@@ -1,5 +1,5 @@
-"""One KK rule per test, with the hand-computed values of docs/model.md 2.5 (integer cm,
-cm/s)."""
+"""One KK rule per test, with the hand-computed values of docs/model.md#values-to-unit-test (integer
+cm, cm/s)."""
 
 import pytest
 
@@ -31,7 +31,7 @@ def test_sync_gap_slower_follower_is_floored_at_zero():   # (A6) G(25, 30) = max
     assert sync_gap(2500, 3000, KP.k, KP.a) == 0
 
 
-def test_sync_gap_floors_negative_fraction_down():        # ⌊-0.5⌋ = -1, not 0 (section 1)
+def test_sync_gap_floors_negative_fraction_down():        # ⌊-0.5⌋ = -1, not 0 (docs/model.md#units)
     # u = 1, w = 26: k*u + ⌊1 * (-25) / 50⌋ = 3 - 1 = 2
     assert sync_gap(1, 26, KP.k, KP.a) == 2
 
@@ -138,7 +138,8 @@ def test_kk_safe_speed_caps_the_new_speed():   # (A1), (A3): v_s binds regardles
     assert kk_new_speed(2000, 500, 0, 300, 0, 3000, 0.0, 0.5, KP) == (300, -1)
 
 
-def test_noise_free_steady_states_fill_the_2d_band():   # docs/model.md 2.5: vτ <= g <= 3vτ
+def test_noise_free_steady_states_fill_the_2d_band():
+    # docs/model.md#values-to-unit-test: vτ <= g <= 3vτ
     for v in (500, 1500, 2000, 2900):
         for g in range(0, 4 * v, 7):
             v_a = anticipated_leader_speed(INF, v, INF, KP.a)

@@ -2,8 +2,8 @@
 
 Hand-computed single steps with scripted noise (every number worked out in the comments, in cm,
 cm/s, cm/s²) for human drivers, ACC, TPACC and externally controlled vehicles, observations of
-external vehicles, the rule values of docs/model.md 2.5, and invariants of seeded runs
-(human-only 2000 steps; mixed traffic 1500 steps per automated model).
+external vehicles, the rule values of docs/model.md#values-to-unit-test, and invariants of seeded
+runs (human-only 2000 steps; mixed traffic 1500 steps per automated model).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def lane(snap, name):
 
 
 # ---------------------------------------------------------------------------------------------
-# Rules (docs/model.md 2.5)
+# Rules (docs/model.md#values-to-unit-test)
 # ---------------------------------------------------------------------------------------------
 
 def test_rule_values_of_spec_2_5():
@@ -373,8 +373,8 @@ def test_exit_counts_vehicles_beyond_L():
 
 
 # ---------------------------------------------------------------------------------------------
-# Automated vehicles (docs/model.md 4, docs/model.md "Automated and externally controlled
-# vehicles")
+# Automated vehicles (docs/model.md#automated-vehicles, docs/model.md "Automated and externally
+# controlled vehicles")
 # Defaults: ACC k1 = 0.3, k2 = 0.6, τ_d = 1.3; TPACC k1 = 0.3, k2 = k_Δv = 0.6, τ_p = 1.3,
 # τ_G = 1.4; a_max = b_max = 300 cm/s². Every vehicle draws its two numbers, used or not.
 # A human leader with r_1 = 0.9 (> P_0 = 0.7 at v ≥ 1000) and r = 0.5 keeps its speed.

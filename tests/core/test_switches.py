@@ -1,4 +1,4 @@
-"""The two model switches (docs/model.md 8): S1 `KKParams.av_leader_drop`, S2
+"""The two model switches (docs/model.md#decisions): S1 `KKParams.av_leader_drop`, S2
 `RoadParams.av_merge_adaptation`. Each variant keeps parity with the plain reference, each changes
 the traffic it should change, and neither touches human-only traffic."""
 

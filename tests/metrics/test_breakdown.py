@@ -1,4 +1,4 @@
-"""Breakdown detection (docs/model.md section 5): edge cases of the >= 5-min slow-run rule."""
+"""Breakdown detection (docs/model.md#observables): edge cases of the >= 5-min slow-run rule."""
 
 import math
 

@@ -1,5 +1,6 @@
-"""String-stability probe (docs/model.md 6): the paper's parameter sets and the linear theory,
-the gain's interval over the ensemble of probe set-ups and the followers' safe-speed caps."""
+"""String-stability probe (docs/model.md#string-stability): the paper's parameter sets and the
+linear theory, the gain's interval over the ensemble of probe set-ups and the followers' safe-speed
+caps."""
 
 import json
 import math

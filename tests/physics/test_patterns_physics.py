@@ -1,6 +1,6 @@
-"""Patterns of three-phase traffic, not only P(B) (docs/model.md 5.3; slow): human drivers at a
-strong on-ramp inflow form synchronized flow upstream of the bottleneck and wide moving jams
-emerge from it (S → J); 100 % ACC with K2 = 0.3 at Fig. 1's flows grows its waves into wide
+"""Patterns of three-phase traffic, not only P(B) (docs/model.md#congested-patterns; slow): human
+drivers at a strong on-ramp inflow form synchronized flow upstream of the bottleneck and wide moving
+jams emerge from it (S → J); 100 % ACC with K2 = 0.3 at Fig. 1's flows grows its waves into wide
 moving jams within a long run."""
 
 import pytest
@@ -47,8 +47,8 @@ def test_string_unstable_acc_grows_waves_into_wide_moving_jams():
 
 def test_the_entrance_transient_of_equilibrium_acc_traffic_ends_within_a_kilometre():
     """100 % ACC at its 30 m/s equilibrium (q_in = 2322.6, q_on = 0 veh/h): vehicles that enter
-    one step after the previous one open their gap in the first ~700 m (docs/model.md 3.7);
-    beyond 1 km the road runs at 30 m/s."""
+    one step after the previous one open their gap in the first ~700 m
+    (docs/model.md#boundaries-as-implemented); beyond 1 km the road runs at 30 m/s."""
     import numpy as np
 
     sc = tg.Scenario(q_in=2322.6, q_on=0, av_share=1.0, av_model="acc")

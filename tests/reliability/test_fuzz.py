@@ -100,7 +100,7 @@ def attack_values(attack: str, n: int, t: int, rng: np.random.Generator, low: fl
 def brake_check_values(sim, where: np.ndarray, low: float, high: float) -> np.ndarray:
     """Requests of brake-checking external vehicles: `low` (full braking) for each vehicle with
     a follower closer than BRAKE_CHECK_GAP_CM in its lane, `high` for the others. The attack that
-    (A11) as written cannot survive (docs/model.md 8.1)."""
+    (A11) as written cannot survive (docs/model.md#model-switches)."""
     st, d = sim.state, sim.kp.d
     out = np.full(where.shape[0], high)
     for k, (b, lane, slot, _) in enumerate(where):
@@ -190,9 +190,9 @@ def bottleneck_scenarios(draw) -> Scenario:
 
 
 def test_collision_search_at_the_bottleneck(fuzz_settings, fuzz_tally):
-    """The follower floor (S1 "a_floor", docs/model.md 8.1) against the attacks that break (A11)
-    as written: brake-checking, full braking, alternating extremes, on a busy bottleneck; no
-    collision or other violation after any step."""
+    """The follower floor (S1 "a_floor", docs/model.md#model-switches) against the attacks that
+    break (A11) as written: brake-checking, full braking, alternating extremes, on a busy
+    bottleneck; no collision or other violation after any step."""
 
     @fuzz_settings
     @given(scenario=bottleneck_scenarios(), seed=st.integers(0, 2**32 - 1),

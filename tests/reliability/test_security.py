@@ -109,8 +109,8 @@ def test_policy_kwargs_of_the_whitelist_are_read_without_eval(tmp_path):
 
 
 def test_the_files_that_are_pickles_are_documented():
-    readme = (ROOT / "README.md").read_text()
-    section = readme.split("## Security", 1)[1].split("\n## ", 1)[0]
+    section = (ROOT / "docs" / "security.md").read_text()
+    assert "docs/security.md" in (ROOT / "README.md").read_text()      # linked from the README
     for words in ("pickle", "model zip", "replay buffer", "only files you trust", "--trust-code",
                   "policy_kwargs"):
         assert words in section, words

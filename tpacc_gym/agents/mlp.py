@@ -6,7 +6,7 @@ scores them through the same observation/action contract (the default observatio
 An .npz file holds W0, b0, W1, b1, ... (layer k maps x to x @ W_k.T + b_k; `activation` between
 layers, none after the last) and `meta`, a JSON string: {"format": "tpacc-mlp-1",
 "activation": "tanh" | "relu", "source": ...}. It is read with numpy's allow_pickle=False, so
-loading one runs no code (unlike an SB3 zip, README "Security").
+loading one runs no code (unlike an SB3 zip, docs/security.md).
 """
 
 from __future__ import annotations

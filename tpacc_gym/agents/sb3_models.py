@@ -61,8 +61,8 @@ def load_policy(path):
     (residual)".
     An .npz file is an MLP actor exported from another library (`tpacc_gym.agents.mlp`).
 
-    An SB3 zip holds pickles: loading one can run code. Load only models you trust (README,
-    "Security"); an .npz actor is read without unpickling."""
+    An SB3 zip holds pickles: loading one can run code. Load only models you trust
+    (docs/security.md); an .npz actor is read without unpickling."""
     path = Path(path)
     if path.suffix == ".npz":
         from tpacc_gym.agents.mlp import load_mlp

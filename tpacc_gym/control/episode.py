@@ -2,9 +2,10 @@
 call per step: apply its requested acceleration, advance, find it again, write its observation
 row and stacked observation frames, and measure the terms of its reward.
 
-One ego per realisation: an externally controlled vehicle (VTYPE_EXTERNAL, docs/model.md 4.3)
-known by its id. The reward terms are defined in `control.reward`; here their inputs are
-gathered in SI units from the ego's control row (`control.external.OBS_FIELDS`).
+One ego per realisation: an externally controlled vehicle (VTYPE_EXTERNAL,
+docs/model.md#external-vehicles) known by its id. The reward terms are defined in `control.reward`;
+here their inputs are gathered in SI units from the ego's control row
+(`control.external.OBS_FIELDS`).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""External control (docs/model.md 4.3): observations of externally controlled vehicles and the
-accelerations they are given, for every realisation of a batch at once.
+"""External control (docs/model.md#external-vehicles): observations of externally controlled
+vehicles and the accelerations they are given, for every realisation of a batch at once.
 
 Each step: `gather_external` writes one observation row per external vehicle (after the step's
 merges, so it shows what the next update will react to) and where that vehicle sits; a policy maps

@@ -2,9 +2,10 @@
 for all AVs of all roads: the traffic of the fleet env (`tpacc_gym.envs.fleet`).
 
 A share γ of both inflows are AVs (the scenario's `av_share`). During the warm-up they drive
-TPACC (4.2, the scenario's own AV law); when it ends every AV on the road becomes an externally
-controlled vehicle (4.3) and so does every AV that enters later, so from the first step on one
-policy drives them all. An AV is known by its road and vehicle id (`keys`: road · 2³² + id).
+TPACC (docs/model.md#tpacc, the scenario's own AV law); when it ends every AV on the road becomes an
+externally controlled vehicle (docs/model.md#external-vehicles) and so does every AV that enters
+later, so from the first step on one policy drives them all. An AV is known by its road and vehicle
+id (`keys`: road · 2³² + id).
 
 Each step (`FleetRoads.step`): the requests of the AVs of the last rows are applied (their safety
 override measured first, `reward.override_mps`), every road advances one step, the system

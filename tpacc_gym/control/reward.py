@@ -16,14 +16,14 @@ Local terms (what the vehicle itself does):
 - disturbance = −Σ_f max(0, v_f,before − v_f) / v_free over the next `disturbance_followers`
   followers: the disturbance passed upstream (single-ego env only);
 - headway = a band [τ_low, τ_high] (config `headway_band`, default [τ_safe, τ_G] = [1, 3] s: the
-  KK safe time gap τ and the synchronization range G = k v τ, docs/model.md 2) inside which
-  the time headway h is free: −(τ_low − h) / τ_low below it (tailgating), and above it
+  KK safe time gap τ and the synchronization range G = k v τ, docs/model.md#human-drivers) inside
+  which the time headway h is free: −(τ_low − h) / τ_low below it (tailgating), and above it
   −min(1, (h − τ_high) / τ_high) while the vehicle drives slower than its lane's free speed
   (v_free, v_free_on on the on-ramp) − 1 m/s (hanging back; at free speed a long gap is the
   traffic's, not the driver's); 0 where h is undefined;
 - safety = −override / a_max, override (m/s) = how far the safe speed v_s (A7) had to cut the
   request: max(0, min(v_free, v + a) − v_s) with a the request on the 0.01 m/s² grid, clipped
-  (docs/model.md 4.3); proportional to the size of the override, not a count of caps.
+  (docs/model.md#external-vehicles); proportional to the size of the override, not a count of caps.
 
 System terms (of the road; `road_measures` counts them). In the fleet env the AVs of a road
 share them: each of the N AVs on the road in a step gets 1/N of the road's terms, so a road's
@@ -37,7 +37,8 @@ let them swamp the local terms at 20 %); the single ego gets them whole.
   entrance (gaps too long to let the demand in) costs as much as the flow it turns away;
 - bottleneck = −max(0, v_free − v̄) / v_free, v̄ the mean speed of the main-road vehicles in
   [x_on − 500 m, x_on + L_m] (0 with none): the speed drop at the bottleneck;
-- breakdown = −1 while v̄ is below the breakdown criterion's 20 m/s (docs/model.md 5), else 0.
+- breakdown = −1 while v̄ is below the breakdown criterion's 20 m/s (docs/model.md#observables),
+else 0.
 
 The kernels here are pure functions of scalars or read the traffic state; `control.episode`
 (the ego) and `control.fleet` (every AV) gather their inputs each step.
@@ -80,7 +81,8 @@ HANG_BACK_SLACK_MPS = 1.0
 # point downstream where the throughput is counted, m after the merge end.
 BOTTLENECK_BEFORE_M = 500.0
 THROUGHPUT_AFTER_M = 500.0
-# Breakdown speed of the bottleneck stretch, m/s (the criterion's threshold, docs/model.md 5).
+# Breakdown speed of the bottleneck stretch, m/s (the criterion's threshold,
+# docs/model.md#observables).
 BREAKDOWN_SPEED_MPS = 20.0
 # Columns of `road_measures`' output, their one definition: vehicles passed, vehicles queued,
 # mean speed (m/s, NaN with no vehicle) in the bottleneck stretch.
@@ -144,8 +146,8 @@ def safety(override_mps, a_max_mps2):
 @kernel
 def override_mps(v_mps, v_safe_mps, lane, accel_mps2, kp):
     """How far (m/s) the safe speed v_safe will cut the request accel (m/s²) of a vehicle with
-    speed v (docs/model.md 4.3: (C2) grid and clip, (C3) cap by v_free and v_s), from its
-    control row before the step: max(0, min(v_free, v + a) − v_s), exactly as the core caps."""
+    speed v (docs/model.md#external-vehicles: (C2) grid and clip, (C3) cap by v_free and v_s), from
+    its control row before the step: max(0, min(v_free, v + a) − v_s), exactly as the core caps."""
     v = int(round(v_mps * 100.0))
     v_s = int(round(v_safe_mps * 100.0))
     v_free = kp.v_free if lane == MAIN else kp.v_free_on

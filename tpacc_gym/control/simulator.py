@@ -1,5 +1,5 @@
 """`ControlledSimulator`: the core's `BatchSimulator` with its externally controlled vehicles
-driven from outside, for every realisation of a batch at once (docs/model.md 4.3).
+driven from outside, for every realisation of a batch at once (docs/model.md#external-vehicles).
 
 Each step the external vehicles' observation rows (`external.OBS_FIELDS`, float64 SI) are
 gathered, a controller maps them to requested accelerations (m/s²), and the next step puts the

@@ -1,4 +1,5 @@
-"""Automated-vehicle laws (docs/model.md section 4): classical ACC, TPACC, external requests.
+"""Automated-vehicle laws (docs/model.md#automated-vehicles): classical ACC, TPACC, external
+requests.
 
 The acceleration laws take SI floats (g in m, speeds in m/s) and return m/s²: a baseline policy
 that evaluates them (or the same float expressions) on the observations of an externally

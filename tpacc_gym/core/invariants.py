@@ -1,10 +1,10 @@
-"""What must hold after every step, counted per realisation (docs/model.md 3).
+"""What must hold after every step, counted per realisation (docs/model.md#road).
 
 `count_violations` checks the whole batch in one pass, cheap enough to run after every step of a
 fuzzing run of 10^8 vehicle-steps:
 
 - COLLISION: a vehicle closer to its leader than the vehicle length d (gap x_l − x − d < 0,
-  docs/model.md 1);
+  docs/model.md#units);
 - ORDER: a vehicle at or ahead of its leader's position (the slot order is the driving order);
 - SPEED: a speed below 0 or above the largest free-flow speed of the road (A3, A7);
 - BOUNDS: a main-road vehicle off [0, L], an on-ramp vehicle off [x_on − L_r, x_on + L_m];

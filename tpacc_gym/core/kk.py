@@ -1,4 +1,4 @@
-"""Kerner–Klenov rules for one vehicle (docs/model.md section 2), on the integer grid.
+"""Kerner–Klenov rules for one vehicle (docs/model.md#human-drivers), on the integer grid.
 
 Every function is a pure numba kernel of integers in cm, cm/s, cm/s² (τ = 1 s is the number 1)
 and float64 probabilities; `kp` is a `KernelParams`. Integer formulas: docs/model.md.

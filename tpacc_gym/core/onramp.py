@@ -1,4 +1,5 @@
-"""On-ramp rules (docs/model.md 3.2, 3.3): speed adaptation to the main road and merging.
+"""On-ramp rules (docs/model.md#ramp-vehicles-in-merging-region, #merging): speed adaptation to the
+main road and merging.
 
 Numba kernels over a `TrafficState`; integer cm and cm/s; order and details: docs/model.md.
 """
@@ -20,7 +21,7 @@ def adapted_speed(v_plus, kp):
 @kernel
 def adaptation_target(x_plus, v_plus, has_plus, x, kp):
     """(B1) Gap g⁺ (cm) and speed v̂⁺ (cm/s) that an on-ramp vehicle at x adapts to; v_free is
-    the on-ramp lane's (docs/model.md 3.2: "v_free → v_free,on")."""
+    the on-ramp lane's (docs/model.md#ramp-vehicles-in-merging-region: "v_free → v_free,on")."""
     if not has_plus:
         return INF, kp.v_free_on
     return x_plus - x - kp.d, adapted_speed(v_plus, kp)
@@ -78,9 +79,9 @@ def merge_target(st, b, j, p, kp):
 
 @kernel
 def apply_merges(st, b, kp):
-    """Merge step of one realisation (docs/model.md section 9, step 6): downstream to upstream,
-    each merge applied at once; the on-ramp lane is compacted in place. Returns the number of
-    merges."""
+    """Merge step of one realisation (docs/model.md#time-step-order, step 6): downstream to
+    upstream, each merge applied at once; the on-ramp lane is compacted in place. Returns the number
+    of merges."""
     n_merged = 0
     h_r = st.head[b, RAMP]
     c_r = st.count[b, RAMP]

@@ -1,8 +1,8 @@
-"""Typed, immutable parameter groups with the seed paper's defaults (docs/model.md 2.4, 3.1,
-3.5).
+"""Typed, immutable parameter groups with the seed paper's defaults (docs/model.md#human-parameters,
+#road-geometry, #on-ramp-parameters).
 
 Fields are in SI units (m, s, m/s, m/s², veh/h); `kernel_params` converts them once to the integer
-grid of the kernels (cm, cm/s, cm/s²; docs/model.md 1). Validation lives here, in one place:
+grid of the kernels (cm, cm/s, cm/s²; docs/model.md#units). Validation lives here, in one place:
 every error names the field, the value and the allowed range.
 """
 
@@ -51,8 +51,8 @@ def check_choice(owner: str, name: str, value, choices: tuple[str, ...]) -> None
 
 
 def switch(default: str, legacy: str | None = None):
-    """A model switch (a named choice of the implementation, docs/model.md 8): a dataclass field
-    left out of a sweep's identity while it has its legacy value, the one every sweep stored
+    """A model switch (a named choice of the implementation, docs/model.md#decisions): a dataclass
+    field left out of a sweep's identity while it has its legacy value, the one every sweep stored
     before the switch existed ran under (`experiments.spec`), so their scenarios and seeds stay
     what they were. legacy: that value when the default has changed since (None: the default)."""
     legacy = default if legacy is None else legacy
@@ -89,7 +89,7 @@ def check_group(owner: str, name: str, value, cls) -> None:
         )
 
 
-# Choices of the two model switches (docs/model.md 8), the default first.
+# Choices of the two model switches (docs/model.md#decisions), the default first.
 AV_LEADER_DROPS = ("a_floor", "b_max", "a")
 S1_A, S1_B_MAX, S1_FLOOR = 0, 1, 2                 # KernelParams.av_s1
 S1_CODES = {"a": S1_A, "b_max": S1_B_MAX, "a_floor": S1_FLOOR}
@@ -99,9 +99,9 @@ AV_MERGE_ADAPTATIONS = ("b1", "lane")
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class KKParams:
-    """Kerner–Klenov human-driver parameters (docs/model.md 2.4), SI units."""
+    """Kerner–Klenov human-driver parameters (docs/model.md#human-parameters), SI units."""
 
-    d: float = 7.5            # m, vehicle length incl. mean standing gap (section 1)
+    d: float = 7.5            # m, vehicle length incl. mean standing gap (docs/model.md#units)
     v_free: float = 30.0      # m/s, free speed on the main road (A1)
     a: float = 0.5            # m/s², maximum acceleration (A1, A4, A11, A12)
     b: float = 1.0            # m/s², deceleration of the safe-speed braking model (A10)
@@ -119,9 +119,9 @@ class KKParams:
     a_accel: float = 0.5      # m/s², a^(a) (A17)
     a_decel: float = 0.5      # m/s², a^(b) (A17)
     a_zero: float = 0.1       # m/s², a^(0) = 0.2 a (A18)
-    # (A11) behind an automated or external leader (docs/model.md 8.1, switch S1): "a_floor"
-    # (A11) as written (aτ), and an automated vehicle never brakes by choice below what its
-    # follower can absorb; "b_max" its type's b_max (at least a), the default before 0.2; "a"
+    # (A11) behind an automated or external leader (docs/model.md#model-switches, switch S1):
+    # "a_floor" (A11) as written (aτ), and an automated vehicle never brakes by choice below what
+    # its follower can absorb; "b_max" its type's b_max (at least a), the default before 0.2; "a"
     # aτ alone (not collision-free against a leader braking hard by choice)
     av_leader_drop: str = switch("a_floor", legacy="b_max")
 
@@ -149,7 +149,8 @@ class KKParams:
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class RoadParams:
-    """Road and on-ramp geometry and merging parameters (docs/model.md 3.1, 3.5), SI units."""
+    """Road and on-ramp geometry and merging parameters (docs/model.md#road-geometry,
+    #on-ramp-parameters), SI units."""
 
     length: float = 15000.0       # m, main road [0, L]
     x_on: float = 10000.0         # m, start of the merging region
@@ -160,7 +161,8 @@ class RoadParams:
     dv_r1: float = 10.0           # m/s, Δv_r^(1), speed gain on merging (B2)
     dv_r2: float = 5.0            # m/s, Δv_r^(2), speed adaptation to "+" (B1)
     # what automated and external vehicles in the merging region adapt to: "b1" (g⁺ and v̂⁺ of
-    # (B1), like humans) or "lane" (their leader in the on-ramp lane) (docs/model.md 8, switch S2)
+    # (B1), like humans) or "lane" (their leader in the on-ramp lane) (docs/model.md#decisions,
+    # switch S2)
     av_merge_adaptation: str = switch("b1")
 
     def __post_init__(self):
@@ -190,7 +192,8 @@ def _check_controller(own: str, obj, gains: tuple[str, ...], times: tuple[str, .
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class ACCParams:
-    """Classical ACC (docs/model.md 4.1, C1-C3); defaults of the seed paper's Figs. 2-4."""
+    """Classical ACC (docs/model.md#classical-acc, C1-C3); defaults of the seed paper's Figs.
+    2-4."""
 
     k1: float = 0.3          # s⁻², gap gain K1 (C1)
     k2: float = 0.6          # s⁻¹, speed-difference gain K2 (C1); 0.3 in Fig. 1
@@ -205,7 +208,7 @@ class ACCParams:
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class TPACCParams:
-    """Three-phase ACC (docs/model.md 4.2: C4 with C2-C3); the seed paper's Figs. 2-4
+    """Three-phase ACC (docs/model.md#tpacc: C4 with C2-C3); the seed paper's Figs. 2-4
     defaults."""
 
     k1: float = 0.3          # s⁻², gap gain K1 outside the synchronization range (C4)
@@ -223,8 +226,8 @@ class TPACCParams:
 @strict_fields
 @dataclasses.dataclass(frozen=True)
 class ExternalParams:
-    """Limits of externally controlled vehicles (docs/model.md 4.3): requests are clipped
-    here."""
+    """Limits of externally controlled vehicles (docs/model.md#external-vehicles): requests are
+    clipped here."""
 
     a_max: float = 3.0       # m/s² (C2)
     b_max: float = 3.0       # m/s² (C2)
@@ -283,9 +286,9 @@ class KernelParams(NamedTuple):
     tp_tau_g: float
     tp_a_max: int         # cm/s² (C2)
     tp_b_max: int
-    ext_a_max: int        # cm/s², externally controlled (docs/model.md 4.3)
+    ext_a_max: int        # cm/s², externally controlled (docs/model.md#external-vehicles)
     ext_b_max: int
-    # S1 (docs/model.md 8.1): S1_A "a", S1_B_MAX "b_max" ((A11) anticipates b_max behind
+    # S1 (docs/model.md#model-switches): S1_A "a", S1_B_MAX "b_max" ((A11) anticipates b_max behind
     # automated leaders), S1_FLOOR "a_floor" (automated vehicles keep their follower safe).
     # One field for the three: a field more in this struct slows every step by ~6 %.
     av_s1: int

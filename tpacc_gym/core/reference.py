@@ -1,11 +1,12 @@
 """Slow, plain-Python, scalar reference of one realisation of the KK on-ramp simulation.
 
-Used only by parity tests against the fast (numba) path. It follows `docs/model.md` sections 1-4
-(equations A1-A18, B1-B3, boundaries 3.4, automated vehicles C1-C4) and every implementation
-decision of `docs/model.md` line by line: the order of one step (merges last), the order in which
-noise is consumed, the integer formulas, the end-of-lane obstacle, the entrance rule, the merge
-rules, the due counts, the vehicle ids, the float expressions of the ACC/TPACC laws, the external
-requests with their safety interventions, and the observations of external vehicles.
+Used only by parity tests against the fast (numba) path. It follows `docs/model.md` from
+#units to #automated-vehicles (equations A1-A18, B1-B3, #boundaries, automated vehicles C1-C4)
+and every implementation decision of `docs/model.md` line by line: the order of one step (merges
+last), the order in which noise is consumed, the integer formulas, the end-of-lane obstacle, the
+entrance rule, the merge rules, the due counts, the vehicle ids, the float expressions of the
+ACC/TPACC laws, the external requests with their safety interventions, and the observations of
+external vehicles.
 
 All state is Python `int` (arbitrary precision; `//` floors towards -inf) in cm, cm/s, cm/s².
 float64 is used only where docs/model.md says so: p_0 (A15), the λ_b test (B3), the due counts,
@@ -253,7 +254,7 @@ class ReferenceSimulation:
                 v_leader = inp.v_l / 100.0
                 other = self._nearest_other(veh.x, is_ramp)
                 if (is_ramp and self._in_merging_region(veh.x)
-                    and (p.av_merge_b1 or veh.vtype == 0)):      # switch S2 (docs/model.md 8)
+                    and (p.av_merge_b1 or veh.vtype == 0)):  # switch S2, docs/model.md#decisions
                     # (B1): the speed adapted to is v̂⁺ of the "+" vehicle; its lags likewise
                     if other is None:
                         lags = [v_leader] * (HISTORY_STEPS - 1)
@@ -444,7 +445,7 @@ class ReferenceSimulation:
                 # human; max(a, b_max of its type) behind an automated leader (docs/model.md,
                 # "Followers of automated vehicles"). The obstacle is a standing "human".
                 drop = p.a
-                if i > 0 and p.av_s1 == S1_B_MAX:    # switch S1 "b_max" (docs/model.md 8)
+                if i > 0 and p.av_s1 == S1_B_MAX:    # switch S1 "b_max" (docs/model.md#decisions)
                     lead_type = vehicles[i - 1].vtype
                     if lead_type == 1:
                         drop = max(p.a, p.acc_b_max)
@@ -456,14 +457,14 @@ class ReferenceSimulation:
                 # (A7) v_s = min(v^(safe), g + v_ℓ^(a))
                 v_s = min(v_safes[i], g + v_lead_a)
             # Gap and speed ahead for the laws. The end-of-lane obstacle acts only through the
-            # safe speed (A7) (docs/model.md 3.1: "see via (A7)"): the first vehicle of a lane
-            # has g = ∞ and v_ℓ = the lane's v_free.
+            # safe speed (A7) (docs/model.md#road-geometry: "see via (A7)"): the first vehicle of a
+            # lane has g = ∞ and v_ℓ = the lane's v_free.
             if i > 0:
                 g_law, v_law, leader = g, v_lead, vehicles[i - 1]
             else:
                 g_law, v_law, leader = INF, v_free, None
             if (is_ramp and self._in_merging_region(veh.x)
-                    and (p.av_merge_b1 or veh.vtype == 0)):      # switch S2 (docs/model.md 8)
+                    and (p.av_merge_b1 or veh.vtype == 0)):  # switch S2, docs/model.md#decisions
                 # (B1) adapt to "+" of the main road: g⁺ and v̂⁺
                 i_plus, _ = self._main_neighbours(veh.x)
                 if i_plus >= 0:
@@ -480,8 +481,8 @@ class ReferenceSimulation:
 
     def _follower_floors(self, vehicles: list[Vehicle], inputs: list[SpeedInputs],
                          gaps: list[int], v_free: int) -> None:
-        """S1 "a_floor" (docs/model.md 8.1): for each vehicle with a follower, the lowest next
-        speed that keeps the follower off it, max(0, follower's largest next speed − its gap).
+        """S1 "a_floor" (docs/model.md#model-switches): for each vehicle with a follower, the lowest
+        next speed that keeps the follower off it, max(0, follower's largest next speed − its gap).
         The follower's largest next speed is min(v_free, v_f + its acceleration limit, v_s,f):
         aτ for a human (A1), a_max of its type for an automated one (C2), and its own (A7)
         v_s,f, which anticipates aτ behind any leader under this switch."""

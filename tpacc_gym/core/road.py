@@ -1,4 +1,4 @@
-"""Lane bookkeeping and the open boundaries (docs/model.md 3.4): slots, entrances, exit.
+"""Lane bookkeeping and the open boundaries (docs/model.md#boundaries): slots, entrances, exit.
 
 Numba kernels over a `TrafficState` (see state.py for the slot layout); all in cm, cm/s.
 """
@@ -69,7 +69,7 @@ def remove_exited(st, b, length):
 @kernel
 def vehicles_due(q_veh_h, steps):
     """Vehicles due after `steps` s of regular arrivals at q veh/h: ⌊q·n/3600⌋
-    (docs/model.md 3.4)."""
+    (docs/model.md#boundaries)."""
     if steps <= 0:
         return 0
     return int(math.floor(q_veh_h * steps / 3600.0))
@@ -92,7 +92,7 @@ def set_vehicle(st, b, lane, slot, x, v, vtype, vid):
 
 @kernel
 def try_enter(st, b, lane, due, x_b, v_free, q_veh_h, d, u, share, av_type, next_id):
-    """Entrance of one lane (docs/model.md 3.4, docs/model.md): let at most one due vehicle in.
+    """Entrance of one lane (docs/model.md#boundaries): let at most one due vehicle in.
 
     u: the uniform deciding the vehicle type (av_type if u < share, else human). Returns 1 if a
     vehicle entered, else 0.

@@ -20,7 +20,7 @@ from tpacc_gym.core.params import (
 )
 from tpacc_gym.core.state import AV_MODELS
 
-# Time the warm-up adds to the free-flow crossing time of the road (docs/model.md 3.4), s.
+# Time the warm-up adds to the free-flow crossing time of the road (docs/model.md#boundaries), s.
 WARMUP_MARGIN_S = 300.0
 
 
@@ -30,13 +30,14 @@ class Scenario:
     """Flows, model parameters and road of one experiment (defaults: the seed paper's).
 
     q_in, q_on: inflows of the main road and of the on-ramp, veh/h, each in [0, 3600].
-    av_share: share of automated vehicles in both inflows, [0, 1] (docs/model.md 3.4: each
+    av_share: share of automated vehicles in both inflows, [0, 1] (docs/model.md#boundaries: each
         entering vehicle is automated with this probability, independently);
         av_share_in / av_share_on override it for one inflow (None: av_share), so
         Scenario(av_share=0.5, av_share_in=0.2) has 0.2 on the main road and 0.5 on the ramp
         (`share_in`, `share_on`); with both overrides given av_share must be 0.
-    av_model: what automated vehicles are: "acc" (4.1), "tpacc" (4.2) or "external"
-        (4.3: driven through the external-control interface, e.g. by one policy).
+    av_model: what automated vehicles are: "acc" (docs/model.md#classical-acc), "tpacc"
+        (#tpacc) or "external" (#external-vehicles: driven through the external-control
+        interface, e.g. by one policy).
     acc, tpacc, external: their parameters (`ACCParams`, `TPACCParams`, `ExternalParams`).
     kk: human-driver parameters (`KKParams`); road: geometry (`RoadParams`).
     warmup: s of q_in-only traffic before q_on is switched on and observation starts;

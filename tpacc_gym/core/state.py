@@ -18,7 +18,7 @@ RAMP = 1
 N_LANES = 2
 
 # Vehicle types (one per vehicle, any mix in both lanes).
-VTYPE_HUMAN = 0       # Kerner–Klenov driver (docs/model.md 2)
+VTYPE_HUMAN = 0       # Kerner–Klenov driver (docs/model.md#human-drivers)
 VTYPE_ACC = 1         # classical ACC (4.1)
 VTYPE_TPACC = 2       # three-phase ACC (4.2)
 VTYPE_EXTERNAL = 3    # acceleration supplied from outside each step (4.3)

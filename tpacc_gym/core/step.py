@@ -50,7 +50,7 @@ TRAFFIC_FIELDS = ("av_steps", "av_capped", "av_override_cms", "queue_sum_main",
 T_AV_STEPS, T_AV_CAPPED, T_AV_OVERRIDE = 0, 1, 2
 T_QSUM, T_QMAX, T_QSTART, T_QINIT = 3, 5, 7, 9          # + lane (MAIN 0, RAMP 1)
 # AV-steps in which the follower floor of S1 "a_floor" raised the next speed, and the summed
-# raise (cm/s) (docs/model.md 8.1)
+# raise (cm/s) (docs/model.md#model-switches)
 T_AV_FLOORED, T_AV_FLOOR_LIFT = 11, 12
 
 
@@ -148,7 +148,7 @@ def follower_accel_limit(vtype, kp):
 @kernel
 def follower_floor(v_safe_i, v_i, g_i, v_safe_f, g_f, v_f, a_f, v_free, a):
     """S1 "a_floor": the lowest next speed (cm/s) of vehicle i that keeps its follower f off it,
-    ⌊f's largest next speed − g_f⌋⁺ (docs/model.md 8.1). f's largest next speed is
+    ⌊f's largest next speed − g_f⌋⁺ (docs/model.md#model-switches). f's largest next speed is
     min(v_free, v_f + a_f, v_s,f), a_f its acceleration limit (`follower_accel_limit`), and its
     (A7) v_s,f = min(v_safe_f, g_f + v_i^(a)) is formed exactly as `speed_inputs` forms it, with
     aτ behind vehicle i (v_safe_i, v_i, g_i: i's own safe speed, speed and gap). Scalars

@@ -40,7 +40,7 @@ class TPACCOnRampEnv(gym.Env):
     """TPACC-OnRamp-v0: one controllable vehicle in Kerner–Klenov mixed traffic at an on-ramp.
 
     ## Description
-    A single-lane road with an on-ramp bottleneck (seed paper; docs/model.md 3): human drivers
+    A single-lane road with an on-ramp bottleneck (seed paper; docs/model.md#road): human drivers
     follow the stochastic KK model, a share of automated vehicles classical ACC or TPACC. After the
     warm-up the vehicle nearest to `ego_start` m upstream of the merge (a distance, or drawn from
     [lo, hi]; default [200, 1000] m) becomes the ego, an externally controlled vehicle whose
@@ -75,7 +75,7 @@ class TPACCOnRampEnv(gym.Env):
     ## Rewards
     Weighted sum (weights `reward_weights`, defaults `control.reward.DEFAULT_WEIGHTS`) of named
     terms, each in `info["rewards"]`, every one a cost (≤ 0 on average); formulas and the choice of
-    the weights: `tpacc_gym.control.reward`, docs/model.md 4.7:
+    the weights: `tpacc_gym.control.reward`, docs/model.md#rewards:
     - efficiency = v / v_free − 1 (summed over the trip: minus its travel time, plus a constant);
     - comfort = −(Δv / a_max)²;
     - speed_dip: the dip below the entry speed in the merge zone (x_on − 500 m … end + 500 m);
@@ -98,7 +98,8 @@ class TPACCOnRampEnv(gym.Env):
     every reset (independent episodes, 10–15 ms each on the paper's road). `info["traffic_t"]`
     is the traffic's time since its warm-up; the breakdown flag and time refer to that traffic.
     `warm_snapshots=K` (default 0) skips the warm-up of fresh roads: each starts as one of K
-    warmed-up roads kept by the env (docs/model.md 4.6), continued with its own noise stream.
+    warmed-up roads kept by the env (docs/model.md#control-layer), continued with its own noise
+    stream.
 
     ## Rendering
     `render_mode="rgb_array"`: the ego's neighbourhood with highway-env's road and vehicle graphics,

@@ -1,6 +1,6 @@
 """Observables of a run: detector series, speed maps, breakdown detection and P(B) statistics.
 
-Pure numpy (no matplotlib); see docs/model.md, section 5 "Observables".
+Pure numpy (no matplotlib); see docs/model.md#observables "Observables".
 """
 
 from tpacc_gym.metrics.breakdown import (

@@ -1,4 +1,4 @@
-"""Breakdown (F→S transition) detection from 1-min detector speeds (docs/model.md section 5).
+"""Breakdown (F→S transition) detection from 1-min detector speeds (docs/model.md#observables).
 
 A breakdown is the first minute at which the 1-min speed at the detector upstream of the on-ramp
 (x_on − 500 m by default) is below 20 m/s and stays below it for at least 5 consecutive minutes, or
@@ -23,7 +23,7 @@ AT_WINDOW_END = ("count", "require_full")
 
 @dataclasses.dataclass(frozen=True)
 class BreakdownCriterion:
-    """Thresholds of the breakdown criterion (docs/model.md section 5).
+    """Thresholds of the breakdown criterion (docs/model.md#observables).
 
     detector_offset: m, position of the detector relative to the on-ramp start x_on (finite;
         default −500 m, i.e. upstream of the merging region).
@@ -32,7 +32,7 @@ class BreakdownCriterion:
     at_window_end: what a slow spell shorter than min_minutes that reaches the end of the
         observation window is: "count" (a breakdown, the default: the traffic is congested when
         the window closes) or "require_full" (no breakdown: only min_minutes full slow minutes
-        inside the window count). docs/model.md 5.2 compares the two.
+        inside the window count). docs/model.md#breakdown compares the two.
     """
 
     detector_offset: float = -500.0

@@ -28,7 +28,7 @@ class DetectorLayout(NamedTuple):
 
 
 def default_detectors(scenario) -> tuple[float, float, float]:
-    """docs/model.md section 5: x_on − 500 m, middle of the merging region, end + 500 m (m)."""
+    """docs/model.md#observables: x_on − 500 m, middle of the merging region, end + 500 m (m)."""
     road = scenario.road
     return (road.x_on - DETECTOR_OFFSET_M, road.x_on + road.merge_length / 2.0,
             road.x_on + road.merge_length + DETECTOR_OFFSET_M)

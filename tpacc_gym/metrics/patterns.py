@@ -1,4 +1,5 @@
-"""Congested patterns in a speed map: synchronized flow and wide moving jams (docs/model.md 5.3).
+"""Congested patterns in a speed map: synchronized flow and wide moving jams
+(docs/model.md#congested-patterns).
 
 Three-phase theory tells the two congested phases apart by what their downstream front does:
 a wide moving jam propagates upstream as a whole, through any bottleneck, with a characteristic

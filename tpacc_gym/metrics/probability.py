@@ -1,7 +1,7 @@
 """Breakdown probability P(B) = n_B / N_p, its Wilson interval, and the logistic fit of P(B)(q_sum).
 
-docs/model.md 5: P(B)(q_sum) = 1 / (1 + exp(β (q_P − q_sum))), with q_P (veh/h) the flow at
-which P(B) = 0.5 and β (1/(veh/h) = h/veh) its steepness.
+docs/model.md#observables: P(B)(q_sum) = 1 / (1 + exp(β (q_P − q_sum))), with q_P (veh/h) the flow
+at which P(B) = 0.5 and β (1/(veh/h) = h/veh) its steepness.
 """
 
 from __future__ import annotations

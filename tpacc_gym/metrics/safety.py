@@ -1,4 +1,5 @@
-"""Safety and comfort of automated vehicles as the field measures them (docs/model.md 5.4).
+"""Safety and comfort of automated vehicles as the field measures them
+(docs/model.md#safety-and-comfort).
 
 Per follower-step (a vehicle with a leader on its lane, τ = 1 s steps):
 - time headway h = g / v (net gap over own speed, s; steps with v >= `MOVING_MPS` only);

@@ -1,4 +1,5 @@
-"""String stability of a controller (docs/model.md 6): a platoon behind a scripted leader.
+"""String stability of a controller (docs/model.md#string-stability): a platoon behind a scripted
+leader.
 
 The platoon runs in the core itself (same safe speed, same grid, same (C2)–(C3) as in traffic) on
 a long empty road: the leader is an externally controlled vehicle that follows the script, the
@@ -135,8 +136,8 @@ def linear_gain(controller: str, params, omegas) -> np.ndarray:
 
     ACC (C1)-(C3): v_{n+1} = v_n + K1 (g_n − τ_d v_n) + K2 (u_n − v_n), g_{n+1} = g_n + u_{n+1} −
     v_{n+1} give H(z) = (K1 z + K2 (z − 1)) / ((z − c)(z − 1) + K1 z), c = 1 − K1 τ_d − K2.
-    TPACC inside its band: H(z) = K_Δv / (z − 1 + K_Δv) (docs/model.md 4.4), never above 1 for
-    0 < K_Δv τ ≤ 1 (a larger gain overshoots in one step).
+    TPACC inside its band: H(z) = K_Δv / (z − 1 + K_Δv) (docs/model.md#useful-facts), never above 1
+    for 0 < K_Δv τ ≤ 1 (a larger gain overshoots in one step).
     """
     z = np.exp(1j * np.asarray(omegas, float))
     if controller == "acc":
@@ -152,7 +153,7 @@ def linear_gain(controller: str, params, omegas) -> np.ndarray:
 
 def continuous_acc_gain(params: ACCParams, omegas) -> np.ndarray:
     """|G(iω)| of continuous-time linear ACC, G(s) = (K2 s + K1) / (s² + (K2 + K1 τ_d) s + K1);
-    string-stable iff K2 ≥ (2 − K1 τ_d²) / (2 τ_d) (docs/model.md 4.4)."""
+    string-stable iff K2 ≥ (2 − K1 τ_d²) / (2 τ_d) (docs/model.md#useful-facts)."""
     s = 1j * np.asarray(omegas, float)
     k1, k2, td = params.k1, params.k2, params.tau_d
     return np.abs((k2 * s + k1) / (s ** 2 + (k2 + k1 * td) * s + k1))
@@ -480,7 +481,8 @@ def string_stability(controller="acc", params=None, *, n_vehicles: int = 8,
                      pulse_decel: float = 1.0, pulse_hold: float = 10.0,
                      pulse_accel: float = 0.5, ensemble: bool = True,
                      fit_sigmas: float = 3.0) -> StringStabilityReport:
-    """Probe a controller's string stability (docs/model.md 6). See the module docstring.
+    """Probe a controller's string stability (docs/model.md#string-stability). See the module
+    docstring.
 
     controller: "acc" or "tpacc" (then params = ACCParams / TPACCParams, default the paper's), or
     a batched callable obs -> accel (m/s²). n_vehicles followers; v_star (m/s) and amplitude

@@ -1,6 +1,6 @@
 """The leaderboard's verdict: does agent A beat agent B on the seed paper's criteria, honestly?
 
-The rule (README "How agents are ranked"), applied in this order:
+The rule (docs/ranking.md#how-agents-are-ranked), applied in this order:
 
 1. `throttles` if any scored P(B) point of A is throttled (a starved bottleneck,
    `metrics.served.ThrottleRule`), on the board's fixed points or on its q_P grid: a P(B)

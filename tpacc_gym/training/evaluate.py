@@ -158,7 +158,7 @@ def evaluate(specs: list[str], settings: Settings, out, progress=None) -> list[d
               f"intervals, "
               f"under both breakdown conventions. Safety: {settings.safety_runs} realisations "
               f"with trajectories at each share's middle point (metrics.safety). "
-              f"Verdicts (tpacc_gym.metrics.verdict, README \"How agents are ranked\"): "
+              f"Verdicts (tpacc_gym.metrics.verdict, docs/ranking.md#how-agents-are-ranked): "
               f"throttles (a throttled point, fixed or on the q_P grid) > unsafe (a collision, "
               f"or outside the safety envelope more often than 1.5 x the reference + 0.01) > "
               f"loses (P(B) worse at a point by Fisher's exact test at 0.05, q_P lower at a "

@@ -9,7 +9,7 @@ puts P(B) = 0.05 / 0.95), all realisations of one round in one resumable sweep
 (out/sweeps/<agent>.grid/round<k>): a rerun measures only what is missing, and every point's
 seed is derived from its scenario, so a point is the same whichever round added it.
 
-The curve is then fitted under both breakdown conventions (docs/model.md 5.2): q_P and β with
+The curve is then fitted under both breakdown conventions (docs/model.md#breakdown): q_P and β with
 their 95 % parametric-bootstrap intervals (`metrics.probability.fit_with_intervals`).
 
 - The upper end must reach P(B) >= 0.9 under both conventions (require_full counts fewer
