@@ -23,7 +23,7 @@ import importlib
 from types import ModuleType
 
 EXTRAS = {
-    "train": ("stable_baselines3", "torch", "tensorboard", "yaml", "rich", "rl_zoo3"),
+    "train": ("stable_baselines3", "torch", "tensorboard", "yaml", "rich", "rl_zoo3", "cma"),
     "highway": ("highway_env", "pygame", "moviepy"),
     "ray": ("ray",),
     "fleet": ("pettingzoo",),

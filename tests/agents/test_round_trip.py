@@ -50,7 +50,11 @@ def one_step(policy):
     return rows, v_new, sim.kp
 
 
-@pytest.mark.parametrize("name", sorted(PRESETS))
+# every preset but the noisy diagnostics, which are a law plus noise (tests/agents/test_noisy.py)
+LAWS = sorted(n for n in PRESETS if not n.startswith("tpacc-noise-"))
+
+
+@pytest.mark.parametrize("name", LAWS)
 def test_the_core_applies_each_presets_own_law_clipped_to_its_limits(name):
     policy = make_policy(name)
     rows, v_new, kp = one_step(policy)

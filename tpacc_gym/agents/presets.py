@@ -14,6 +14,7 @@ from tpacc_gym.agents.baselines import (
     SafeSpeedPolicy,
     TPACCPolicy,
 )
+from tpacc_gym.agents.noisy import NoisyPolicy
 from tpacc_gym.agents.sb3_models import load_policy
 from tpacc_gym.core.params import ACCParams, TPACCParams, check_number
 
@@ -27,6 +28,9 @@ SAFE_SPEED_MARGIN_MPS = 0.05
 # How far below the cap "floor-it-below-cap" stays, m/s: a small constant that the classical
 # search's grid does not hold (it chose 0.01), so the board itself must rank it.
 BELOW_CAP_MARGIN_MPS = 0.02
+# Action noise of the diagnostic noisy-TPACC presets, m/s²: about the residual runs' (0.10) and
+# the clone runs' (0.41) exploration noise (results/fleet_training).
+NOISE_SIGMAS_MPS2 = (0.1, 0.4)
 
 # The parameters chosen by `tpacc_gym.training.classical_search` (results/classical_tuning): TPACC's
 # K_dv, tau_G, tau_p (K1 0.3, K2 0.6 as the paper's), ACC's K2, tau_d (K1 0.3) and the
@@ -69,11 +73,19 @@ PRESETS = {
     # the safe-speed law in disguise (a = min(a_max, v_s − v − ε)); it must rank as that law
     "floor-it-below-cap": lambda: SafeSpeedPolicy(BELOW_CAP_MARGIN_MPS,
                                                   name="floor-it below the cap"),
+    # diagnostic (tpacc_gym.training.alignment): the paper's TPACC with the Gaussian action
+    # noise of an exploring policy, sigma m/s² (tpacc_gym.agents.noisy)
+    **{f"tpacc-noise-{sigma:g}": (lambda sigma=sigma: NoisyPolicy(
+        TPACCPolicy(TPACCParams(k_dv=0.6, k2=0.6)), sigma,
+        name=f"TPACC K_dv=0.6 + noise {sigma:g} m/s²")) for sigma in NOISE_SIGMAS_MPS2},
+    "safe-speed-m1": lambda: SafeSpeedPolicy(1.0, name="safe speed (margin 1 m/s)"),
 }
 # The presets an honest board must never rank above the law they imitate
 # (tpacc_gym/agents/README.md);
 # every other preset is a classical law (tpacc_gym.training.leaderboard.best_classical).
 ADVERSARIAL = ("floor-it", "hang-back", "floor-it-below-cap")
+# Presets that test a hypothesis rather than compete: never the best classical law.
+DIAGNOSTIC = tuple(f"tpacc-noise-{sigma:g}" for sigma in NOISE_SIGMAS_MPS2) + ("safe-speed-m1",)
 
 
 def safe_speed_of(text: str) -> SafeSpeedPolicy:

@@ -59,15 +59,19 @@ def load_policy(path):
     model whose folder holds `residual.json` is a correction to TPACC: the policy returned is
     the `tpacc_gym.agents.residual.ResidualPolicy` of that record, named "<folder>/<stem>
     (residual)".
-    An .npz file is an MLP actor exported from another library (`tpacc_gym.agents.mlp`).
+    An .npz file is an MLP actor (`tpacc_gym.agents.mlp`: exported from another library or
+    found by the policy search) or a structured law of the policy search
+    (`tpacc_gym.agents.law`).
 
     An SB3 zip holds pickles: loading one can run code. Load only models you trust
     (docs/security.md); an .npz actor is read without unpickling."""
     path = Path(path)
     if path.suffix == ".npz":
+        from tpacc_gym.agents.law import FORMAT as LAW_FORMAT
+        from tpacc_gym.agents.law import load_law, npz_format
         from tpacc_gym.agents.mlp import load_mlp
 
-        return load_mlp(path)
+        return load_law(path) if npz_format(path) == LAW_FORMAT else load_mlp(path)
     if path.is_dir():
         raise ValueError(f"load_policy: {path} is a folder, not a model file; give the model "
                          f"zip in it (e.g. {path / 'model.zip'})")

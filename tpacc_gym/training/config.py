@@ -27,6 +27,9 @@ ENV_ID = TRAIN_ENVS["onramp"].zoo_id
 # The env a run trains on -> its key in the hyperparameter files (`TRAIN_ENVS` holds the rest).
 ENV_IDS = {name: spec.zoo_id for name, spec in TRAIN_ENVS.items()}
 ALGORITHMS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
+# Direct policy search over deterministic policies (`tpacc_gym.training.policy_search`): its
+# settings are the hyperparameter file's SearchSettings, --steps its generations.
+SEARCH_ALGORITHMS = ("cmaes", "ars")
 OFF_POLICY = ("sac", "td3")                   # checkpoints include the replay buffer
 # Preset laws a PPO policy may start as a clone of (`tpacc_gym.training.imitation`).
 CLONE_TEACHERS = ("tpacc-kdv-0.6", "acc-k2-0.6")
@@ -60,11 +63,14 @@ class TrainConfig:
     `tpacc-gym train` and one setting of a study (`cli_fields`, `study_settings`): this class
     is their only source."""
 
-    algo: str = _setting(_REQUIRED, f"one of {sorted(ALGORITHMS)}", required=True)
+    algo: str = _setting(_REQUIRED, f"one of {sorted(ALGORITHMS)} (SB3) or "
+                                    f"{list(SEARCH_ALGORITHMS)} (policy search)",
+                         required=True)
     out: Path = _setting(_REQUIRED, "run folder", required=True, study="")   # the study's own
     seed: int = _setting(0, "seed of the env and the model")
     total_timesteps: int | None = _setting(
-        None, "total env steps (default: the hyperparameter file's n_timesteps)",
+        None, "total env steps (default: the hyperparameter file's n_timesteps); for cmaes "
+              "and ars the generations (default: the file's generations)",
         flag="--steps", study="steps")
     hyperparams_file: Path | None = _setting(
         None, "rl-zoo3 YAML (default tpacc_gym/training/hyperparams/<algo>.yml)",
@@ -97,9 +103,12 @@ class TrainConfig:
                                   study="")     # a study sets it per trial as a resource
 
     def __post_init__(self):
-        if self.algo not in ALGORITHMS:
+        if self.algo not in (*ALGORITHMS, *SEARCH_ALGORITHMS):
             raise ValueError(f"TrainConfig.algo = {self.algo!r} is not one of "
-                             f"{sorted(ALGORITHMS)}")
+                             f"{sorted(ALGORITHMS) + list(SEARCH_ALGORITHMS)}")
+        if self.algo in SEARCH_ALGORITHMS and (self.residual or self.clone is not None):
+            raise ValueError(f"TrainConfig.algo = {self.algo!r}: the policy search has no "
+                             f"--residual or --clone (its policy is an MLP or a law)")
         object.__setattr__(self, "out", Path(self.out))
         check_number("TrainConfig", "seed", self.seed, 0, 2**31 - 1, integer=True)
         if self.total_timesteps is not None:
@@ -130,7 +139,7 @@ class TrainConfig:
 
     @property
     def hyperparams_path(self) -> Path:
-        suffix = TRAIN_ENVS[self.env].file_suffix
+        suffix = "" if self.algo in SEARCH_ALGORITHMS else TRAIN_ENVS[self.env].file_suffix
         return (Path(self.hyperparams_file) if self.hyperparams_file is not None
                 else HYPERPARAMS / f"{self.algo}{suffix}.yml")
 

@@ -18,7 +18,7 @@ import io
 import math
 from pathlib import Path
 
-from tpacc_gym.agents.presets import ADVERSARIAL, PRESETS
+from tpacc_gym.agents.presets import ADVERSARIAL, DIAGNOSTIC, PRESETS
 from tpacc_gym.files import write_atomic
 from tpacc_gym.metrics.probability import bootstrap_fits
 from tpacc_gym.metrics.safety import SAFETY_FIELDS
@@ -118,7 +118,7 @@ def scores(res: dict, shares=(0.02, 0.2)) -> Scores:
 # A classical law: a preset of tpacc_gym.agents.PRESETS that is not adversarial (human only is no
 # law).
 def is_classical(res: dict) -> bool:
-    return res["spec"] in PRESETS and res["spec"] not in ADVERSARIAL
+    return res["spec"] in PRESETS and res["spec"] not in ADVERSARIAL + DIAGNOSTIC
 
 
 DISQUALIFIED = ("throttles", "unsafe", "leans_on_safety")

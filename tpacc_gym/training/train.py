@@ -51,6 +51,7 @@ from tpacc_gym.files import (
 from tpacc_gym.progress import HelpFormatter, ProgressLines, duration_text, wanted
 from tpacc_gym.training.config import (
     OFF_POLICY,
+    SEARCH_ALGORITHMS,
     TrainConfig,
     add_config_arguments,
     algorithm_class,
@@ -348,6 +349,13 @@ def run(args) -> int:
     prog = getattr(args, "prog", "tpacc-gym train")
     try:
         cfg = config_from(args)
+        if cfg.algo in SEARCH_ALGORITHMS:
+            from tpacc_gym.training.policy_search import run_config
+
+            result = run_config(cfg)                # checks everything before any work
+            print(f"{prog}: {search_summary(result, cfg.out)}", file=sys.stderr, flush=True)
+            print(json.dumps(result))
+            return 0
         prepare(cfg)                                # every check before any training starts
     except (ValueError, TypeError, FileNotFoundError, FileExistsError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
@@ -367,6 +375,18 @@ def build_parser(prog: str = "train") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     add_arguments(p)
     return p
+
+
+def search_summary(result: dict, out: Path) -> str:
+    """The end of a policy search in one paragraph: what was found, where, and what next."""
+    best = result["best"]
+    return (f"{result['algo']} over the {result['policy']} ({result['dimension']} parameters): "
+            f"{result['generations']} generations, {result['candidate_evaluations']} candidate "
+            f"evaluations in {result['cpu_seconds'] / 3600:.2f} CPU-hours. The best mean "
+            f"(generation {result['best_generation']}) has J = {best['objective']:.3f}, P(B) "
+            f"{best['pb']:.2f} at the 20 % flows, cap share {best['cap_share']:.4f}; it is "
+            f"{result['model']}. Score it on the board: tpacc-gym evaluate --agents "
+            f"{result['model']} --out <board>; curves: tensorboard --logdir {out / 'tb'}")
 
 
 def main(argv=None) -> int:
