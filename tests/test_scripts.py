@@ -219,3 +219,22 @@ def test_fleet_training_and_analysis_scripts(tmp_path):
         assert (tmp_path / "analysis" / f).stat().st_size > 0, f
     summary = json.loads((tmp_path / "analysis" / "analysis.json").read_text())
     assert summary["observations"] > 0 and summary["rms_difference_mps2"] >= 0
+
+
+def test_policy_search_script(tmp_path):
+    """Both searches for one generation of two tiny candidates, shipped to a models folder of
+    their own; then the tables and figures again from the data."""
+    script = ROOT / "results" / "policy_search" / "make_policy_search.py"
+    args = [sys.executable, str(script), "--out", str(tmp_path / "out"), "--models-dir",
+            str(tmp_path / "models"), "--generations", "1", "--runs", "2", "--duration", "60",
+            "--population", "2", "--workers", "1"]
+    run = subprocess.run(args, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    for name in ("search-mlp-cmaes-s0", "search-law-cmaes-s0"):
+        assert (tmp_path / "models" / name / "policy.npz").stat().st_size > 0
+        assert (tmp_path / "out" / name / "search" / "gen0.jsonl").read_text().count("\n") == 3
+    for name in ("searches.md", "curves.png", "acceleration.png", "meta.json"):
+        assert (tmp_path / "out" / name).stat().st_size > 0, name
+    again = subprocess.run([*args[:4], "--plot-only"], capture_output=True, text=True,
+                           timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]

@@ -271,7 +271,8 @@ def score(x: np.ndarray, s: SearchSettings, seed: int) -> dict:
     sc = tg.Scenario(q_in=s.q_in, q_on=s.q_ons[0], av_share=s.share, av_model="external")
     r = tg.simulate(sc, duration=s.duration, seed=seed, run=0, trajectories=True,
                     controller=policy, progress=False)
-    envelope = step_safety(trajectory_steps(r.trajectories, sc.kk.d, (1, 2, 3)))
+    with np.errstate(invalid="ignore"):      # DRAC's p99 between two infinite values (g = 0)
+        envelope = step_safety(trajectory_steps(r.trajectories, sc.kk.d, (1, 2, 3)))
     gain = string_stability(policy, n_vehicles=4, omegas=(0.1, 0.2, 0.4)).gain
     parts = {"survival": float(np.mean(surv)), "pb": float(np.mean(pbs)),
              "survival_low": float(np.mean(low_surv)) if low_surv else None,
@@ -505,9 +506,18 @@ def search(s: SearchSettings, algo: str, out: Path, seed: int = 0, resume: bool 
             if summary["mean"]["objective"] >= max(h["mean"]["objective"] for h in history):
                 save_policy(np.asarray(rows[-1]["x"]), s, run.out / "policy.npz",
                             source=f"{algo} generation {k}, mean, seed {seed_k}")
+            _result(history, s, algo, run)
             log(_line(summary, total, time.perf_counter() - t0))
     if writer is not None:
         writer.close()
+    result = _result(history, s, algo, run)
+    write_json_atomic(run.out / "train.json", result, indent=1)
+    return result
+
+
+def _result(history: list[dict], s: SearchSettings, algo: str, run: SearchRun) -> dict:
+    """What the search found so far; written with the history to search.json and search.md
+    (after every generation, so a stopped search shows where it stands)."""
     best = max(history, key=lambda h: h["mean"]["objective"])
     evals = sum(h["candidates"] for h in history)
     seconds = sum(h["seconds"] for h in history)
@@ -520,7 +530,6 @@ def search(s: SearchSettings, algo: str, out: Path, seed: int = 0, resume: bool 
               "best_generation": best["generation"], "best": best["mean"],
               "model": str(run.out / "policy.npz")}
     write_json_atomic(run.summary, {"result": result, "history": history}, indent=1)
-    write_json_atomic(run.out / "train.json", result, indent=1)
     write_atomic(run.out / "search.md", markdown(history, result))
     return result
 
