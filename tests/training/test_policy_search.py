@@ -41,11 +41,12 @@ def test_generations_use_fresh_seed_blocks_and_never_the_boards():
 
 def test_the_objective_adds_survival_and_subtracts_each_penalty_beyond_its_free_level():
     s = SearchSettings()
-    parts = {"survival": 0.8, "survival_low": 0.4, "cap_share": 0.03, "throttled": 1,
-             "shortfall": 0.02, "envelope_share": 0.025, "gain": 1.015}
-    # 0.8 + 0.25·0.4 − 10·0.02 − 1·1 − 5·0.02 − 5·0.01 − 5·0.01
-    assert objective(parts, s) == pytest.approx(0.8 + 0.1 - 0.2 - 1.0 - 0.1 - 0.05 - 0.05)
-    calm = {**parts, "cap_share": 0.005, "throttled": 0, "shortfall": 0.0,
+    parts = {"survival": 0.8, "survival_low": 0.4, "override": 0.01, "cap_share": 0.03,
+             "throttled": 1, "shortfall": 0.02, "envelope_share": 0.025, "gain": 1.015}
+    # 0.8 + 0.25·0.4 − 10·0.01 − 1·0.02 − 1·1 − 5·0.02 − 5·0.01 − 5·0.01
+    assert objective(parts, s) == pytest.approx(0.8 + 0.1 - 0.1 - 0.02 - 1.0 - 0.1 - 0.05
+                                                - 0.05)
+    calm = {**parts, "override": 0.0, "cap_share": 0.005, "throttled": 0, "shortfall": 0.0,
             "envelope_share": 0.01, "gain": 1.0}
     assert objective(calm, s) == pytest.approx(0.9)
 

@@ -12,13 +12,16 @@ criteria (issue "Learning that reaches the bar", item 2). `tpacc-gym train --alg
   law). Each generation has a fresh seed block; seeds 0 (the board) and 1 (the quick board)
   are refused.
 - **The objective** J (higher is better), from the board's criteria:
-  J = S(20 %) + low_weight · S(2 %) − cap_weight · max(0, cap − cap_free)
+  J = S(20 %) + low_weight · S(2 %) − override_weight · override
+      − cap_weight · max(0, cap − cap_free)
       − throttle_weight · (throttled points) − shortfall_weight · shortfall
       − envelope_weight · max(0, env − env_free)
       − gain_weight · max(0, gain − gain_free),
   S the mean over the flows and runs of the time to breakdown / T_ob (1 without breakdown: a
-  smoother surrogate of 1 − P(B)), cap the share of AV-steps capped by the safe speed at the
-  20 % flows, shortfall the mean over runs and flows of max(0, 1 − downstream flow / its
+  smoother surrogate of 1 − P(B)), override the m/s the safe speed took off the requests per
+  AV-step at the 20 % flows (graded: a request far above the cap costs more than one just
+  above it, so a floor-it-like start has a slope down to the cap), cap the share of AV-steps
+  capped there, shortfall the mean over runs and flows of max(0, 1 − downstream flow / its
   demand) (a graded form of throttling: a starved road is a slope to climb, not a plateau),
   env the share of AV-steps outside the safety envelope (`metrics.safety`, one
   realisation with trajectories at the first 20 % flow), gain the quick string-stability gain
@@ -54,8 +57,8 @@ SEARCH_ALGORITHMS = ("cmaes", "ars")
 POLICIES = ("mlp", "law")
 RESERVED_SEEDS = (0, 1)             # the board's and the quick board's realisations
 ZOO_KEY = "TPACC-Fleet-v0"          # the settings' key in a hyperparameter file
-PARTS = ("objective", "survival", "pb", "survival_low", "pb_low", "cap_share", "throttled",
-         "shortfall", "envelope_share", "gain")
+PARTS = ("objective", "survival", "pb", "survival_low", "pb_low", "cap_share", "override",
+         "throttled", "shortfall", "envelope_share", "gain")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,7 +95,8 @@ class SearchSettings:
     seed_base: int = 1000
     init_scale: float = 0.1
     init_bias: float = 0.3
-    cap_weight: float = 10.0
+    override_weight: float = 10.0
+    cap_weight: float = 1.0
     cap_free: float = 0.01
     throttle_weight: float = 1.0
     shortfall_weight: float = 5.0
@@ -128,8 +132,9 @@ class SearchSettings:
         check_number("SearchSettings", "duration", self.duration, 60, 7200, integer=True)
         check_number("SearchSettings", "seed_base", self.seed_base, 2, 2**31 - 10**5 - 1,
                      integer=True)
-        for f in ("low_weight", "init_scale", "cap_weight", "cap_free", "throttle_weight",
-                  "shortfall_weight", "envelope_weight", "envelope_free", "gain_weight"):
+        for f in ("low_weight", "init_scale", "override_weight", "cap_weight", "cap_free",
+                  "throttle_weight", "shortfall_weight", "envelope_weight", "envelope_free",
+                  "gain_weight"):
             check_number("SearchSettings", f, getattr(self, f), 0.0, 1000.0)
         check_number("SearchSettings", "gain_free", self.gain_free, 0.5, 2.0)
         check_number("SearchSettings", "init_bias", self.init_bias, -1.0, 1.0)
@@ -232,6 +237,14 @@ def _survival(est, duration: int) -> float:
     return float(np.mean(np.where(np.isnan(t), 1.0, np.clip(t, 0.0, duration) / duration)))
 
 
+def _override_per_step(est) -> float:
+    """m/s the safe speed took off the AVs' requests per AV-step, pooled over the runs."""
+    sv = est.served
+    capped = np.asarray(sv["av_capped"], float)
+    over = np.nansum(np.asarray(sv["override_mps"], float) * capped)
+    return float(over / max(1.0, float(np.sum(sv["av_steps"]))))
+
+
 def _shortfall(est) -> float:
     """Mean over runs of max(0, 1 − downstream flow / downstream demand)."""
     flow = np.asarray(est.served["flow_down_veh_h"], float)
@@ -248,7 +261,7 @@ def score(x: np.ndarray, s: SearchSettings, seed: int) -> dict:
 
     t0 = time.perf_counter()
     policy = _Timed(policy_of(np.asarray(x, float), s))
-    surv, pbs, caps, throttled, short = [], [], [], 0, []
+    surv, pbs, caps, throttled, short, over = [], [], [], 0, [], []
     for q_on in s.q_ons:
         sc = tg.Scenario(q_in=s.q_in, q_on=q_on, av_share=s.share, av_model="external")
         est = tg.breakdown_probability(sc, runs=s.runs, duration=s.duration, seed=seed,
@@ -256,6 +269,7 @@ def score(x: np.ndarray, s: SearchSettings, seed: int) -> dict:
         surv.append(_survival(est, s.duration))
         pbs.append(est.p)
         caps.append(float(np.mean(est.served["cap_share"])))
+        over.append(_override_per_step(est))
         throttled += bool(est.throttled)
         short.append(_shortfall(est))
     low_surv, low_pb = [], []
@@ -277,7 +291,8 @@ def score(x: np.ndarray, s: SearchSettings, seed: int) -> dict:
     parts = {"survival": float(np.mean(surv)), "pb": float(np.mean(pbs)),
              "survival_low": float(np.mean(low_surv)) if low_surv else None,
              "pb_low": float(np.mean(low_pb)) if low_pb else None,
-             "cap_share": float(np.mean(caps)), "throttled": int(throttled),
+             "cap_share": float(np.mean(caps)), "override": float(np.mean(over)),
+             "throttled": int(throttled),
              "shortfall": float(np.mean(short)),
              "envelope_share": float(envelope["envelope_share"]), "gain": float(gain)}
     parts["objective"] = objective(parts, s)
@@ -291,6 +306,7 @@ def objective(parts: dict, s: SearchSettings) -> float:
     j = parts["survival"]
     if parts.get("survival_low") is not None:
         j += s.low_weight * parts["survival_low"]
+    j -= s.override_weight * parts.get("override", 0.0)
     j -= s.cap_weight * max(0.0, parts["cap_share"] - s.cap_free)
     j -= s.throttle_weight * parts["throttled"]
     j -= s.shortfall_weight * parts.get("shortfall", 0.0)
