@@ -231,7 +231,7 @@ def test_policy_search_script(tmp_path):
     run = subprocess.run(args, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-3000:]
     for name in ("search-mlp-cmaes-s0", "search-law-cmaes-s0"):
-        assert (tmp_path / "models" / name / "policy.npz").stat().st_size > 0
+        assert (tmp_path / "models" / name / "model.npz").stat().st_size > 0
         assert (tmp_path / "out" / name / "search" / "gen0.jsonl").read_text().count("\n") == 3
     for name in ("searches.md", "curves.png", "acceleration.png", "meta.json"):
         assert (tmp_path / "out" / name).stat().st_size > 0, name

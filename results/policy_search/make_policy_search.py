@@ -32,7 +32,8 @@ HERE = Path(__file__).resolve().parent
 MODELS = ROOT / "results" / "models"
 # search name -> (algorithm, overrides of its hyperparameter file's settings)
 SEARCHES = {
-    "search-mlp-cmaes-s0": ("cmaes", {"hidden": [4], "sigma0": 0.5, "runs": 16}),
+    "search-mlp-cmaes-s0": ("cmaes", {"hidden": [4], "sigma0": 0.15, "population": 16,
+                                      "runs": 16}),
     "search-law-cmaes-s0": ("cmaes", {"policy": "law", "population": 8, "sigma0": 0.3,
                                       "runs": 16}),
 }
@@ -57,11 +58,13 @@ def make(args) -> dict:
 
 
 def ship(folder: Path, target: Path) -> None:
-    """A search's policy and records into results/models/<name>/."""
+    """A search's policy (as model.npz, the board's name) and records into
+    results/models/<name>/."""
     target.mkdir(parents=True, exist_ok=True)
-    for f in ("policy.npz", "config.json", "train.json", "search.md"):
+    for f, to in (("policy.npz", "model.npz"), ("config.json", "config.json"),
+                  ("train.json", "train.json"), ("search.md", "search.md")):
         if (folder / f).exists():
-            shutil.copy2(folder / f, target / f)
+            shutil.copy2(folder / f, target / to)      # model.npz: the name the board reads
 
 
 def curves(histories: dict[str, list[dict]], path: Path) -> None:

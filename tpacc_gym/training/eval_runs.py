@@ -77,6 +77,7 @@ def check_settings(s: Settings) -> None:
     check_number("Settings", "grid_step", s.grid_step, 0.0, 25.0, low_open=True)
     check_number("Settings", "grid_rounds", s.grid_rounds, 1, 50, integer=True)
     check_number("Settings", "safety_runs", s.safety_runs, 1, 100, integer=True)
+    check_number("Settings", "seed", s.seed, 0, 2**31 - 1, integer=True)
     if len(s.grid_q_on) != 2 or not s.grid_q_on[0] < s.grid_q_on[1]:
         raise ValueError(f"Settings.grid_q_on = {s.grid_q_on!r} must be two on-ramp flows "
                          f"(veh/h) low < high")

@@ -251,6 +251,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "TPACC-HighwayMerge-v0 episodes)")
     p.add_argument("--platoon", type=int, default=d.platoon,
                    help="followers in the string-stability probes")
+    p.add_argument("--seed", type=int, default=d.seed,
+                   help="seed of the realisations (P(B), bottleneck test, safety); the board's "
+                        "is 0, the quick board's 1: another seed scores on untouched "
+                        "realisations")
     p.add_argument("--workers", type=int, default=None,
                    help="processes or Ray CPUs of the P(B) sweeps (default: all cores)")
     p.add_argument("--backend", choices=["local", "ray"], default="local",
@@ -282,7 +286,8 @@ def settings_from(args) -> Settings:
     """The Settings of the command line (ValueError naming a field out of its range)."""
     return Settings(runs=args.runs, duration=args.duration, q_ons=tuple(args.q_ons),
                     bottleneck_duration=args.bottleneck_duration, env_seeds=args.env_seeds,
-                    platoon=args.platoon, workers=args.workers, backend=args.backend,
+                    platoon=args.platoon, seed=args.seed, workers=args.workers,
+                    backend=args.backend,
                     grid_step=args.grid_step, grid_q_on=tuple(args.grid_q_on),
                     grid_rounds=args.grid_rounds, q_p=not args.no_q_p,
                     safety_runs=args.safety_runs, envelope=envelope_arguments(args.envelope))

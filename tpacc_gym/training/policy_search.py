@@ -177,14 +177,46 @@ def dimension(s: SearchSettings) -> int:
     return sum(w[0] * w[1] + b[0] for w, b in mlp_shapes(s.hidden))
 
 
+def search_basis() -> np.ndarray:
+    """T (F, F): the inputs the search's first layer weighs, z = T x, from the observation x.
+    Differences to the own speed in m/s (v_ℓ − v, v_s − v, v_other − v, the leader's speed
+    changes v_ℓ,k − v_ℓ), the other features as observed (O(1)). A vector's first-layer weights
+    W' act on z; the MLP shipped has W0 = W' T, a plain MLP on the observation. The search's
+    coordinates are only better conditioned: the safe-speed law is a weight of order 1 on
+    v_s − v here, where it is two weights of order 30 of opposite sign on the observation."""
+    from tpacc_gym.control import observation as obs_layout
+    from tpacc_gym.control.policy import DEFAULT_LAYOUT
+
+    names = obs_layout.feature_names(*DEFAULT_LAYOUT)
+    scale = {f[0]: f[2] for f in obs_layout.layout(DEFAULT_LAYOUT[0])}
+    col = {n: i for i, n in enumerate(names)}
+    t = np.eye(len(names))
+    def diff(row: str, a: str, b: str) -> None:         # z_row = x_a·s_a − x_b·s_b, m/s
+        t[col[row]] = 0.0
+        t[col[row], col[a]] += scale[a]
+        t[col[row], col[b]] -= scale[b]
+    diff("v_leader", "v_leader", "v")
+    diff("v_safe", "v_safe", "v")
+    diff("other_v", "other_v", "v")
+    for k in range(1, 8):
+        if f"v_leader_lag{k}" in col:
+            diff(f"v_leader_lag{k}", f"v_leader_lag{k}", "v_leader")
+    t[col["dv"]] = 0.0
+    t[col["dv"], col["dv"]] = scale["dv"]
+    return t
+
+
 def to_layers(x: np.ndarray, hidden: tuple[int, ...]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The MLP's layers [(W, b), ...] of a flat parameter vector."""
+    """The MLP's layers [(W, b), ...] of a flat parameter vector, the first layer's weights
+    mapped from the search's inputs to the observation (W0 = W' T, `search_basis`)."""
     layers, k = [], 0
     for (o, i), (n,) in mlp_shapes(hidden):
         w = x[k:k + o * i].reshape(o, i)
         k += o * i
         layers.append((w, x[k:k + n]))
         k += n
+    w0, b0 = layers[0]
+    layers[0] = (w0 @ search_basis(), b0)
     return layers
 
 
