@@ -1,6 +1,6 @@
-"""Learning by deterministic policy search on common random numbers: CMA-ES over the MLP actor
-and over the 9-parameter law (`tpacc_gym.training.policy_search`), each search's policy then
-put on the board.
+"""Learning by deterministic policy search on common random numbers: CMA-ES over the linear
+actor (an MLP without hidden layers), the 4-unit MLP actor and the 9-parameter law
+(`tpacc_gym.training.policy_search`), each search's policy then put on the board.
 
     python results/policy_search/make_policy_search.py              # runs or resumes SEARCHES
     python results/policy_search/make_policy_search.py --plot-only  # tables and figures
@@ -32,6 +32,10 @@ HERE = Path(__file__).resolve().parent
 MODELS = ROOT / "results" / "models"
 # search name -> (algorithm, overrides of its hyperparameter file's settings)
 SEARCHES = {
+    # the linear actor (an MLP without hidden layers, as Mania et al. search), 18 parameters
+    "search-linear-cmaes-s0": ("cmaes", {"hidden": [], "sigma0": 0.05, "init_scale": 0.0,
+                                         "population": 10, "runs": 16}),
+    # the 4-unit MLP, 77 parameters: stalled on the floor-it plateau (README), kept as run
     "search-mlp-cmaes-s0": ("cmaes", {"hidden": [4], "sigma0": 0.15, "population": 16,
                                       "runs": 16}),
     "search-law-cmaes-s0": ("cmaes", {"policy": "law", "population": 8, "sigma0": 0.3,
@@ -46,6 +50,8 @@ def make(args) -> dict:
     done = {}
     for name, (algo, overrides) in SEARCHES.items():
         folder = args.out / name
+        if args.only and name not in args.only.split(","):
+            continue
         data = _read_yaml(HYPERPARAMS / f"{algo}.yml")[ZOO_KEY]
         small = {k: v for k, v in (("runs", args.runs), ("duration", args.duration),
                                    ("population", args.population)) if v is not None}
@@ -158,6 +164,7 @@ if __name__ == "__main__":
         models_dir=(Path, MODELS, "where each search's policy is shipped"),
         runs=(int, None, "realisations per flow instead of the search's (smoke runs)"),
         duration=(int, None, "T_ob instead of 1800 s (smoke runs)"),
-        population=(int, None, "candidates per generation instead of the search's"))
+        population=(int, None, "candidates per generation instead of the search's"),
+        only=(str, None, "comma-separated searches to run (default: all of SEARCHES)"))
     sys.exit(run_script(parser, sys.argv[1:], "results/policy_search/make_policy_search.py",
                         make, report))

@@ -65,7 +65,8 @@ PARTS = ("objective", "survival", "pb", "survival_low", "pb_low", "cap_share", "
 class SearchSettings:
     """What a policy search runs. Flows veh/h, times s, accelerations m/s².
 
-    policy: "mlp" or "law"; hidden: the MLP's hidden layer sizes (1..3 layers of 1..64);
+    policy: "mlp" or "law"; hidden: the MLP's hidden layer sizes (0..3 layers of 1..64; none:
+    the linear actor of Mania et al., one layer from the observation to the action);
     population: candidates per generation (CMA-ES; ARS: directions, 2 evaluations each), 2..256;
     sigma0: CMA-ES's initial step (MLP weights; the law's in units of `law.PARAM_SCALES`) or
     ARS's exploration noise ν; step_size: ARS's α; top: ARS's best directions b (None: all);
@@ -111,8 +112,8 @@ class SearchSettings:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         object.__setattr__(self, "q_ons", tuple(float(q) for q in self.q_ons))
         object.__setattr__(self, "low_q_ons", tuple(float(q) for q in self.low_q_ons))
-        if not 1 <= len(self.hidden) <= 3:
-            raise ValueError(f"SearchSettings.hidden = {self.hidden} must hold 1 to 3 layers")
+        if len(self.hidden) > 3:
+            raise ValueError(f"SearchSettings.hidden = {self.hidden} must hold 0 to 3 layers")
         for h in self.hidden:
             check_number("SearchSettings", "hidden", h, 1, 64, integer=True)
         check_number("SearchSettings", "population", self.population, 2, 256, integer=True)
