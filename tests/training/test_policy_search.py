@@ -63,7 +63,8 @@ def test_ars_steps_toward_the_better_directions():
 
 def test_the_law_starts_as_the_safe_speed_law_and_round_trips_as_plain_arrays(tmp_path):
     start = LawPolicy(SAFE_SPEED_START).predict(OBS)[0]
-    np.testing.assert_allclose(start, make_policy("safe-speed-tuned").predict(OBS)[0], atol=1e-6)
+    # bit for bit: the law's requests lie on the core's grid, where a rounding moves a step
+    np.testing.assert_array_equal(start, make_policy("safe-speed-tuned").predict(OBS)[0])
     s = SearchSettings(policy="law")
     x = np.random.default_rng(1).normal(0, 1, dimension(s))
     path = save_policy(x, s, tmp_path / "law.npz", source="test")

@@ -79,10 +79,13 @@ class LawPolicy:
         return np.clip(a, -ACTION_LIMITS.b_max, ACTION_LIMITS.a_max)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        """Actions (K, 1) float64, as the baseline laws give them: the safe-speed law's requests
+        lie on the core's 0.01 m/s² grid, and a float32 action rounds some of them one grid step
+        down (the law at its start then drives like a margin of 0.02 m/s on those steps)."""
         batched = np.ndim(observation) == 2
         actions = accel_to_action(self.accelerations(observation), ACTION_LIMITS.a_max,
                                   ACTION_LIMITS.b_max)
-        actions = np.clip(actions, -1.0, 1.0).astype(np.float32).reshape(-1, 1)
+        actions = np.clip(actions, -1.0, 1.0).reshape(-1, 1)
         return (actions if batched else actions[0]), state
 
     def __repr__(self) -> str:
