@@ -22,11 +22,12 @@ PACKAGES = ("tpacc_gym",)          # one namespace: tpacc_gym.agents, tpacc_gym.
 
 # The optional libraries (top-level module names) and the pip distributions that bring them.
 BLOCKED = ("yaml", "stable_baselines3", "torch", "tensorboard", "rich", "highway_env", "pygame",
-           "moviepy", "ray", "pettingzoo", "rl_zoo3", "sumo")
+           "moviepy", "ray", "pettingzoo", "rl_zoo3", "sumo", "cma")
 DISTRIBUTION = {"stable-baselines3": "stable_baselines3", "torch": "torch",
                 "tensorboard": "tensorboard", "pyyaml": "yaml", "rich": "rich",
                 "highway-env": "highway_env", "moviepy": "moviepy", "ray": "ray",
-                "pettingzoo": "pettingzoo", "rl_zoo3": "rl_zoo3", "eclipse-sumo": "sumo"}
+                "pettingzoo": "pettingzoo", "rl_zoo3": "rl_zoo3", "eclipse-sumo": "sumo",
+                "cma": "cma"}
 
 # Python run before the code under test: every import of an optional library fails as if it were
 # not installed; each attempt is recorded in ATTEMPTS as (module, file that imports it).
