@@ -149,19 +149,25 @@ def algorithm_class(algo: str):
     return getattr(require("stable_baselines3", "train", FEATURE), ALGORITHMS[algo])
 
 
+def file_entry(path: Path, key: str) -> dict:
+    """The mapping under `key` of a hyperparameter file: FileNotFoundError / ValueError naming
+    the file and what it holds instead."""
+    if not path.is_file():
+        raise FileNotFoundError(f"hyperparameter file {path} does not exist")
+    data = _read_yaml(path)
+    if not isinstance(data, dict) or not isinstance(data.get(key), dict):
+        raise ValueError(f"hyperparameter file {path} must map {key!r} to its "
+                         f"hyperparameters (rl-zoo3 format); {_what_it_holds(data, key)}")
+    return data[key]
+
+
 def load_hyperparams(path: Path, algo: str, env: str = "onramp",
                      overrides: dict | None = None) -> dict:
     """The hyperparameters of the env's key (`ENV_IDS`) in an rl-zoo3 file, with `overrides`
     (a dict of the same keys) put over them, checked against the algorithm."""
     path = Path(path)
     env_id = ENV_IDS[env]
-    if not path.is_file():
-        raise FileNotFoundError(f"hyperparameter file {path} does not exist")
-    data = _read_yaml(path)
-    if not isinstance(data, dict) or not isinstance(data.get(env_id), dict):
-        raise ValueError(f"hyperparameter file {path} must map {env_id!r} to its "
-                         f"hyperparameters (rl-zoo3 format); {_what_it_holds(data, env_id)}")
-    hp = {**data[env_id], **(overrides or {})}
+    hp = {**file_entry(path, env_id), **(overrides or {})}
     allowed = set(inspect.signature(algorithm_class(algo).__init__).parameters) - {
         "self", "env", "policy", "seed", "device", "tensorboard_log", "verbose"}
     allowed = {k for k in allowed if not k.startswith("_")}    # e.g. _init_setup_model

@@ -278,6 +278,25 @@ def _override_per_step(est) -> float:
     return float(over / max(1.0, float(np.sum(sv["av_steps"]))))
 
 
+def _points(policy, s: SearchSettings, share: float, q_ons, seed: int) -> dict[str, list]:
+    """Per flow of `q_ons` at `share`: survival, P(B), cap share, override per AV-step,
+    throttled, shortfall (lists, one value per flow) of `s.runs` realisations of `seed`."""
+    import tpacc_gym as tg
+
+    out = {k: [] for k in ("survival", "pb", "cap", "override", "throttled", "shortfall")}
+    for q_on in q_ons:
+        sc = tg.Scenario(q_in=s.q_in, q_on=q_on, av_share=share, av_model="external")
+        est = tg.breakdown_probability(sc, runs=s.runs, duration=s.duration, seed=seed,
+                                       controller=policy, progress=False)
+        out["survival"].append(_survival(est, s.duration))
+        out["pb"].append(est.p)
+        out["cap"].append(float(np.mean(est.served["cap_share"])))
+        out["override"].append(_override_per_step(est))
+        out["throttled"].append(int(bool(est.throttled)))
+        out["shortfall"].append(_shortfall(est))
+    return out
+
+
 def _shortfall(est) -> float:
     """Mean over runs of max(0, 1 − downstream flow / downstream demand)."""
     flow = np.asarray(est.served["flow_down_veh_h"], float)
@@ -294,27 +313,12 @@ def score(x: np.ndarray, s: SearchSettings, seed: int) -> dict:
 
     t0 = time.perf_counter()
     policy = _Timed(policy_of(np.asarray(x, float), s))
-    surv, pbs, caps, throttled, short, over = [], [], [], 0, [], []
-    for q_on in s.q_ons:
-        sc = tg.Scenario(q_in=s.q_in, q_on=q_on, av_share=s.share, av_model="external")
-        est = tg.breakdown_probability(sc, runs=s.runs, duration=s.duration, seed=seed,
-                                       controller=policy, progress=False)
-        surv.append(_survival(est, s.duration))
-        pbs.append(est.p)
-        caps.append(float(np.mean(est.served["cap_share"])))
-        over.append(_override_per_step(est))
-        throttled += bool(est.throttled)
-        short.append(_shortfall(est))
-    low_surv, low_pb = [], []
-    if s.low_weight > 0:
-        for q_on in s.low_q_ons:
-            sc = tg.Scenario(q_in=s.q_in, q_on=q_on, av_share=s.low_share, av_model="external")
-            est = tg.breakdown_probability(sc, runs=s.runs, duration=s.duration, seed=seed,
-                                           controller=policy, progress=False)
-            low_surv.append(_survival(est, s.duration))
-            low_pb.append(est.p)
-            throttled += bool(est.throttled)
-            short.append(_shortfall(est))
+    high = _points(policy, s, s.share, s.q_ons, seed)
+    low = _points(policy, s, s.low_share, s.low_q_ons if s.low_weight > 0 else (), seed)
+    surv, pbs, caps, over = (high[k] for k in ("survival", "pb", "cap", "override"))
+    low_surv, low_pb = low["survival"], low["pb"]
+    throttled = sum(high["throttled"]) + sum(low["throttled"])
+    short = high["shortfall"] + low["shortfall"]
     sc = tg.Scenario(q_in=s.q_in, q_on=s.q_ons[0], av_share=s.share, av_model="external")
     r = tg.simulate(sc, duration=s.duration, seed=seed, run=0, trajectories=True,
                     controller=policy, progress=False)
@@ -648,15 +652,9 @@ def run_config(cfg) -> dict:
     """A search from `tpacc-gym train`'s TrainConfig: the settings of its hyperparameter file
     (key "TPACC-Fleet-v0": the policy drives every AV) with --hyperparam-overrides over them,
     --steps generations, --seed, --resume."""
-    from tpacc_gym.training.config import _read_yaml
+    from tpacc_gym.training.config import file_entry
 
     path = cfg.hyperparams_path
-    if not path.is_file():
-        raise FileNotFoundError(f"hyperparameter file {path} does not exist")
-    data = _read_yaml(path)
-    if not isinstance(data, dict) or not isinstance(data.get(ZOO_KEY), dict):
-        raise ValueError(f"hyperparameter file {path} must map {ZOO_KEY!r} to the search's "
-                         f"settings (SearchSettings)")
-    s = settings_from({**data[ZOO_KEY], **(cfg.hyperparams or {})}, str(path))
+    s = settings_from({**file_entry(path, ZOO_KEY), **(cfg.hyperparams or {})}, str(path))
     return search(s, cfg.algo, cfg.out, seed=cfg.seed, resume=cfg.resume,
                   generations=cfg.total_timesteps)
