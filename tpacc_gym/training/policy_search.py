@@ -495,8 +495,8 @@ def _load_state(run: SearchRun):
     return state["optimiser"], state["generation"] + 1, state["history"]
 
 
-def _generation(pool, candidates, s: SearchSettings, seed: int, journal: Path, done: dict,
-                progress) -> list[dict]:
+def _generation(pool, candidates, s: SearchSettings, seed: int, journal: Path,
+                done: dict) -> list[dict]:
     """Scores of every candidate (index i; the last is the mean), reading those the journal
     holds and appending each new one as it finishes."""
     settings = dataclasses.asdict(s)
@@ -513,8 +513,6 @@ def _generation(pool, candidates, s: SearchSettings, seed: int, journal: Path, d
             f.write(json.dumps(row) + "\n")
             f.flush()
             results[i] = row
-            if progress:
-                progress()
     return [results[i] for i in range(len(candidates))]
 
 
@@ -549,7 +547,7 @@ def search(s: SearchSettings, algo: str, out: Path, seed: int = 0, resume: bool 
             candidates = [*candidates, opt.mean()]          # the mean, scored on the same seeds
             seed_k = s.generation_seed(k)
             rows = _generation(pool, candidates, s, seed_k, run.journal(k),
-                               _read_journal(run.journal(k)), None)
+                               _read_journal(run.journal(k)))
             values = [r["objective"] for r in rows[:-1]]
             opt.tell(candidates[:-1], values)
             summary = _summary(k, seed_k, rows)
