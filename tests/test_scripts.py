@@ -238,3 +238,13 @@ def test_policy_search_script(tmp_path):
     again = subprocess.run([*args[:4], "--plot-only"], capture_output=True, text=True,
                            timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
+
+
+def test_crn_measurement_script(tmp_path):
+    script = ROOT / "results" / "policy_search" / "measure_crn.py"
+    run = subprocess.run([sys.executable, str(script), "--runs", "2", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    doc = json.loads((tmp_path / "crn.json").read_text())
+    assert len(doc["j_margin_0.01"]) == len(doc["j_margin_0.05"]) == 6 and doc["runs"] == 2
+    assert -1.0 <= doc["correlation"] <= 1.0

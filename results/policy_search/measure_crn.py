@@ -21,28 +21,37 @@ SEEDS = tuple(range(2000, 2006))
 def _score(args) -> float:
     from tpacc_gym.training.policy_search import SearchSettings, score
 
-    x, seed = args
-    return score(np.array(x), SearchSettings(policy="law", runs=16), seed)["objective"]
+    x, seed, runs = args
+    return score(np.array(x), SearchSettings(policy="law", runs=runs), seed)["objective"]
 
 
-def main() -> dict:
+def main(runs: int = 16, out: Path = HERE) -> dict:
     from tpacc_gym.agents.law import PARAM_SCALES
 
     a = np.zeros(9)                                     # margin 0.01 m/s (the start)
     b = np.zeros(9)
     b[0] = 0.04 / PARAM_SCALES["margin"]                # margin 0.05 m/s
     with ProcessPoolExecutor(2) as pool:
-        ja = np.array(list(pool.map(_score, [(a.tolist(), s) for s in SEEDS])))
-        jb = np.array(list(pool.map(_score, [(b.tolist(), s) for s in SEEDS])))
+        ja = np.array(list(pool.map(_score, [(a.tolist(), s, runs) for s in SEEDS])))
+        jb = np.array(list(pool.map(_score, [(b.tolist(), s, runs) for s in SEEDS])))
     d = ja - jb
-    doc = {"seeds": list(SEEDS), "j_margin_0.01": ja.tolist(), "j_margin_0.05": jb.tolist(),
+    doc = {"seeds": list(SEEDS), "runs": runs, "j_margin_0.01": ja.tolist(), "j_margin_0.05": jb.tolist(),
            "correlation": float(np.corrcoef(ja, jb)[0, 1]),
            "paired_difference_mean": float(d.mean()),
            "paired_difference_sd": float(d.std(ddof=1)),
            "unpaired_difference_sd": float(np.sqrt(ja.var(ddof=1) + jb.var(ddof=1)))}
-    (HERE / "crn.json").write_text(json.dumps(doc, indent=1) + "\n")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "crn.json").write_text(json.dumps(doc, indent=1) + "\n")
     return doc
 
 
 if __name__ == "__main__":
-    print(json.dumps(main(), indent=1))
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", type=int, default=16, help="realisations per flow (16)")
+    parser.add_argument("--out", type=Path, default=HERE, help="folder for crn.json")
+    args = parser.parse_args()
+    if not 2 <= args.runs <= 1000:
+        parser.error(f"--runs = {args.runs} must be in [2, 1000]")
+    print(json.dumps(main(args.runs, args.out), indent=1))
