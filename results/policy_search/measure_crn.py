@@ -35,7 +35,8 @@ def main(runs: int = 16, out: Path = HERE) -> dict:
         ja = np.array(list(pool.map(_score, [(a.tolist(), s, runs) for s in SEEDS])))
         jb = np.array(list(pool.map(_score, [(b.tolist(), s, runs) for s in SEEDS])))
     d = ja - jb
-    doc = {"seeds": list(SEEDS), "runs": runs, "j_margin_0.01": ja.tolist(), "j_margin_0.05": jb.tolist(),
+    doc = {"seeds": list(SEEDS), "runs": runs, "j_margin_0.01": ja.tolist(),
+           "j_margin_0.05": jb.tolist(),
            "correlation": float(np.corrcoef(ja, jb)[0, 1]),
            "paired_difference_mean": float(d.mean()),
            "paired_difference_sd": float(d.std(ddof=1)),
