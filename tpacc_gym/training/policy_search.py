@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from tpacc_gym.core.params import check_choice, check_number
-from tpacc_gym.files import write_atomic, write_json_atomic
+from tpacc_gym.files import atomic_path, write_atomic, write_json_atomic
 
 SEARCH_ALGORITHMS = ("cmaes", "ars")
 POLICIES = ("mlp", "law")
@@ -476,9 +476,8 @@ def _save_state(run: SearchRun, opt, k: int, history: list[dict]) -> None:
     the history, atomically."""
     blob = pickle.dumps({"optimiser": opt, "np_random": np.random.get_state(),  # noqa: NPY002 (pycma draws from it)
                          "generation": k, "history": history})
-    tmp = run.state.with_name(run.state.name + ".tmp")
-    tmp.write_bytes(blob)
-    tmp.replace(run.state)
+    with atomic_path(run.state) as tmp:
+        tmp.write_bytes(blob)
 
 
 def _load_state(run: SearchRun):
